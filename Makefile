@@ -1,0 +1,39 @@
+# carbc — `make help` lists the targets. Every target installs the project first
+# (idempotently), so a fresh clone needs no separate set-up step.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+ARGS ?=
+
+.DEFAULT_GOAL := help
+.PHONY: help install demos test test-slow expert-score lock clean
+
+help: ## List the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
+
+install: $(STAMP) ## Create .venv and install carbc editable with dev extras (idempotent)
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[dev]'
+	touch $(STAMP)
+
+demos: $(STAMP) ## Record expert demonstrations into experiments/demos/<name>/ (ARGS=hydra overrides)
+	$(PY) -m carbc.collect $(ARGS)
+
+test: $(STAMP) ## Run the default test suite (fast; excludes `slow`)
+	$(PY) -m pytest $(ARGS)
+
+test-slow: $(STAMP) ## Run only the slow tests
+	$(PY) -m pytest -m slow $(ARGS)
+
+expert-score: $(STAMP) ## Score the scripted expert: course leaderboard (600 steps) + 20 held-out seeds (1000 steps)
+	$(PY) -m carbc.evaluate policy=expert protocol=leaderboard $(ARGS)
+	$(PY) -m carbc.evaluate policy=expert protocol=expert_check $(ARGS)
+
+lock: $(STAMP) ## Rewrite constraints.txt from the installed environment
+	{ head -2 constraints.txt; $(PY) -m pip freeze --exclude-editable | sed 's/+cpu//'; } > constraints.tmp && mv constraints.tmp constraints.txt
+
+clean: ## Remove the virtual environment and caches (keeps experiments/)
+	rm -rf $(VENV) .pytest_cache carbc.egg-info

@@ -1,0 +1,111 @@
+"""The exercise's folder format: ``observation_%05d.npy`` + ``action_%05d.npy`` pairs.
+
+Each pair is one frame of a recorded run: a uint8 96x96x3 observation and the float
+action ``[steer, gas, brake]`` taken in it (steer in [-1, 1], gas and brake in
+[0, 1]). Frames are numbered consecutively from 00000. A folder is imported as one
+episode (the format does not mark run boundaries).
+
+:func:`read_folder` validates every file before anything is returned, so a bad
+folder never yields a partial store.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from carbc.data import DemoDataError, episode_frames
+
+__all__ = ["read_folder", "write_folder"]
+
+_NAME = re.compile(r"^(observation|action)_(\d{5})\.npy$")
+OBSERVATION_SHAPE = (96, 96, 3)
+ACTION_LOW = np.array([-1.0, 0.0, 0.0])
+ACTION_HIGH = np.array([1.0, 1.0, 1.0])
+
+
+def _load(path: Path) -> np.ndarray:
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as error:  # truncated, not .npy, pickled object, unreadable
+        raise DemoDataError(f"{path}: cannot be read as a .npy array ({type(error).__name__}: {error})") from None
+
+
+def _check_observation(path: Path, array: np.ndarray) -> None:
+    if array.dtype != np.uint8:
+        raise DemoDataError(f"{path}: observation dtype is {array.dtype}, expected uint8")
+    if array.shape != OBSERVATION_SHAPE:
+        raise DemoDataError(f"{path}: observation shape is {array.shape}, expected {OBSERVATION_SHAPE}")
+
+
+def _check_action(path: Path, array: np.ndarray) -> None:
+    if not np.issubdtype(array.dtype, np.floating):
+        raise DemoDataError(f"{path}: action dtype is {array.dtype}, expected a float type")
+    if array.shape != (3,):
+        raise DemoDataError(f"{path}: action shape is {array.shape}, expected (3,) = [steer, gas, brake]")
+    if not np.isfinite(array).all():
+        raise DemoDataError(f"{path}: action {array.tolist()} contains NaN or inf")
+    if (array < ACTION_LOW).any() or (array > ACTION_HIGH).any():
+        raise DemoDataError(
+            f"{path}: action {array.tolist()} is out of range (steer in [-1, 1], gas and brake in [0, 1])"
+        )
+
+
+def read_folder(folder: str | Path, episode: int = 0) -> TensorDict:
+    """Read and validate a course-format folder as one episode of store frames.
+
+    Raises:
+        DemoDataError: naming the file and the problem (missing partner, gap in the
+            numbering, wrong shape or dtype, NaN/inf or out-of-range action,
+            unreadable file, empty folder).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DemoDataError(f"{folder} is not a folder; give path=<folder with observation_00000.npy, ...>")
+    found: dict[str, dict[int, Path]] = {"observation": {}, "action": {}}
+    for entry in folder.iterdir():
+        match = _NAME.match(entry.name)
+        if match:
+            found[match.group(1)][int(match.group(2))] = entry
+    if not found["observation"] and not found["action"]:
+        raise DemoDataError(f"{folder} holds no observation_%05d.npy / action_%05d.npy files")
+    for kind, partner in (("observation", "action"), ("action", "observation")):
+        orphans = sorted(set(found[kind]) - set(found[partner]))
+        if orphans:
+            raise DemoDataError(f"{found[kind][orphans[0]]}: its partner {partner}_{orphans[0]:05d}.npy is missing")
+    indices = sorted(found["observation"])
+    for position, index in enumerate(indices):
+        if index != position:
+            raise DemoDataError(f"{folder}: frame {position:05d} is missing (numbering jumps to {index:05d})")
+
+    observations = np.empty((len(indices), *OBSERVATION_SHAPE), dtype=np.uint8)
+    actions = np.empty((len(indices), 3), dtype=np.float32)
+    for index in indices:
+        observation = _load(found["observation"][index])
+        _check_observation(found["observation"][index], observation)
+        action = _load(found["action"][index])
+        _check_action(found["action"][index], action)
+        observations[index], actions[index] = observation, action
+    rewards = torch.full((len(indices),), float("nan"))  # the format records no rewards
+    return episode_frames(observations, actions, rewards, episode)
+
+
+def write_folder(frames: TensorDict, folder: str | Path) -> Path:
+    """Write frames (store layout, in order) as a course-format folder; returns it.
+
+    The folder must be empty or new, so an export never mixes with older files.
+    """
+    folder = Path(folder)
+    if folder.exists() and any(folder.iterdir()):
+        raise DemoDataError(f"{folder} is not empty; export into a new folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    pixels = frames["pixels"].numpy()
+    actions = frames["action"].numpy().astype(np.float32)
+    for index in range(len(frames)):
+        np.save(folder / f"observation_{index:05d}.npy", pixels[index])
+        np.save(folder / f"action_{index:05d}.npy", actions[index])
+    return folder

@@ -1,0 +1,198 @@
+"""The demonstration store: raw frames in a TorchRL replay buffer on disk.
+
+A store is a directory::
+
+    <store>/manifest.json     episodes, seeds, frames, source/expert config, versions, hash
+    <store>/buffer/           TensorDictReplayBuffer(LazyMemmapStorage).dumps(...)
+
+Every frame is stored once, raw (DESIGN.md): ``pixels`` uint8 [96,96,3], ``action``
+float32 [3] (steer, gas, brake) taken in that frame, ``reward`` float32 received for
+it, ``episode`` / ``step`` int32, ``done`` bool (last frame of its episode).
+Observations, sensors and frame stacks are rebuilt at sample time by the env's own
+transforms (:func:`carbc.envs.observation_transforms`).
+
+Stores are written atomically: into a temporary sibling directory renamed into
+place at the end, so a failed write leaves nothing behind and never replaces an
+existing store half-way.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Sequence
+from importlib import metadata
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+__all__ = ["DemoStore", "DemoDataError", "FRAME_KEYS", "package_versions", "episode_frames"]
+
+FRAME_KEYS = ("pixels", "action", "reward", "episode", "step", "done")
+MANIFEST = "manifest.json"
+BUFFER = "buffer"
+FORMAT_VERSION = 1
+
+
+class DemoDataError(ValueError):
+    """A demonstration file, folder or store is unusable; the message says which and why."""
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a store's content depends on."""
+    names = ("carbc", "torch", "torchrl", "tensordict", "gymnasium", "numpy")
+    versions = {}
+    for name in names:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def episode_frames(pixels, action, reward, episode: int) -> TensorDict:
+    """One episode's frames in the store's layout (``done`` marks the last frame)."""
+    pixels = torch.as_tensor(pixels, dtype=torch.uint8)
+    n = pixels.shape[0]
+    done = torch.zeros(n, 1, dtype=torch.bool)
+    done[-1] = True
+    return TensorDict(
+        pixels=pixels,
+        action=torch.as_tensor(action, dtype=torch.float32).reshape(n, 3),
+        reward=torch.as_tensor(reward, dtype=torch.float32).reshape(n, 1),
+        episode=torch.full((n,), episode, dtype=torch.int32),
+        step=torch.arange(n, dtype=torch.int32),
+        done=done,
+        batch_size=[n],
+    )
+
+
+def _content_hash(frames: TensorDict) -> str:
+    digest = hashlib.sha256()
+    for key in FRAME_KEYS:
+        tensor = frames[key].contiguous()
+        digest.update(key.encode())
+        digest.update(str(tuple(tensor.shape)).encode())
+        digest.update(tensor.view(torch.uint8).numpy().tobytes() if tensor.dtype != torch.bool else tensor.numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _make_buffer(size: int, scratch_dir: Path | None) -> TensorDictReplayBuffer:
+    storage = LazyMemmapStorage(max(size, 1), scratch_dir=scratch_dir, existsok=True)
+    return TensorDictReplayBuffer(storage=storage)
+
+
+class DemoStore:
+    """A saved set of demonstration episodes.
+
+    Use :meth:`write` to create one from episodes, :meth:`load` to open one. The
+    replay buffer (``store.buffer``) samples raw frames; ``store.frames`` is the
+    whole memory-mapped TensorDict, in episode order.
+    """
+
+    def __init__(self, path: Path, buffer: TensorDictReplayBuffer, manifest: dict):
+        self.path = Path(path)
+        self.buffer = buffer
+        self.manifest = manifest
+
+    # ---------------------------------------------------------------- writing
+    @classmethod
+    def write(cls, path: str | os.PathLike, episodes: Sequence[TensorDict], info: dict | None = None,
+              overwrite: bool = False) -> DemoStore:
+        """Write ``episodes`` (each from :func:`episode_frames`) as a new store at ``path``.
+
+        Args:
+            path: the store directory; it must not exist unless ``overwrite``.
+            episodes: one TensorDict of frames per episode, in order.
+            info: extra manifest fields (source, seeds, expert config, ...).
+            overwrite: replace an existing store (only once the new one is complete).
+        """
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise DemoDataError(f"{path} already exists; pass overwrite=true or choose another name")
+        if not episodes:
+            raise DemoDataError(f"no episodes to write to {path}")
+        frames = torch.cat(list(episodes), 0)
+        missing = [k for k in FRAME_KEYS if k not in frames.keys()]
+        if missing:
+            raise DemoDataError(f"episodes for {path} lack the keys {missing}")
+        frames = frames.select(*FRAME_KEYS)
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+        try:
+            buffer = _make_buffer(len(frames), staging / BUFFER / "storage")
+            buffer.extend(frames)
+            buffer.dumps(staging / BUFFER)
+            manifest = {
+                "format": FORMAT_VERSION,
+                **(info or {}),
+                "episodes": int(frames["episode"].unique().numel()),
+                "episode_lengths": [len(e) for e in episodes],
+                "frames": len(frames),
+                "keys": {k: {"dtype": str(frames[k].dtype), "shape": list(frames[k].shape[1:])} for k in FRAME_KEYS},
+                "versions": package_versions(),
+                "content_sha256": _content_hash(frames),
+            }
+            (staging / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+            if path.exists():
+                shutil.rmtree(path)
+            staging.rename(path)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        return cls.load(path)
+
+    # ---------------------------------------------------------------- reading
+    @classmethod
+    def load(cls, path: str | os.PathLike, verify: bool = False) -> DemoStore:
+        """Open the store at ``path`` (memory-mapped; nothing is copied into RAM).
+
+        Args:
+            verify: recompute the content hash and compare it with the manifest.
+        """
+        path = Path(path)
+        manifest_path = path / MANIFEST
+        if not manifest_path.is_file():
+            raise DemoDataError(f"{path} is not a demonstration store (no {MANIFEST}); run `make demos` to make one")
+        try:
+            manifest = json.loads(manifest_path.read_text())
+            frames_expected = int(manifest["frames"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+            raise DemoDataError(f"{manifest_path} is unreadable ({error}); re-create the store") from None
+        buffer = _make_buffer(frames_expected, path / BUFFER / "storage")
+        try:
+            buffer.loads(path / BUFFER)
+        except Exception as error:  # a truncated or missing memmap file, a bad metadata file
+            raise DemoDataError(f"{path / BUFFER} is damaged ({type(error).__name__}: {error}); re-create the store") from None
+        store = cls(path, buffer, manifest)
+        if len(buffer) != frames_expected:
+            raise DemoDataError(f"{path} holds {len(buffer)} frames but its manifest says {frames_expected}; re-create the store")
+        if verify and _content_hash(store.frames) != manifest["content_sha256"]:
+            raise DemoDataError(f"{path}: content does not match the manifest's hash; re-create the store")
+        return store
+
+    @property
+    def frames(self) -> TensorDict:
+        """All frames (memory-mapped), in the order they were written."""
+        return self.buffer.storage[: len(self.buffer)]
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def episode(self, index: int) -> TensorDict:
+        """The frames of the ``index``-th stored episode."""
+        frames = self.frames
+        return frames[frames["episode"] == index]
+
+    def bytes_on_disk(self) -> int:
+        """Bytes of the stored frames (the memmap files)."""
+        return sum(p.stat().st_size for p in (self.path / BUFFER).rglob("*.memmap"))
+
+    def __repr__(self) -> str:
+        return f"DemoStore({str(self.path)!r}, episodes={self.manifest['episodes']}, frames={len(self)})"

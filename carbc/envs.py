@@ -1,0 +1,84 @@
+"""The CarRacing-v3 environment as TorchRL builds it for every part of carbc.
+
+``make_env(cfg)`` is the one place the observation pipeline is defined:
+
+``pixels`` uint8 [96,96,3] -> :class:`~carbc.transforms.SensorStrip` -> ``sensors`` [7]
+``pixels`` -> ``ToTensorImage`` -> (``GrayScale``) -> (:class:`~carbc.transforms.ScoreMask`)
+-> (``CatFrames``) -> ``observation`` float [C*N, 96, 96]; then ``StepCounter``, ``RewardSum``.
+
+The raw ``pixels`` stay in the output so demonstrations can be stored raw and the
+same pixel transforms (:func:`observation_transforms`) rebuilt at sample time.
+An episode "with seed s" is ``env.reset(seed=s)`` (gymnasium's ``reset(seed=s)``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from torchrl.envs import (
+    CatFrames,
+    Compose,
+    GrayScale,
+    GymEnv,
+    RewardSum,
+    StepCounter,
+    ToTensorImage,
+    TransformedEnv,
+)
+
+from carbc.transforms import ScoreMask, SensorStrip
+
+__all__ = ["make_env", "observation_transforms", "observation_channels", "COLORS"]
+
+COLORS = ("rgb", "gray")
+
+
+def _check(cfg: Mapping) -> None:
+    if cfg["color"] not in COLORS:
+        raise ValueError(f"env.color={cfg['color']!r} is not one of {COLORS}; pick env.color=rgb or env.color=gray")
+    if int(cfg["frame_stack"]) < 1:
+        raise ValueError(f"env.frame_stack={cfg['frame_stack']} must be >= 1 (1 = no stacking)")
+
+
+def observation_channels(cfg: Mapping) -> int:
+    """Channels of ``observation``: 3 (rgb) or 1 (gray), times the frame stack."""
+    _check(cfg)
+    return (3 if cfg["color"] == "rgb" else 1) * int(cfg["frame_stack"])
+
+
+def observation_transforms(cfg: Mapping, stack: bool = True) -> Compose:
+    """The frame -> ``sensors`` / ``observation`` transforms, shared by env and buffer.
+
+    Args:
+        cfg: the ``env`` config group (color, mask_score, frame_stack).
+        stack: include ``CatFrames`` (the env stacks online; a buffer that samples
+            stacked slices builds stacks itself).
+    """
+    _check(cfg)
+    transforms = [
+        SensorStrip(in_keys=["pixels"], out_keys=["sensors"]),
+        ToTensorImage(in_keys=["pixels"], out_keys=["observation"], from_int=True),
+    ]
+    if cfg["color"] == "gray":
+        transforms.append(GrayScale(in_keys=["observation"]))
+    if cfg["mask_score"]:
+        transforms.append(ScoreMask(in_keys=["observation"]))
+    if stack and int(cfg["frame_stack"]) > 1:
+        transforms.append(CatFrames(N=int(cfg["frame_stack"]), dim=-3, in_keys=["observation"]))
+    return Compose(*transforms)
+
+
+def make_env(cfg: Mapping, extra_transforms=()) -> TransformedEnv:
+    """Build ``GymEnv(cfg.id)`` with the carbc observation pipeline.
+
+    Args:
+        cfg: the ``env`` config group (``conf/env/``).
+        extra_transforms: transforms appended after the pipeline (e.g. the expert's
+            :class:`~carbc.expert.ExpertAction`, which labels every state).
+    """
+    env = TransformedEnv(GymEnv(cfg["id"]), observation_transforms(cfg))
+    env.append_transform(StepCounter(max_steps=int(cfg["max_steps"])))
+    env.append_transform(RewardSum())
+    for transform in extra_transforms:
+        env.append_transform(transform)
+    return env

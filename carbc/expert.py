@@ -1,0 +1,219 @@
+"""A privileged scripted driver for CarRacing-v3: pure pursuit plus curve-aware speed.
+
+The expert reads the simulator's state, never pixels: track waypoints from
+``env.unwrapped.track``, pose and velocity from ``env.unwrapped.car.hull``. It is
+
+* steering: pure pursuit on the track's centre line, with a look-ahead that grows
+  with speed, aimed from the rear axle, rate-limited like a human's hands;
+* speed: a target speed from the curvature ahead (``v = sqrt(a_lat / kappa)``) that
+  also respects a braking distance (``v^2 + 2 a_brake d``), met with gas or brake;
+  gas is cut while steering hard, so it never floors it mid-curve.
+
+Two faces, one brain:
+
+* :class:`ScriptedExpert` — a plain function of a gymnasium env
+  (``expert.act(env.unwrapped) -> np.ndarray([steer, gas, brake])``);
+* :class:`ExpertAction` — a TorchRL transform that writes the expert's action for
+  the current state into ``expert_action`` at every reset and step. It runs inside
+  the env (so it works in worker processes), labels every state whoever drives
+  (DAgger), and :func:`expert_policy` turns it into a policy for ``env.rollout``
+  or a collector.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded, Composite
+from torchrl.envs.transforms import Transform
+
+__all__ = ["ExpertConfig", "ScriptedExpert", "ExpertAction", "expert_policy", "expert_rollout"]
+
+WHEELBASE = 3.24  # front-to-rear axle distance of CarRacing's car (car_dynamics WHEELPOS)
+REAR_AXLE = 1.64  # rear axle behind the hull's origin
+MAX_WHEEL_ANGLE = 0.4  # steering joint limit (rad)
+
+
+@dataclass
+class ExpertConfig:
+    """The expert's knobs (``conf/expert/``); units are the simulator's (m, m/s, s)."""
+
+    lookahead_min: float = 6.0  # pure-pursuit look-ahead at standstill
+    lookahead_gain: float = 0.18  # extra look-ahead per unit of speed (s)
+    lookahead_max: float = 22.0
+    steer_gain: float = 1.0  # action per radian of wheel angle requested
+    steer_rate: float = 0.25  # max change of the steering action per step
+    max_speed: float = 90.0  # target speed on straights
+    lateral_accel: float = 700.0  # allowed v^2 * curvature in curves
+    brake_decel: float = 60.0  # deceleration assumed when planning braking (m/s^2)
+    horizon: float = 70.0  # how far ahead the speed planner looks (m)
+    speed_band: float = 3.0  # no gas / no brake within this band around the target
+    gas: float = 1.0  # gas when below target
+    brake: float = 0.8  # brake when well above target (>= 0.9 locks the wheels)
+    steer_gas_cut: float = 0.5  # no gas while |steer| exceeds this
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping | None) -> ExpertConfig:
+        """Build from a Hydra/dict config; unknown keys are an error naming the key."""
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"unknown expert option(s) {unknown}; known options are {sorted(known)}")
+        return cls(**{k: float(v) for k, v in cfg.items()})
+
+
+class ScriptedExpert:
+    """Pure-pursuit driver over a gymnasium ``CarRacing`` env's privileged state.
+
+    Call :meth:`reset` at every episode start (it forgets the track), then
+    :meth:`act` once per step with ``env.unwrapped``.
+    """
+
+    def __init__(self, config: ExpertConfig | Mapping | None = None):
+        self.config = config if isinstance(config, ExpertConfig) else ExpertConfig.from_mapping(config)
+        self.reset()
+
+    def reset(self) -> None:
+        self._track_id = None
+        self._index = None
+        self._steer = 0.0
+
+    # ------------------------------------------------------------------ track
+    def _load_track(self, track) -> None:
+        points = np.asarray([(x, y) for _, _, x, y in track], dtype=np.float64)
+        seg = np.roll(points, -1, axis=0) - points  # segment i: point i -> i+1
+        seg_len = np.linalg.norm(seg, axis=1)
+        heading = np.arctan2(seg[:, 1], seg[:, 0])
+        turn = np.angle(np.exp(1j * (np.roll(heading, -1) - heading)))  # wrap to [-pi, pi]
+        curvature = np.abs(turn) / np.maximum(seg_len, 1e-6)
+        # Smooth over +-2 segments: the polyline's corners are not the road's curve.
+        kernel = np.ones(5) / 5
+        curvature = np.convolve(np.concatenate([curvature[-2:], curvature, curvature[:2]]), kernel, "valid")
+        self._points, self._seg_len, self._curvature = points, seg_len, curvature
+        self._track_id = id(track)
+        self._index = None
+
+    def _nearest(self, position: np.ndarray) -> int:
+        n = len(self._points)
+        candidates = np.arange(n)
+        if self._index is not None:  # search near the last index so the start line cannot confuse it
+            near = (self._index + np.arange(-10, 40)) % n
+            if np.linalg.norm(self._points[near] - position, axis=1).min() < 20.0:
+                candidates = near  # else: lost (spun, off the road): search the whole track
+        d = np.linalg.norm(self._points[candidates] - position, axis=1)
+        self._index = int(candidates[np.argmin(d)])
+        return self._index
+
+    def _point_ahead(self, index: int, distance: float) -> np.ndarray:
+        n = len(self._points)
+        i = index
+        while distance > self._seg_len[i]:
+            distance -= self._seg_len[i]
+            i = (i + 1) % n
+        return self._points[i] + (self._points[(i + 1) % n] - self._points[i]) * (distance / self._seg_len[i])
+
+    def _target_speed(self, index: int) -> float:
+        c = self.config
+        n = len(self._points)
+        target, travelled, i = c.max_speed, 0.0, index
+        while travelled < c.horizon:
+            v_curve = math.sqrt(c.lateral_accel / max(self._curvature[i], 1e-6))
+            target = min(target, math.sqrt(v_curve**2 + 2.0 * c.brake_decel * travelled))
+            travelled += self._seg_len[i]
+            i = (i + 1) % n
+        return target
+
+    # ------------------------------------------------------------------ act
+    def act(self, env) -> np.ndarray:
+        """The action ``[steer, gas, brake]`` for the current state of ``env.unwrapped``."""
+        if self._track_id != id(env.track):
+            self._load_track(env.track)
+        c = self.config
+        hull = env.car.hull
+        angle = hull.angle
+        forward = np.array([-math.sin(angle), math.cos(angle)])
+        position = np.array(hull.position) - REAR_AXLE * forward
+        speed = math.hypot(*hull.linearVelocity)
+
+        index = self._nearest(position)
+        lookahead = min(c.lookahead_min + c.lookahead_gain * speed, c.lookahead_max)
+        to_target = self._point_ahead(index, lookahead) - position
+        distance = max(np.linalg.norm(to_target), 1e-6)
+        sin_alpha = (forward[0] * to_target[1] - forward[1] * to_target[0]) / distance  # left > 0
+        wheel_angle = math.atan2(2.0 * WHEELBASE * sin_alpha, distance)  # left > 0
+        wheel_angle = max(-MAX_WHEEL_ANGLE, min(MAX_WHEEL_ANGLE, wheel_angle))
+        wanted = max(-1.0, min(1.0, -c.steer_gain * wheel_angle))  # action: left < 0
+        self._steer += max(-c.steer_rate, min(c.steer_rate, wanted - self._steer))
+
+        target = self._target_speed(index)
+        gas = brake = 0.0
+        if speed < target - c.speed_band and abs(self._steer) < c.steer_gas_cut:
+            gas = c.gas
+        elif speed > target + c.speed_band:
+            brake = c.brake
+        return np.array([self._steer, gas, brake], dtype=np.float32)
+
+
+class ExpertAction(Transform):
+    """Write the scripted expert's action for the current state into ``expert_action``.
+
+    Append it to a :class:`~torchrl.envs.TransformedEnv` over a ``GymEnv("CarRacing-v3")``
+    (``make_env(cfg, extra_transforms=[ExpertAction(cfg.expert)])``). It reads the
+    simulator through ``parent.base_env._env.unwrapped``, so it runs wherever the env
+    does, worker processes included.
+    """
+
+    def __init__(self, config: ExpertConfig | Mapping | None = None, out_key: str = "expert_action"):
+        super().__init__(in_keys=[], out_keys=[out_key])
+        self.expert = ScriptedExpert(config)
+
+    def _label(self, tensordict: TensorDictBase) -> TensorDictBase:
+        simulator = self.parent.base_env._env.unwrapped
+        action = torch.from_numpy(self.expert.act(simulator))
+        tensordict.set(self.out_keys[0], action)
+        return tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._label(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self.expert.reset()
+        return self._label(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec[self.out_keys[0]] = Bounded(
+            low=torch.tensor([-1.0, 0.0, 0.0]),
+            high=torch.tensor([1.0, 1.0, 1.0]),
+            shape=(3,),
+            dtype=torch.float32,
+            device=observation_spec.device,
+        )
+        return observation_spec
+
+
+def expert_policy(in_key: str = "expert_action") -> TensorDictModule:
+    """A TorchRL policy that drives with the label :class:`ExpertAction` wrote."""
+    return TensorDictModule(lambda action: action.clone(), in_keys=[in_key], out_keys=["action"])
+
+
+def expert_rollout(env_cfg: Mapping, expert_cfg: Mapping | None, seed: int, max_steps: int) -> TensorDictBase:
+    """One episode (``env.reset(seed=seed)``) driven by the expert, as a TorchRL rollout.
+
+    It stops after ``max_steps`` or when the episode ends (lap done, off the playfield).
+    """
+    from carbc.envs import make_env  # envs does not depend on the expert
+
+    env = make_env(env_cfg, extra_transforms=[ExpertAction(expert_cfg)])
+    try:
+        return env.rollout(
+            max_steps, expert_policy(), auto_reset=False, tensordict=env.reset(seed=seed), break_when_any_done=True
+        )
+    finally:
+        env.close()

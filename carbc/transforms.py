@@ -1,0 +1,154 @@
+"""Pixel-side TorchRL transforms for CarRacing frames.
+
+Both transforms work on a single frame and on any batch of frames, so the same
+instance serves inside the environment and on replay-buffer samples.
+
+Dashboard geometry (CarRacing-v3, 96x96 ``state_pixels``). The renderer draws the
+indicators on a 1000x800 surface in units of ``s = W/40`` (2.4 columns) and
+``h = H/40`` (2.4 rows), then area-shrinks it to 96x96 with pygame's smoothscale:
+
+============  =========================================  ============================
+indicator     pixels                                     length of the bar
+============  =========================================  ============================
+black strip   rows 84-95                                 -
+speed         white, cols 12-14, up from row 93.6        0.02 * |v| units
+ABS wheel k   blue, cols 16.8+2.4k .. 19.2+2.4k, same    0.01 * omega_k units
+steering      green, rows 86.4-91.2, from col 48         -10 * joint angle units
+gyroscope     red, same rows, from col 72                -0.8 * angular velocity
+============  =========================================  ============================
+
+A bar's length is read as the summed coverage of one column (or row) that it
+fully covers, so the reading has sub-pixel resolution. smoothscale spreads each
+bar edge by a fixed amount (:data:`VERTICAL_EDGE_BLUR`, :data:`HORIZONTAL_EDGE_BLUR`,
+measured against the renderer's geometry), which is removed.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+__all__ = ["SensorStrip", "ScoreMask", "SENSOR_NAMES"]
+
+SENSOR_NAMES = ("speed", "abs_0", "abs_1", "abs_2", "abs_3", "steering", "gyroscope")
+
+STRIP_TOP = 84  # first dashboard row
+FULL_INTENSITY = 253.0  # a 255 bar fully covering a pixel reads 253 after smoothscale
+UNIT = 2.4  # pixels per indicator unit, both axes (96/1000*25 and 96/800*20)
+
+# Vertical bars: the column inside each bar that it always covers fully.
+SPEED_COLUMN = 13
+ABS_COLUMNS = (18, 20, 23, 25)
+VERTICAL_BASELINE_ROW = 93.6  # bars grow up from here (down when negative)
+VERTICAL_EDGE_BLUR = 0.23  # rows of spill that smoothscale adds to a bar
+# Horizontal bars: the row they always cover fully, their origin column, and the
+# columns a bar can reach (steering is limited to ~0.42 rad = 10 columns each way;
+# the gyroscope window spans +-12 columns = 6.25 rad/s). The windows keep the
+# score digits (cols 1-10) out of the reading.
+HORIZONTAL_ROW = 88
+STEERING_ORIGIN, STEERING_WINDOW = 48, slice(36, 60)
+GYRO_ORIGIN, GYRO_WINDOW = 72, slice(60, 96)
+
+# Scales that bring each physical quantity to about [0, 1] or [-1, 1].
+SPEED_SCALE = 100.0  # |hull linear velocity|
+OMEGA_SCALE = 200.0  # wheel angular velocity
+STEERING_SCALE = 0.4  # front-wheel joint angle limit (rad)
+GYRO_SCALE = 5.0  # hull angular velocity (rad/s)
+
+
+def _vertical_bar(column: torch.Tensor) -> torch.Tensor:
+    """Signed length (rows) of a bar drawn up from the baseline; negative when down."""
+    baseline = int(VERTICAL_BASELINE_ROW) - STRIP_TOP  # row 93 straddles the baseline
+    up = column[..., : baseline + 1].sum(-1)
+    down = column[..., baseline + 1 :].sum(-1)
+    length = torch.where(down > up, -(up + down), up + down)
+    return torch.sign(length) * (length.abs() - VERTICAL_EDGE_BLUR).clamp_min(0.0)
+
+
+def _horizontal_bar(row: torch.Tensor, origin: int, window: slice) -> torch.Tensor:
+    """Signed length (columns) of a bar drawn from ``origin``: positive to the right.
+
+    Each side's edge spill into the other side cancels in the difference.
+    """
+    return row[..., origin : window.stop].sum(-1) - row[..., window.start : origin].sum(-1)
+
+
+def read_sensors(pixels: torch.Tensor) -> torch.Tensor:
+    """Read ``[speed, abs x4, steering, gyroscope]`` from uint8 frames ``[..., 96, 96, 3]``.
+
+    Speed and ABS are scaled to about [0, 1]; steering (front-wheel angle, positive
+    = left) and gyroscope (hull angular velocity, positive = counter-clockwise) to
+    about [-1, 1]. Signs follow Box2D's: they agree with the simulator's state.
+    """
+    if pixels.shape[-3:] != (96, 96, 3):
+        raise ValueError(
+            f"SensorStrip expects CarRacing frames of shape [..., 96, 96, 3], got {tuple(pixels.shape)}"
+        )
+    strip = pixels[..., STRIP_TOP:, :, :].float() / FULL_INTENSITY  # [..., 12, 96, 3]
+    white, blue = strip[..., 1], strip[..., 2]
+    red, green = strip[..., 0], strip[..., 1]
+    row = HORIZONTAL_ROW - STRIP_TOP
+
+    speed = _vertical_bar(white[..., SPEED_COLUMN]) / (0.02 * UNIT) / SPEED_SCALE
+    omegas = [_vertical_bar(blue[..., c]) / (0.01 * UNIT) / OMEGA_SCALE for c in ABS_COLUMNS]
+    # The renderer draws -10 * angle and -0.8 * angular velocity: right = negative.
+    steering = -_horizontal_bar(green[..., row, :], STEERING_ORIGIN, STEERING_WINDOW) / (10 * UNIT) / STEERING_SCALE
+    gyro = -_horizontal_bar(red[..., row, :], GYRO_ORIGIN, GYRO_WINDOW) / (0.8 * UNIT) / GYRO_SCALE
+    return torch.stack([speed, *omegas, steering, gyro], dim=-1)
+
+
+class SensorStrip(Transform):
+    """Write ``sensors`` = [speed, abs x4, steering, gyroscope] read from the dashboard.
+
+    Args:
+        in_keys: the raw uint8 HWC frame key (default ``"pixels"``).
+        out_keys: where the float32 ``[..., 7]`` reading goes (default ``"sensors"``).
+
+    The frame is left untouched. See :func:`read_sensors` for units and signs.
+    """
+
+    def __init__(self, in_keys=("pixels",), out_keys=("sensors",)):
+        super().__init__(in_keys=list(in_keys), out_keys=list(out_keys))
+
+    def _apply_transform(self, pixels: torch.Tensor) -> torch.Tensor:
+        return read_sensors(pixels)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for in_key, out_key in zip(self.in_keys, self.out_keys):
+            pixel_spec = observation_spec[in_key]
+            observation_spec[out_key] = Unbounded(
+                shape=pixel_spec.shape[:-3] + (len(SENSOR_NAMES),),
+                dtype=torch.float32,
+                device=pixel_spec.device,
+            )
+        return observation_spec
+
+
+class ScoreMask(Transform):
+    """Zero the score digits (rows 84-95, cols 0-11) of CHW images so a network cannot read them.
+
+    Works on float or uint8 ``[..., C, 96, 96]`` images (after ``ToTensorImage``).
+    """
+
+    ROWS = slice(84, 96)
+    COLS = slice(0, 12)
+
+    def __init__(self, in_keys=("observation",), out_keys=None):
+        in_keys = list(in_keys)
+        super().__init__(in_keys=in_keys, out_keys=list(out_keys) if out_keys else in_keys)
+
+    def _apply_transform(self, image: torch.Tensor) -> torch.Tensor:
+        masked = image.clone()
+        masked[..., self.ROWS, self.COLS] = 0
+        return masked
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        return observation_spec  # shape, dtype and bounds are unchanged

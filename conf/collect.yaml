@@ -1,0 +1,19 @@
+# `make demos` / `python -m carbc.collect`: record expert episodes, or import a
+# course-format folder, into a demonstration store at ${paths.demos_dir}/${name}.
+defaults:
+  - env: default
+  - expert: default
+  - paths: default
+  - hydra: default
+  - _self_
+
+source: expert          # expert | folder
+path: null              # source=folder: the folder of observation_%05d.npy / action_%05d.npy
+episodes: 20            # source=expert: number of episodes
+first_seed: 100000      # episode i has seed first_seed + i (disjoint from course and benchmark seeds)
+max_steps: 1000         # per episode (it also ends at lap completion or leaving the playfield)
+workers: 2              # episode worker processes
+name: ${source}-${episodes}x${max_steps}-seed${first_seed}
+store: ${paths.demos_dir}/${name}
+overwrite: false        # replace an existing store of the same name
+export_folder: null     # also write the store in the course folder format here

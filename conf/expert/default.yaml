@@ -1,0 +1,15 @@
+# Scripted expert knobs (carbc.expert.ExpertConfig); units are the simulator's (m, m/s).
+# Tuned on validation seeds 1000-1019, never on the course seeds.
+lookahead_min: 6.0      # pure-pursuit look-ahead at standstill (m)
+lookahead_gain: 0.18    # extra look-ahead per m/s of speed (s)
+lookahead_max: 22.0
+steer_gain: 1.0         # steering action per radian of wheel angle
+steer_rate: 0.25        # max change of the steering action per step (smooth hands)
+max_speed: 90.0         # target speed on straights
+lateral_accel: 150.0    # allowed v^2 * curvature in curves
+brake_decel: 60.0       # deceleration assumed when planning braking
+horizon: 70.0           # how far ahead the speed planner looks (m)
+speed_band: 3.0         # dead band around the target speed
+gas: 1.0                # gas below target
+brake: 0.8              # brake above target (>= 0.9 locks the wheels)
+steer_gas_cut: 0.15     # no gas while |steer| exceeds this

@@ -1,0 +1,4 @@
+# Where things go. Everything under experiments/ except its README is git-ignored.
+root_dir: ${oc.env:CARBC_ROOT,${hydra:runtime.cwd}}
+experiments_dir: ${paths.root_dir}/experiments
+demos_dir: ${paths.experiments_dir}/demos
