@@ -1,0 +1,58 @@
+"""Shared fixtures: the default env config and one expert-driven episode with its true state."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from carbc.expert import ScriptedExpert
+
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+VALIDATION_SEED = 1002  # a validation seed with turns both ways; tests never use the course seeds
+
+
+def compose_config(name: str, overrides=()):
+    """Compose ``conf/<name>.yaml`` like the entry points do (Hydra's compose API)."""
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides))
+
+
+@pytest.fixture(scope="session")
+def env_cfg() -> dict:
+    return OmegaConf.to_container(compose_config("collect").env, resolve=True)
+
+
+@pytest.fixture(scope="session")
+def expert_cfg() -> dict:
+    return OmegaConf.to_container(compose_config("collect").expert, resolve=True)
+
+
+@pytest.fixture(scope="session")
+def driven_episode(expert_cfg):
+    """400 steps of the expert on plain gymnasium: frames, actions and the simulator's state."""
+    env = gym.make("CarRacing-v3")
+    env.reset(seed=VALIDATION_SEED)
+    sim = env.unwrapped
+    expert = ScriptedExpert(expert_cfg)
+    record = {k: [] for k in ("frame", "action", "reward", "speed", "omega", "wheel_angle", "gyro", "grass")}
+    for _ in range(400):
+        action = expert.act(sim)
+        frame, reward, terminated, truncated, _ = env.step(action)
+        record["frame"].append(frame)
+        record["action"].append(action)
+        record["reward"].append(reward)
+        record["speed"].append(math.hypot(*sim.car.hull.linearVelocity))
+        record["omega"].append([w.omega for w in sim.car.wheels])
+        record["wheel_angle"].append(sim.car.wheels[0].joint.angle)
+        record["gyro"].append(sim.car.hull.angularVelocity)
+        record["grass"].append(all(len(w.tiles) == 0 for w in sim.car.wheels))
+        if terminated or truncated:
+            break
+    env.close()
+    return {k: np.asarray(v) for k, v in record.items()}

@@ -1,0 +1,43 @@
+"""The scripted expert: drives well, looks human, works as a TorchRL policy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from carbc.envs import make_env
+from carbc.expert import ExpertAction, ExpertConfig, expert_policy, expert_rollout
+from tests.conftest import VALIDATION_SEED
+
+
+def test_short_episode_scores_and_stays_on_track(driven_episode):
+    assert driven_episode["reward"].sum() > 250  # ~ 30+ % of the tiles in 400 steps
+    assert not driven_episode["grass"].any()
+
+
+def test_actions_look_human(driven_episode):
+    steer, gas, brake = driven_episode["action"].T
+    assert np.abs(np.diff(steer)).max() <= 0.25 + 1e-6  # smooth hands
+    assert not ((gas > 0) & (np.abs(steer) > 0.5)).any()  # no gas while steering hard
+    assert not ((gas > 0) & (brake > 0)).any()
+    assert (brake > 0).any()  # it brakes before curves
+    assert (brake < 0.9).all()  # never locks the wheels
+
+
+def test_torchrl_policy_matches_the_plain_function(env_cfg, expert_cfg, driven_episode):
+    rollout = expert_rollout(env_cfg, expert_cfg, VALIDATION_SEED, 60)
+    assert torch.allclose(rollout["action"], torch.from_numpy(driven_episode["action"][:60]))
+
+
+def test_expert_labels_every_state_whoever_drives(env_cfg, expert_cfg):
+    env = make_env(env_cfg, extra_transforms=[ExpertAction(expert_cfg)])
+    td = env.rollout(10, auto_reset=False, tensordict=env.reset(seed=VALIDATION_SEED))  # random actions
+    assert td["next", "expert_action"].shape == (10, 3)
+    assert env.observation_spec["expert_action"].is_in(td["next", "expert_action"][0])
+    assert expert_policy().out_keys == ["action"]
+
+
+def test_unknown_option_names_it():
+    with pytest.raises(ValueError, match="look_ahead"):
+        ExpertConfig.from_mapping({"look_ahead": 3})
