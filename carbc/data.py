@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -82,6 +83,39 @@ def _content_hash(frames: TensorDict) -> str:
     return digest.hexdigest()
 
 
+def _check_files(storage_dir: Path, layout: dict, frames: int) -> None:
+    """Every key's memmap file exists with the size the manifest implies.
+
+    Checked before loading: TorchRL would silently re-grow a truncated file with zeros.
+    """
+    for key, spec in layout.items():
+        file = storage_dir / f"{key}.memmap"
+        try:
+            dtype = getattr(torch, str(spec["dtype"]).removeprefix("torch."))
+            expected = frames * math.prod(spec["shape"]) * dtype.itemsize
+        except (AttributeError, KeyError, TypeError) as error:
+            raise DemoDataError(f"{storage_dir.parents[1] / MANIFEST}: bad layout for {key!r} ({error}); re-create the store") from None
+        size = file.stat().st_size if file.is_file() else None
+        if size != expected:
+            problem = "is missing" if size is None else f"has {size} bytes, expected {expected}"
+            raise DemoDataError(f"{file} {problem}; the store is damaged, re-create it")
+
+
+def _replace(staging: Path, path: Path) -> None:
+    """Move a finished store into place; an old store is removed only after the new one is in."""
+    if not path.exists():
+        staging.rename(path)
+        return
+    retired = path.with_name(f".{path.name}.old-{os.getpid()}")
+    path.rename(retired)
+    try:
+        staging.rename(path)
+    except BaseException:
+        retired.rename(path)
+        raise
+    shutil.rmtree(retired, ignore_errors=True)
+
+
 def _make_buffer(size: int, scratch_dir: Path | None) -> TensorDictReplayBuffer:
     storage = LazyMemmapStorage(max(size, 1), scratch_dir=scratch_dir, existsok=True)
     return TensorDictReplayBuffer(storage=storage)
@@ -117,11 +151,10 @@ class DemoStore:
             raise DemoDataError(f"{path} already exists; pass overwrite=true or choose another name")
         if not episodes:
             raise DemoDataError(f"no episodes to write to {path}")
-        frames = torch.cat(list(episodes), 0)
-        missing = [k for k in FRAME_KEYS if k not in frames.keys()]
+        missing = sorted({k for e in episodes for k in FRAME_KEYS if k not in e.keys()})
         if missing:
             raise DemoDataError(f"episodes for {path} lack the keys {missing}")
-        frames = frames.select(*FRAME_KEYS)
+        frames = torch.cat([e.select(*FRAME_KEYS) for e in episodes], 0)
 
         path.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
@@ -140,9 +173,7 @@ class DemoStore:
                 "content_sha256": _content_hash(frames),
             }
             (staging / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-            if path.exists():
-                shutil.rmtree(path)
-            staging.rename(path)
+            _replace(staging, path)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
@@ -163,8 +194,11 @@ class DemoStore:
         try:
             manifest = json.loads(manifest_path.read_text())
             frames_expected = int(manifest["frames"])
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
-            raise DemoDataError(f"{manifest_path} is unreadable ({error}); re-create the store") from None
+            expected_hash = str(manifest["content_sha256"])
+            layout = {key: manifest["keys"][key] for key in FRAME_KEYS}
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as error:
+            raise DemoDataError(f"{manifest_path} is unreadable ({type(error).__name__}: {error}); re-create the store") from None
+        _check_files(path / BUFFER / "storage", layout, frames_expected)
         buffer = _make_buffer(frames_expected, path / BUFFER / "storage")
         try:
             buffer.loads(path / BUFFER)
@@ -173,7 +207,7 @@ class DemoStore:
         store = cls(path, buffer, manifest)
         if len(buffer) != frames_expected:
             raise DemoDataError(f"{path} holds {len(buffer)} frames but its manifest says {frames_expected}; re-create the store")
-        if verify and _content_hash(store.frames) != manifest["content_sha256"]:
+        if verify and _content_hash(store.frames) != expected_hash:
             raise DemoDataError(f"{path}: content does not match the manifest's hash; re-create the store")
         return store
 
