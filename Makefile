@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install demos test test-slow expert-score lock clean
+.PHONY: help install demos test test-slow expert-score bench lock clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -37,3 +37,6 @@ lock: $(STAMP) ## Rewrite constraints.txt from the installed environment
 
 clean: ## Remove the virtual environment and caches (keeps experiments/)
 	rm -rf $(VENV) .pytest_cache carbc.egg-info
+
+bench: $(STAMP) ## Throughput side by side in one run: raw gymnasium vs carbc collection on 1 and 2 workers
+	$(PY) -m carbc.bench $(ARGS)

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import torch
+from tensordict import TensorDict
 from torchrl.envs import (
     CatFrames,
     Compose,
@@ -28,7 +30,7 @@ from torchrl.envs import (
 
 from carbc.transforms import ScoreMask, SensorStrip
 
-__all__ = ["make_env", "observation_transforms", "observation_channels", "COLORS"]
+__all__ = ["make_env", "observation_transforms", "observation_channels", "observe_history", "COLORS"]
 
 COLORS = ("rgb", "gray")
 
@@ -66,6 +68,17 @@ def observation_transforms(cfg: Mapping, stack: bool = True) -> Compose:
     if stack and int(cfg["frame_stack"]) > 1:
         transforms.append(CatFrames(N=int(cfg["frame_stack"]), dim=-3, in_keys=["observation"]))
     return Compose(*transforms)
+
+
+def observe_history(observe: Compose, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(observation, sensors)`` of frame histories ``pixels`` uint8 ``[..., N, 96, 96, 3]``.
+
+    ``observe`` is ``observation_transforms(cfg, stack=False)``. The N images are
+    concatenated on the channel axis, oldest first, as ``CatFrames`` does in the env;
+    the sensors are the newest frame's.
+    """
+    frames = observe(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))
+    return frames["observation"].flatten(-4, -3), frames["sensors"][..., -1, :]
 
 
 def make_env(cfg: Mapping, extra_transforms=()) -> TransformedEnv:

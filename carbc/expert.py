@@ -38,6 +38,28 @@ __all__ = ["ExpertConfig", "ScriptedExpert", "ExpertAction", "expert_policy", "e
 WHEELBASE = 3.24  # front-to-rear axle distance of CarRacing's car (car_dynamics WHEELPOS)
 REAR_AXLE = 1.64  # rear axle behind the hull's origin
 MAX_WHEEL_ANGLE = 0.4  # steering joint limit (rad)
+ROAD_HALF_WIDTH = 40 / 6.0  # car_racing TRACK_WIDTH: centre line to road edge
+
+
+def racing_line(centre: np.ndarray, max_offset: float, iterations: int) -> np.ndarray:
+    """A smoother closed path within ``max_offset`` of the centre line.
+
+    Each iteration pulls every point towards the midpoint of its neighbours (which
+    lowers curvature), then clamps its sideways offset from the centre line. The
+    result straightens corners across the road's width, so curves can be taken
+    faster, while every point stays on the road (and every tile is crossed).
+    """
+    if iterations <= 0 or max_offset <= 0:
+        return centre.copy()
+    tangent = np.roll(centre, -1, axis=0) - np.roll(centre, 1, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    offset = np.zeros(len(centre))
+    for _ in range(iterations):
+        path = centre + offset[:, None] * normal
+        pull = 0.5 * (np.roll(path, 1, axis=0) + np.roll(path, -1, axis=0)) - path
+        offset = np.clip(offset + 0.5 * np.einsum("ij,ij->i", pull, normal), -max_offset, max_offset)
+    return centre + offset[:, None] * normal
 
 
 @dataclass
@@ -49,14 +71,17 @@ class ExpertConfig:
     lookahead_max: float = 22.0
     steer_gain: float = 1.0  # action per radian of wheel angle requested
     steer_rate: float = 0.25  # max change of the steering action per step
-    max_speed: float = 90.0  # target speed on straights
-    lateral_accel: float = 700.0  # allowed v^2 * curvature in curves
-    brake_decel: float = 60.0  # deceleration assumed when planning braking (m/s^2)
+    max_speed: float = 110.0  # target speed on straights
+    lateral_accel: float = 200.0  # allowed v^2 * curvature in curves
+    brake_decel: float = 90.0  # deceleration assumed when planning braking (m/s^2)
     horizon: float = 70.0  # how far ahead the speed planner looks (m)
     speed_band: float = 3.0  # no gas / no brake within this band around the target
     gas: float = 1.0  # gas when below target
     brake: float = 0.8  # brake when well above target (>= 0.9 locks the wheels)
-    steer_gas_cut: float = 0.5  # no gas while |steer| exceeds this
+    steer_gas_cut: float = 0.15  # no gas while |steer| exceeds this ...
+    steer_gas_cut_speed: float = 20.0  # ... above this speed (it must be able to start)
+    line_margin: float = 2.5  # racing line keeps this far from the road edge (m)
+    line_iterations: float = 300  # smoothing passes of the racing line (0 = centre line)
 
     @classmethod
     def from_mapping(cls, cfg: Mapping | None) -> ExpertConfig:
@@ -87,7 +112,8 @@ class ScriptedExpert:
 
     # ------------------------------------------------------------------ track
     def _load_track(self, track) -> None:
-        points = np.asarray([(x, y) for _, _, x, y in track], dtype=np.float64)
+        centre = np.asarray([(x, y) for _, _, x, y in track], dtype=np.float64)
+        points = racing_line(centre, ROAD_HALF_WIDTH - self.config.line_margin, int(self.config.line_iterations))
         seg = np.roll(points, -1, axis=0) - points  # segment i: point i -> i+1
         seg_len = np.linalg.norm(seg, axis=1)
         heading = np.arctan2(seg[:, 1], seg[:, 0])
@@ -104,7 +130,7 @@ class ScriptedExpert:
         n = len(self._points)
         candidates = np.arange(n)
         if self._index is not None:  # search near the last index so the start line cannot confuse it
-            near = (self._index + np.arange(-10, 40)) % n
+            near = (self._index + np.arange(-3, 15)) % n  # never skip tiles where the loop closes
             if np.linalg.norm(self._points[near] - position, axis=1).min() < 20.0:
                 candidates = near  # else: lost (spun, off the road): search the whole track
         d = np.linalg.norm(self._points[candidates] - position, axis=1)
@@ -154,7 +180,8 @@ class ScriptedExpert:
 
         target = self._target_speed(index)
         gas = brake = 0.0
-        if speed < target - c.speed_band and abs(self._steer) < c.steer_gas_cut:
+        steering_hard = abs(self._steer) > c.steer_gas_cut and speed > c.steer_gas_cut_speed
+        if speed < target - c.speed_band and not steering_hard:
             gas = c.gas
         elif speed > target + c.speed_band:
             brake = c.brake

@@ -14,6 +14,7 @@ first_seed: 100000      # episode i has seed first_seed + i (disjoint from cours
 max_steps: 1000         # per episode (it also ends at lap completion or leaving the playfield)
 workers: 2              # episode worker processes
 name: ${source}-${episodes}x${max_steps}-seed${first_seed}
+task_name: collect
 store: ${paths.demos_dir}/${name}
 overwrite: false        # replace an existing store of the same name
 export_folder: null     # also write the store in the course folder format here

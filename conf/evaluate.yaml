@@ -7,5 +7,7 @@ defaults:
   - hydra: default
   - _self_
 
-policy: expert     # expert: the scripted expert (conf/expert/)
+policy: expert     # expert (the scripted expert, conf/expert/) | run (a trained policy: run_dir=...)
+run_dir: null
 workers: 2         # episode worker processes; scores do not depend on it
+task_name: evaluate

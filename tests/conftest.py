@@ -3,34 +3,25 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
+from carbc.config import compose_config, group_dict
 from carbc.expert import ScriptedExpert
 
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 VALIDATION_SEED = 1002  # a validation seed with turns both ways; tests never use the course seeds
-
-
-def compose_config(name: str, overrides=()):
-    """Compose ``conf/<name>.yaml`` like the entry points do (Hydra's compose API)."""
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config_name=name, overrides=list(overrides))
 
 
 @pytest.fixture(scope="session")
 def env_cfg() -> dict:
-    return OmegaConf.to_container(compose_config("collect").env, resolve=True)
+    return group_dict(compose_config("collect"), "env")
 
 
 @pytest.fixture(scope="session")
 def expert_cfg() -> dict:
-    return OmegaConf.to_container(compose_config("collect").expert, resolve=True)
+    return group_dict(compose_config("collect"), "expert")
 
 
 @pytest.fixture(scope="session")

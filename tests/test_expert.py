@@ -41,3 +41,25 @@ def test_expert_labels_every_state_whoever_drives(env_cfg, expert_cfg):
 def test_unknown_option_names_it():
     with pytest.raises(ValueError, match="look_ahead"):
         ExpertConfig.from_mapping({"look_ahead": 3})
+
+
+def test_config_file_and_dataclass_defaults_agree(expert_cfg):
+    assert ExpertConfig.from_mapping(expert_cfg) == ExpertConfig()
+
+
+def test_racing_line_stays_on_the_road_and_is_smoother():
+    import gymnasium as gym
+
+    from carbc.expert import ROAD_HALF_WIDTH, racing_line
+
+    env = gym.make("CarRacing-v3")
+    env.reset(seed=VALIDATION_SEED)
+    centre = np.asarray([(x, y) for _, _, x, y in env.unwrapped.track])
+    line = racing_line(centre, max_offset=4.0, iterations=300)
+    assert np.linalg.norm(line - centre, axis=1).max() <= 4.0 + 1e-9 < ROAD_HALF_WIDTH
+
+    def bending(path):  # summed squared second differences: how much the path bends
+        return float((np.roll(path, -1, 0) - 2 * path + np.roll(path, 1, 0)).__pow__(2).sum())
+
+    assert bending(line) < 0.5 * bending(centre)
+    assert np.array_equal(racing_line(centre, 4.0, 0), centre)

@@ -1,0 +1,149 @@
+"""Action codecs: demonstration actions -> training targets, network scores -> actions.
+
+One codec per head (``conf/head/``):
+
+* :class:`ClassCodec` (``classification``): a set of action classes, each a fixed
+  ``[steer, gas, brake]``; the default is the keyboard set of the course.
+* :class:`MultiLabelCodec` (``multilabel``): four independent binary labels
+  left / right / gas / brake.
+* :class:`RegressionCodec` (``regression``): the action itself; network outputs are
+  squashed into the action bounds (steer ``tanh``, gas and brake ``sigmoid``).
+
+Continuous actions (the expert's) become discrete targets by one documented rule,
+:func:`action_flags`: steer ``<= -steer_threshold`` is *left*, ``>= steer_threshold``
+is *right*; gas ``> gas_threshold`` is *gas*; brake ``> brake_threshold`` is *brake*.
+A class target is then the class whose own flags match; when the class set has no
+such class, the one with the fewest differing flags (ties: the earlier class).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+__all__ = ["action_flags", "ClassCodec", "MultiLabelCodec", "RegressionCodec", "KEYBOARD_CLASSES"]
+
+# The course's keyboard: LEFT/RIGHT steer -1/+1, UP gas 0.5, DOWN brake 0.8.
+KEYBOARD_CLASSES = {
+    "left": [-1.0, 0.0, 0.0],
+    "left_gas": [-1.0, 0.5, 0.0],
+    "right": [1.0, 0.0, 0.0],
+    "right_gas": [1.0, 0.5, 0.0],
+    "left_brake": [-1.0, 0.0, 0.8],
+    "right_brake": [1.0, 0.0, 0.8],
+    "gas": [0.0, 0.5, 0.0],
+    "brake": [0.0, 0.0, 0.8],
+    "none": [0.0, 0.0, 0.0],
+}
+
+
+def action_flags(actions: torch.Tensor, steer_threshold: float, gas_threshold: float,
+                 brake_threshold: float) -> torch.Tensor:
+    """Binary flags ``[left, right, gas, brake]`` (float) of actions ``[..., 3]``."""
+    steer, gas, brake = actions.unbind(-1)
+    return torch.stack(
+        [steer <= -steer_threshold, steer >= steer_threshold, gas > gas_threshold, brake > brake_threshold], dim=-1
+    ).float()
+
+
+class ClassCodec:
+    """Cross-entropy targets over a set of action classes.
+
+    Args:
+        classes: ``{name: [steer, gas, brake]}`` (ordered); default the keyboard set.
+        steer_threshold, gas_threshold, brake_threshold: the flag rule (module doc).
+        decode: ``argmax`` (the most likely class's action) or ``expectation``
+            (the probability-weighted mean of the class actions: smoother steering).
+    """
+
+    kind = "classification"
+
+    def __init__(self, classes: dict[str, Sequence[float]] | None = None, steer_threshold: float = 0.1,
+                 gas_threshold: float = 0.05, brake_threshold: float = 0.05, decode: str = "argmax"):
+        classes = dict(classes or KEYBOARD_CLASSES)
+        if len(classes) < 2:
+            raise ValueError(f"a classification head needs at least 2 classes, got {list(classes)}")
+        if decode not in ("argmax", "expectation"):
+            raise ValueError(f"head decode={decode!r} is not one of argmax, expectation")
+        self.names = list(classes)
+        self.class_actions = torch.tensor([list(map(float, a)) for a in classes.values()], dtype=torch.float32)
+        if self.class_actions.shape[1:] != (3,):
+            raise ValueError(f"each class must be [steer, gas, brake]; got {classes}")
+        self.thresholds = (steer_threshold, gas_threshold, brake_threshold)
+        self.class_flags = action_flags(self.class_actions, *self.thresholds)
+        self.decode = decode
+
+    @property
+    def num_outputs(self) -> int:
+        return len(self.names)
+
+    def targets(self, actions: torch.Tensor) -> torch.Tensor:
+        """Class index (int64 ``[...]``) of each action ``[..., 3]`` (module doc's rule)."""
+        flags = action_flags(actions, *self.thresholds)
+        mismatches = (flags.unsqueeze(-2) != self.class_flags).sum(-1)  # [..., classes]
+        return mismatches.argmin(-1)  # argmin takes the first of equal minima
+
+    actions_to_classes = targets
+
+    def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
+        """Logits ``[..., classes]`` -> actions ``[..., 3]``."""
+        table = self.class_actions.to(scores.device)
+        if self.decode == "expectation":
+            return scores.softmax(-1) @ table
+        return table[scores.argmax(-1)]
+
+
+class MultiLabelCodec:
+    """Four binary labels left / right / gas / brake, each with its own sigmoid.
+
+    Args:
+        steer_threshold, gas_threshold, brake_threshold: the flag rule (module doc).
+        thresholds: decision thresholds on the four probabilities when decoding.
+        steer, gas, brake: the action values a set label stands for.
+    """
+
+    kind = "multilabel"
+    names = ("left", "right", "gas", "brake")
+
+    def __init__(self, steer_threshold: float = 0.1, gas_threshold: float = 0.05, brake_threshold: float = 0.05,
+                 thresholds: Sequence[float] = (0.5, 0.5, 0.5, 0.5), steer: float = 1.0, gas: float = 0.5,
+                 brake: float = 0.8):
+        if len(thresholds) != 4:
+            raise ValueError(f"head thresholds must be 4 numbers (left, right, gas, brake), got {list(thresholds)}")
+        self.flag_thresholds = (steer_threshold, gas_threshold, brake_threshold)
+        self.thresholds = torch.tensor(list(map(float, thresholds)))
+        self.values = (float(steer), float(gas), float(brake))
+
+    num_outputs = 4
+
+    def targets(self, actions: torch.Tensor) -> torch.Tensor:
+        """Float labels ``[..., 4]`` of actions ``[..., 3]``."""
+        return action_flags(actions, *self.flag_thresholds)
+
+    def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
+        """Logits ``[..., 4]`` -> actions ``[..., 3]`` (left and right together cancel)."""
+        on = (scores.sigmoid() > self.thresholds.to(scores.device)).float()
+        steer_value, gas_value, brake_value = self.values
+        left, right, gas, brake = on.unbind(-1)
+        return torch.stack([steer_value * (right - left), gas_value * gas, brake_value * brake], dim=-1)
+
+
+class RegressionCodec:
+    """The action itself as the target; outputs squashed into the action bounds."""
+
+    kind = "regression"
+    names = ("steer", "gas", "brake")
+    num_outputs = 3
+
+    def targets(self, actions: torch.Tensor) -> torch.Tensor:
+        return actions.float()
+
+    def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
+        """Raw outputs ``[..., 3]`` -> ``[tanh(steer), sigmoid(gas), sigmoid(brake)]``."""
+        return squash(scores)
+
+
+def squash(scores: torch.Tensor) -> torch.Tensor:
+    """Map unbounded outputs into the action box: steer in (-1, 1), gas and brake in (0, 1)."""
+    return torch.cat([scores[..., :1].tanh(), scores[..., 1:].sigmoid()], dim=-1)

@@ -1,0 +1,132 @@
+"""Image augmentation for CarRacing frames.
+
+Two kinds (``conf/augmentation/``):
+
+* **materialised** — :func:`mirror_frames` makes a mirrored copy of every demonstration
+  frame once, stored in the training buffer beside the originals and tagged with its
+  ``augmentation`` kind and ``source`` row, so a user can count and audit them. The
+  road (rows 0-83) is flipped left-right and steering negated; the dashboard is *not*
+  flipped but redrawn as the mirrored car would show it: steering and gyroscope bars
+  reflected about their origins (their sensors change sign), left and right ABS bars
+  swapped (wheels 0<->1, 2<->3); speed and score stay.
+* **random, at sample time** — :class:`RandomColour`, :class:`RandomShift`,
+  :class:`RandomNoise`: replay-buffer transforms on the float ``observation``, drawn
+  anew for every sample. A replay buffer calls ``.eval()`` on its transforms, so they
+  are switched by config, never by training mode.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.transforms import Transform
+
+from carbc.transforms import ABS_COLUMNS, GYRO_ORIGIN, STEERING_ORIGIN, STEERING_WINDOW, STRIP_TOP, UNIT
+
+__all__ = ["AUGMENTATIONS", "mirror_frames", "mirror_actions", "RandomColour", "RandomShift", "RandomNoise"]
+
+AUGMENTATIONS = {"none": 0, "mirror": 1}  # the ``augmentation`` tag of stored rows
+
+_ABS_FIRST_COL, _ABS_LAST_COL = 16, 27  # ABS bars span cols 16.8 .. 26.4
+_ABS_SWAP = (1, 0, 3, 2)  # mirrored car: left and right wheels trade places
+_GYRO_REFLECT = slice(GYRO_ORIGIN - 12, GYRO_ORIGIN + 12)  # +-12 cols around the origin
+
+
+def _abs_coverage() -> torch.Tensor:
+    """``[4, cols]``: how much of each dashboard column in 16..26 wheel k's bar covers."""
+    cols = torch.arange(_ABS_FIRST_COL, _ABS_LAST_COL, dtype=torch.float32)
+    starts = 7 * UNIT + UNIT * torch.arange(4, dtype=torch.float32)  # wheel k: place 7+k
+    left = torch.maximum(cols[None], starts[:, None])
+    right = torch.minimum(cols[None] + 1, starts[:, None] + UNIT)
+    return (right - left).clamp(0, 1)
+
+
+def mirror_frames(pixels: torch.Tensor) -> torch.Tensor:
+    """Mirrored copies of uint8 frames ``[..., 96, 96, 3]`` (see the module doc)."""
+    out = pixels.clone()
+    out[..., :STRIP_TOP, :, :] = pixels[..., :STRIP_TOP, :, :].flip(-2)
+    strip = pixels[..., STRIP_TOP:, :, :]
+    # steering: the window is symmetric about its origin, so a flip of it reflects the bar
+    assert STEERING_WINDOW.start + STEERING_WINDOW.stop == 2 * STEERING_ORIGIN
+    out[..., STRIP_TOP:, STEERING_WINDOW, :] = strip[..., STEERING_WINDOW, :].flip(-2)
+    out[..., STRIP_TOP:, _GYRO_REFLECT, :] = strip[..., _GYRO_REFLECT, :].flip(-2)
+    # ABS: redraw each wheel's bar from the column the reader uses (fully covered by it)
+    profiles = torch.stack([strip[..., c, :].float() for c in ABS_COLUMNS], dim=-3)  # [..., 4, rows, 3]
+    swapped = profiles[..., list(_ABS_SWAP), :, :]
+    coverage = _abs_coverage()  # [4, cols]
+    redrawn = torch.einsum("kc,...krh->...rch", coverage, swapped)
+    out[..., STRIP_TOP:, _ABS_FIRST_COL:_ABS_LAST_COL, :] = redrawn.round().clamp(0, 255).to(torch.uint8)
+    return out
+
+
+def mirror_actions(actions: torch.Tensor) -> torch.Tensor:
+    """``[steer, gas, brake]`` of the mirrored car: steering changes sign."""
+    out = actions.clone()
+    out[..., 0] = -out[..., 0]
+    return out
+
+
+class _ObservationAugmentation(Transform):
+    """Base: a random change of the float ``observation`` [..., C, 96, 96], per sample."""
+
+    def __init__(self, in_keys=("observation",), generator: torch.Generator | None = None):
+        super().__init__(in_keys=list(in_keys), out_keys=list(in_keys))
+        self.generator = generator
+
+    def _uniform(self, shape, low: float, high: float, like: torch.Tensor) -> torch.Tensor:
+        u = torch.rand(shape, generator=self.generator, dtype=like.dtype)
+        return (low + (high - low) * u).to(like.device)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset  # sample-time only: the env's observations are never augmented
+
+
+class RandomColour(_ObservationAugmentation):
+    """Brightness and contrast jitter: ``x' = clamp((x - mean) * c + mean + b, 0, 1)``."""
+
+    def __init__(self, brightness: float = 0.1, contrast: float = 0.2, **kwargs):
+        super().__init__(**kwargs)
+        self.brightness, self.contrast = brightness, contrast
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        batch = obs.shape[:-3] + (1, 1, 1)
+        b = self._uniform(batch, -self.brightness, self.brightness, obs)
+        c = self._uniform(batch, 1 - self.contrast, 1 + self.contrast, obs)
+        mean = obs.mean(dim=(-3, -2, -1), keepdim=True)
+        return ((obs - mean) * c + mean + b).clamp(0, 1)
+
+
+class RandomShift(_ObservationAugmentation):
+    """Shift the road part (rows 0-83) by up to ``pixels`` in x and y (edges repeat).
+
+    The dashboard stays in place, so the sensors it shows are unchanged.
+    """
+
+    def __init__(self, pixels: int = 4, **kwargs):
+        super().__init__(**kwargs)
+        self.pixels = int(pixels)
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.pixels <= 0:
+            return obs
+        flat = obs.reshape(-1, *obs.shape[-3:])
+        road = flat[..., :STRIP_TOP, :]
+        p = self.pixels
+        padded = torch.nn.functional.pad(road, (p, p, p, p), mode="replicate")
+        shifts = torch.randint(0, 2 * p + 1, (flat.shape[0], 2), generator=self.generator)
+        out = flat.clone()
+        for i, (dy, dx) in enumerate(shifts.tolist()):
+            out[i, :, :STRIP_TOP, :] = padded[i, :, dy : dy + STRIP_TOP, dx : dx + flat.shape[-1]]
+        return out.reshape(obs.shape)
+
+
+class RandomNoise(_ObservationAugmentation):
+    """Additive Gaussian pixel noise of standard deviation ``std`` (then clamped to [0, 1])."""
+
+    def __init__(self, std: float = 0.02, **kwargs):
+        super().__init__(**kwargs)
+        self.std = std
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        noise = torch.randn(obs.shape, generator=self.generator, dtype=obs.dtype).to(obs.device)
+        return (obs + self.std * noise).clamp(0, 1)

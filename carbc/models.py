@@ -1,0 +1,71 @@
+"""Pixel policies' networks (instantiated by Hydra from ``conf/network/``).
+
+Each network maps ``observation`` ``[B, C, 96, 96]`` (and optionally ``sensors``
+``[B, 7]``) to raw scores ``[B, num_outputs]``; what the scores mean is the head's
+business (:mod:`carbc.actions`). ``in_channels`` and ``num_outputs`` are filled in
+by the training code from the env and head configs, so a user never repeats them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+__all__ = ["ConvPolicyNet"]
+
+
+class ConvPolicyNet(nn.Module):
+    """Conv stack + fully connected layers, LeakyReLU, optional batch norm and dropout.
+
+    Args:
+        in_channels: observation channels (colour x frame stack).
+        num_outputs: scores per sample (the head's size).
+        channels: output channels of each conv layer.
+        kernels, strides: per conv layer (same length as ``channels``).
+        hidden: sizes of the hidden fully connected layers.
+        batch_norm: BatchNorm2d after each conv.
+        dropout: dropout probability before each hidden fully connected layer.
+        use_sensors: concatenate the 7 dashboard ``sensors`` to the conv features.
+        image_size: observation height = width.
+    """
+
+    def __init__(self, in_channels: int, num_outputs: int, channels: Sequence[int] = (16, 32, 32),
+                 kernels: Sequence[int] = (5, 5, 3), strides: Sequence[int] = (2, 2, 2),
+                 hidden: Sequence[int] = (256, 64), batch_norm: bool = False, dropout: float = 0.0,
+                 use_sensors: bool = False, image_size: int = 96, num_sensors: int = 7):
+        super().__init__()
+        if not len(channels) == len(kernels) == len(strides):
+            raise ValueError(f"network channels {list(channels)}, kernels {list(kernels)} and strides "
+                             f"{list(strides)} must have the same length")
+        layers: list[nn.Module] = []
+        previous = in_channels
+        for out, kernel, stride in zip(channels, kernels, strides):
+            layers.append(nn.Conv2d(previous, out, kernel, stride=stride, padding=kernel // 2))
+            if batch_norm:
+                layers.append(nn.BatchNorm2d(out))
+            layers.append(nn.LeakyReLU())
+            previous = out
+        self.features = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            flat = self.features(torch.zeros(1, in_channels, image_size, image_size)).shape[1]
+        self.use_sensors = use_sensors
+        fc: list[nn.Module] = []
+        width = flat + (num_sensors if use_sensors else 0)
+        for size in hidden:
+            if dropout > 0:
+                fc.append(nn.Dropout(dropout))
+            fc += [nn.Linear(width, size), nn.LeakyReLU()]
+            width = size
+        fc.append(nn.Linear(width, num_outputs))
+        self.head = nn.Sequential(*fc)
+
+    def forward(self, observation: torch.Tensor, sensors: torch.Tensor | None = None) -> torch.Tensor:
+        batch_shape = observation.shape[:-3]
+        features = self.features(observation.reshape(-1, *observation.shape[-3:]))
+        if self.use_sensors:
+            if sensors is None:
+                raise ValueError("this network was built with use_sensors=true but got no sensors")
+            features = torch.cat([features, sensors.reshape(-1, sensors.shape[-1])], dim=-1)
+        return self.head(features).reshape(*batch_shape, -1)

@@ -1,0 +1,126 @@
+"""The driving policy: built from configs, saved in a run directory, loaded back alone.
+
+A run directory's ``checkpoint.pt`` holds everything needed to rebuild the policy
+without the training script: the network's state dict, the resolved config (env,
+network, head), package versions and the demonstration manifest. It is read with
+``torch.load(..., weights_only=True)``.
+
+* :func:`build_policy` — codec + network + TorchRL actor from configs.
+* :func:`load_policy` — the actor of a run directory (for ``env.rollout``).
+* :func:`load_driver` — a plain-numpy driver (``driver(frame) -> action``) for scripts
+  outside TorchRL; it keeps its own frame history and resets it per episode.
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+
+from carbc.envs import observation_channels, observation_transforms, observe_history
+
+__all__ = ["Policy", "build_policy", "save_checkpoint", "load_policy", "load_driver", "CheckpointError",
+           "CHECKPOINT"]
+
+CHECKPOINT = "checkpoint.pt"
+
+
+class CheckpointError(RuntimeError):
+    """A run directory or checkpoint is missing or unusable; the message says which."""
+
+
+@dataclass
+class Policy:
+    """A policy's parts: the codec, the raw network, its TensorDict module and the actor."""
+
+    codec: object
+    network: nn.Module
+    scores_module: TensorDictModule  # observation (+ sensors) -> scores
+    actor: TensorDictSequential  # ... -> scores -> action
+
+
+def build_policy(env_cfg, network_cfg, head_cfg) -> Policy:
+    """Instantiate codec and network; input channels follow the env config."""
+    codec = instantiate(head_cfg, _convert_="all")
+    network = instantiate(network_cfg, in_channels=observation_channels(env_cfg), num_outputs=codec.num_outputs,
+                          _convert_="all")
+    in_keys = ["observation", "sensors"] if getattr(network, "use_sensors", False) else ["observation"]
+    scores_module = TensorDictModule(network, in_keys=in_keys, out_keys=["scores"])
+    decode = TensorDictModule(codec.scores_to_action, in_keys=["scores"], out_keys=["action"])
+    return Policy(codec, network, scores_module, TensorDictSequential(scores_module, decode))
+
+
+def save_checkpoint(path: Path, network: nn.Module, config: dict, extra: dict) -> None:
+    """Write ``checkpoint.pt`` atomically (temporary file, then rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"network": network.state_dict(), "config": config, **extra}, tmp)
+    tmp.replace(path)
+
+
+def _read_checkpoint(run_dir) -> dict:
+    run_dir = Path(run_dir)
+    file = run_dir / CHECKPOINT if run_dir.is_dir() else run_dir
+    if not file.is_file():
+        raise CheckpointError(f"{file} does not exist; give run_dir=<a training run directory with {CHECKPOINT}>")
+    try:
+        checkpoint = torch.load(file, map_location="cpu", weights_only=True)
+        checkpoint["network"], checkpoint["config"]["env"]  # noqa: B018 - the parts every load needs
+    except Exception as error:
+        raise CheckpointError(f"{file} is not a readable carbc checkpoint ({type(error).__name__}: {error}); "
+                              f"re-train or pick another run") from None
+    return checkpoint
+
+
+def load_policy(run_dir) -> tuple[Policy, dict]:
+    """The policy of a run directory (eval mode) and its resolved config."""
+    checkpoint = _read_checkpoint(run_dir)
+    cfg = checkpoint["config"]
+    policy = build_policy(cfg["env"], cfg["network"], cfg["head"])
+    try:
+        policy.network.load_state_dict(checkpoint["network"])
+    except RuntimeError as error:
+        raise CheckpointError(f"{run_dir}: the weights do not fit the saved network config ({error})") from None
+    policy.network.eval()
+    return policy, cfg
+
+
+class Driver:
+    """Drive from raw frames: ``driver(frame uint8 [96,96,3]) -> np.ndarray([steer, gas, brake])``.
+
+    Call :meth:`reset` at every episode start; the frame stack is then filled with
+    the first frame, as the env's ``CatFrames`` does.
+    """
+
+    def __init__(self, policy: Policy, env_cfg: dict):
+        self.policy = policy
+        self.frame_stack = int(env_cfg["frame_stack"])
+        self.observe = observation_transforms(env_cfg, stack=False)
+        self.history: collections.deque = collections.deque(maxlen=self.frame_stack)
+
+    def reset(self) -> None:
+        self.history.clear()
+
+    @torch.no_grad()
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        frame = torch.as_tensor(np.asarray(frame, dtype=np.uint8))
+        if not self.history:
+            self.history.extend([frame] * self.frame_stack)
+        else:
+            self.history.append(frame)
+        observation, sensors = observe_history(self.observe, torch.stack(list(self.history))[None])
+        inputs = [observation, sensors] if len(self.policy.scores_module.in_keys) == 2 else [observation]
+        scores = self.policy.network(*inputs)
+        return self.policy.codec.scores_to_action(scores)[0].numpy().astype(np.float32)
+
+
+def load_driver(run_dir) -> Driver:
+    """A plain-numpy driver rebuilt from the run directory alone."""
+    policy, cfg = load_policy(run_dir)
+    return Driver(policy, cfg["env"])

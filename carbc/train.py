@@ -1,0 +1,187 @@
+"""``make train`` / ``python -m carbc.train``: one reproducible behavioural-cloning run.
+
+1. **data** — open the demonstration store (``data.store``), or the expert store the
+   ``data`` group names, collecting it first if it does not exist (and reusing it
+   when it exists with the same expert config);
+2. **buffer** — training rows (train episodes + materialised augmentation) and
+   validation rows (held-out episodes), observations rebuilt at sample time;
+3. **loss / optimiser** — :class:`~carbc.loss.CloningLoss` for the head, the
+   optimiser and optional LR schedule from their config groups;
+4. **train** — ``train.steps`` gradient steps, metrics to ``metrics/`` (TorchRL's
+   CSV logger), validation every ``train.eval_every`` steps, the best validation
+   checkpoint kept as ``checkpoint.pt``;
+5. **score** — the course leaderboard (``protocol``), printed, saved to
+   ``eval/<protocol>.json`` and returned (for Hydra sweepers).
+
+Everything lands in the Hydra run directory, which rebuilds the policy alone.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+from torchrl.record.loggers import CSVLogger
+
+from carbc.collect import collect_expert
+from carbc.data import DemoDataError, DemoStore, package_versions
+from carbc.envs import observe_history, observation_transforms
+from carbc.evaluate import print_scores, protocol_seeds, score, write_report
+from carbc.loss import CloningLoss
+from carbc.policy import CHECKPOINT, CheckpointError, build_policy, save_checkpoint
+from carbc.training_data import build_rows, make_buffer, split_episodes
+
+__all__ = ["obtain_store", "class_balance", "run_training", "main"]
+
+
+def obtain_store(cfg: DictConfig) -> DemoStore:
+    """The store to train on: ``data.store``, or the expert store named by ``data`` (collected if missing)."""
+    if cfg.data.store:
+        return DemoStore.load(cfg.data.store)
+    data = cfg.data
+    path = Path(cfg.paths.demos_dir) / f"expert-{data.episodes}x{data.max_steps}-seed{data.first_seed}"
+    expert = OmegaConf.to_container(cfg.expert, resolve=True)
+    if path.exists():
+        store = DemoStore.load(path)
+        if store.manifest.get("expert") != expert:
+            raise DemoDataError(f"{path} was recorded with another expert config; delete it, or set "
+                                f"data.store={path} to train on it anyway")
+        print(f"reusing demonstrations {path} ({len(store)} frames)")
+        return store
+    seeds = [int(data.first_seed) + i for i in range(int(data.episodes))]
+    episodes = collect_expert(OmegaConf.to_container(cfg.env, resolve=True), expert, seeds, int(data.max_steps),
+                              int(cfg.workers))
+    info = {"source": "expert", "seeds": seeds, "max_steps": int(data.max_steps), "expert": expert}
+    return DemoStore.write(path, episodes, info=info)
+
+
+def class_balance(codec, actions: torch.Tensor, mode: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """``(loss weights, per-row sampling weights)`` against class imbalance.
+
+    ``class_weights``: inverse-frequency weights in the loss (CE: per class; BCE:
+    positive weight per label). ``sampler``: rows drawn with probability inverse to
+    their class frequency. ``none``: neither. Regression has no classes.
+    """
+    if mode == "none" or codec.kind == "regression":
+        return None, None
+    if mode not in ("class_weights", "sampler"):
+        raise ValueError(f"data.balance={mode!r} is not one of none, class_weights, sampler")
+    targets = codec.targets(actions)
+    if codec.kind == "classification":
+        counts = torch.bincount(targets, minlength=codec.num_outputs).float()
+        inverse = counts.sum() / counts.clamp_min(1) / codec.num_outputs
+        return (inverse, None) if mode == "class_weights" else (None, inverse[targets])
+    positives = targets.sum(0)
+    pos_weight = (len(targets) - positives) / positives.clamp_min(1)
+    if mode == "class_weights":
+        return pos_weight, None
+    rarity = (targets * pos_weight).sum(-1) + 1.0  # rows with rare labels are drawn more
+    return None, rarity
+
+
+@torch.no_grad()
+def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int) -> dict[str, float]:
+    """Mean loss and metrics over all validation rows (no augmentation)."""
+    observe = observation_transforms(env_cfg, stack=False)
+    loss.network.eval()
+    totals: dict[str, float] = {}
+    for start in range(0, len(rows), batch_size):
+        batch = rows[start : start + batch_size].clone()
+        batch["observation"], batch["sensors"] = observe_history(observe, rows["pixels"][batch["history"]])
+        for key, value in loss(batch).items():
+            totals[key] = totals.get(key, 0.0) + float(value) * len(batch)
+    loss.network.train()
+    return {key: value / len(rows) for key, value in totals.items()}
+
+
+def run_training(cfg: DictConfig, run_dir: Path) -> dict:
+    """Train one policy into ``run_dir``; returns a summary (scores included)."""
+    torch.manual_seed(int(cfg.seed))
+    torch.set_num_threads(int(cfg.train.threads))
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    started = time.perf_counter()
+
+    store = obtain_store(cfg)
+    frames = store.frames.clone()  # into RAM: sampling gathers histories at random
+    train_eps, val_eps = split_episodes(range(int(store.manifest["episodes"])), int(cfg.data.val_episodes))
+    aug = cfg.augmentation
+    train_rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
+    val_rows = build_rows(frames, val_eps, [], int(cfg.env.frame_stack)) if val_eps else None
+
+    policy = build_policy(env_cfg, cfg.network, cfg.head)
+    loss_weights, sample_weights = class_balance(policy.codec, train_rows["action"], cfg.data.balance)
+    is_ce = policy.codec.kind == "classification"
+    loss = CloningLoss(policy.scores_module, policy.codec, class_weights=loss_weights if is_ce else None,
+                       pos_weight=None if is_ce else loss_weights)
+    generator = torch.Generator().manual_seed(int(cfg.seed))
+    buffer = make_buffer(train_rows, env_cfg, int(cfg.train.batch_size), random=list(aug.random),
+                         random_options=OmegaConf.to_container(aug.options, resolve=True), weights=sample_weights,
+                         generator=generator)
+    optimizer = instantiate(cfg.optimizer)(policy.network.parameters())
+    scheduler = instantiate(cfg.train.scheduler)(optimizer) if cfg.train.scheduler else None
+
+    logger = CSVLogger(exp_name="metrics", log_dir=str(run_dir))
+    config = OmegaConf.to_container(cfg, resolve=True)
+    extra = {"versions": package_versions(), "data": {"store": str(store.path), **{k: store.manifest[k] for k in (
+        "episodes", "frames", "content_sha256") if k in store.manifest}, "train_episodes": train_eps,
+        "val_episodes": val_eps, "augmented_rows": int((train_rows["augmentation"] != 0).sum())}}
+    best = float("inf")
+    steps = int(cfg.train.steps)
+    bar = tqdm(range(1, steps + 1), desc="train", unit="step", dynamic_ncols=True)
+    for step in bar:
+        out = loss(buffer.sample())
+        optimizer.zero_grad()
+        out[loss.loss_key].backward()
+        optimizer.step()
+        if scheduler is not None:
+            scheduler.step()
+        if step % int(cfg.train.log_every) == 0:
+            out = out.detach()
+            bar.set_postfix({k: f"{float(v):.3f}" for k, v in out.items()})
+            for key, value in out.items():
+                logger.log_scalar(f"train/{key}", float(value), step=step)
+        if val_rows is not None and (step % int(cfg.train.eval_every) == 0 or step == steps):
+            metrics = _validate(loss, val_rows, env_cfg, 256)
+            for key, value in metrics.items():
+                logger.log_scalar(f"val/{key}", value, step=step)
+            if metrics[loss.loss_key] < best:
+                best = metrics[loss.loss_key]
+                save_checkpoint(run_dir / CHECKPOINT, policy.network, config,
+                                {**extra, "step": step, "val": metrics})
+    if val_rows is None:
+        save_checkpoint(run_dir / CHECKPOINT, policy.network, config, {**extra, "step": steps, "val": {}})
+    train_seconds = time.perf_counter() - started
+
+    protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
+    scores = score({"kind": "run", "run_dir": str(run_dir)}, protocol_seeds(protocol), int(protocol["max_steps"]),
+                   int(cfg.workers), desc=f"{protocol['name']} episodes")
+    total = print_scores(scores, f"{protocol['name']}, {len(scores)} seeds, {protocol['max_steps']} steps")
+    write_report(run_dir, protocol, "run", scores)
+    summary = {"score": total, "protocol": protocol["name"], "best_val_loss": best,
+               "train_seconds": train_seconds, "total_seconds": time.perf_counter() - started}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+@hydra.main(config_path="../conf", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> float:
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        summary = run_training(cfg, run_dir)
+    except (DemoDataError, CheckpointError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
+    print(f"run directory: {run_dir}  (train {summary['train_seconds']:.0f} s, total {summary['total_seconds']:.0f} s)")
+    return summary["score"]
+
+
+if __name__ == "__main__":
+    main()

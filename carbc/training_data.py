@@ -1,0 +1,142 @@
+"""Training and validation replay buffers built from a demonstration store.
+
+The buffer's storage holds raw rows (``pixels`` uint8 + ``action`` + bookkeeping):
+the demonstrations of the chosen episodes plus materialised augmented copies,
+each row tagged with ``augmentation`` (:data:`carbc.augment.AUGMENTATIONS`) and
+``source`` (its row in the demonstration store), and ``history``: the rows of its
+frame stack (oldest first, the episode's first frame repeated at its start, as
+``CatFrames`` does in the env).
+
+At sample time :class:`StackedObservation` gathers each sample's history and runs
+the env's own observation transforms (:func:`carbc.envs.observation_transforms`)
+on it, so training sees exactly what the driving policy will see; then the
+random augmentations run. Validation is split by episode, never by frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs.transforms import Compose, Transform
+
+from carbc.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
+from carbc.envs import observation_transforms, observe_history
+
+__all__ = ["split_episodes", "build_rows", "StackedObservation", "make_buffer", "RANDOM_AUGMENTATIONS"]
+
+RANDOM_AUGMENTATIONS = {"colour": RandomColour, "shift": RandomShift, "noise": RandomNoise}
+
+
+def split_episodes(episodes: Sequence[int], val_episodes: int) -> tuple[list[int], list[int]]:
+    """(train, validation) episode ids: the last ``val_episodes`` episodes validate."""
+    episodes = sorted(int(e) for e in episodes)
+    if not 0 <= val_episodes < len(episodes):
+        raise ValueError(f"data.val_episodes={val_episodes} must leave at least one of the {len(episodes)} "
+                         f"episodes for training")
+    cut = len(episodes) - val_episodes
+    return episodes[:cut], episodes[cut:]
+
+
+def _history(step: torch.Tensor, frame_stack: int) -> torch.Tensor:
+    """Row indices ``[rows, N]`` of each row's frame stack within a block of whole episodes."""
+    rows = torch.arange(len(step))
+    back = torch.arange(frame_stack - 1, -1, -1)  # N-1 .. 0 frames back
+    return rows[:, None] - torch.minimum(back[None, :], step[:, None].long())
+
+
+def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequence[str], frame_stack: int) -> TensorDict:
+    """Rows for a training buffer: the given episodes' frames plus materialised copies.
+
+    Args:
+        frames: the store's frames (``DemoStore.frames``), in episode order.
+        episodes: which episodes to take.
+        materialise: augmentation kinds to store as copies (``"mirror"``).
+        frame_stack: N of the frame stack (1 = single frames).
+    """
+    unknown = sorted(set(materialise) - (set(AUGMENTATIONS) - {"none"}))
+    if unknown:
+        raise ValueError(f"cannot materialise augmentation(s) {unknown}; known: {sorted(set(AUGMENTATIONS) - {'none'})}")
+    mask = torch.isin(frames["episode"], torch.as_tensor(list(episodes), dtype=frames["episode"].dtype))
+    source = mask.nonzero().squeeze(-1)
+    base = TensorDict(
+        {"pixels": frames["pixels"][source], "action": frames["action"][source],
+         "episode": frames["episode"][source], "step": frames["step"][source], "source": source},
+        batch_size=[len(source)],
+    )
+    blocks = [base.set("augmentation", torch.full((len(source),), AUGMENTATIONS["none"]))]
+    for kind in materialise:
+        copy = base.clone()
+        copy["pixels"] = mirror_frames(base["pixels"])
+        copy["action"] = mirror_actions(base["action"])
+        copy["augmentation"] = torch.full((len(source),), AUGMENTATIONS[kind])
+        blocks.append(copy)
+    offset = 0
+    for block in blocks:  # each block is whole episodes in order: histories stay inside it
+        block["history"] = _history(block["step"], frame_stack) + offset
+        offset += len(block)
+    return torch.cat(blocks, 0)
+
+
+class StackedObservation(Transform):
+    """Rebuild ``observation`` and ``sensors`` of sampled rows from their raw history.
+
+    Gathers ``pixels`` of each sample's ``history`` rows from ``pixels_table``, runs the
+    env's observation transforms on the ``[B, N]`` frames, and concatenates the N
+    images on the channel axis (oldest first) — what ``CatFrames`` gives in the env.
+    ``sensors`` are the newest frame's.
+    """
+
+    def __init__(self, pixels_table: torch.Tensor, env_cfg: Mapping):
+        super().__init__(in_keys=["history"], out_keys=["observation", "sensors"])
+        self.pixels_table = pixels_table
+        self.observe = observation_transforms(env_cfg, stack=False)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        observation, sensors = observe_history(self.observe, self.pixels_table[tensordict["history"]])
+        tensordict["observation"], tensordict["sensors"] = observation, sensors
+        return tensordict
+
+    _call = forward
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset
+
+
+def random_augmentations(names: Sequence[str], options: Mapping | None = None,
+                         generator: torch.Generator | None = None) -> list[Transform]:
+    """Sample-time augmentation transforms by name (``colour``, ``shift``, ``noise``)."""
+    unknown = sorted(set(names) - set(RANDOM_AUGMENTATIONS))
+    if unknown:
+        raise ValueError(f"unknown random augmentation(s) {unknown}; known: {sorted(RANDOM_AUGMENTATIONS)}")
+    options = dict(options or {})
+    return [RANDOM_AUGMENTATIONS[n](**dict(options.get(n, {})), generator=generator) for n in names]
+
+
+def make_buffer(rows: TensorDict, env_cfg: Mapping, batch_size: int, random: Sequence[str] = (),
+                random_options: Mapping | None = None, weights: torch.Tensor | None = None,
+                generator: torch.Generator | None = None) -> TensorDictReplayBuffer:
+    """A replay buffer over ``rows`` whose samples carry ``observation`` and ``sensors``.
+
+    Args:
+        rows: from :func:`build_rows` (kept in RAM; pixels are gathered at sample time).
+        batch_size: default sample size.
+        random: sample-time augmentations (``colour``, ``shift``, ``noise``).
+        weights: optional per-row sampling weights (a balanced sampler: e.g. inverse
+            class frequency); ``None`` samples uniformly.
+    """
+    storage = LazyTensorStorage(len(rows))
+    if weights is None:
+        sampler = RandomSampler()
+    else:
+        sampler = PrioritizedSampler(len(rows), alpha=1.0, beta=0.0)
+    transforms = [StackedObservation(rows["pixels"], env_cfg),
+                  *random_augmentations(random, random_options, generator)]
+    buffer = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size,
+                                    transform=Compose(*transforms))
+    buffer.extend(rows.exclude("pixels"))
+    if weights is not None:
+        buffer.update_priority(torch.arange(len(rows)), weights.float())
+    return buffer

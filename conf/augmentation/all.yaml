@@ -1,0 +1,3 @@
+defaults: [none]
+materialise: [mirror]
+random: [colour, shift, noise]

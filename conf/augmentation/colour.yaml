@@ -1,0 +1,2 @@
+defaults: [none]
+random: [colour]

@@ -1,0 +1,3 @@
+# Mirrored copies of every demonstration frame (road flipped, steering negated).
+defaults: [none]
+materialise: [mirror]

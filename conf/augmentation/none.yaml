@@ -1,0 +1,7 @@
+# No augmentation.
+materialise: []         # copies stored in the training buffer: mirror
+random: []              # drawn at sample time: colour, shift, noise
+options:
+  colour: {brightness: 0.1, contrast: 0.2}
+  shift: {pixels: 4}
+  noise: {std: 0.02}

@@ -1,0 +1,9 @@
+# Which demonstrations to train on. store=null: the expert store named by the fields
+# below, collected by `carbc.collect` first if it does not exist yet (and reused when
+# it exists with the same expert config).
+store: null
+episodes: 20
+first_seed: 100000      # demo seeds first_seed + i: disjoint from course, validation, check seeds
+max_steps: 1000
+val_episodes: 2         # the last episodes validate (split by episode, never by frame)
+balance: none           # none | class_weights | sampler  (classification / multilabel heads)

@@ -1,0 +1,16 @@
+# Cross-entropy over action classes (default: the course's keyboard set).
+_target_: carbc.actions.ClassCodec
+classes:
+  left: [-1.0, 0.0, 0.0]
+  left_gas: [-1.0, 0.5, 0.0]
+  right: [1.0, 0.0, 0.0]
+  right_gas: [1.0, 0.5, 0.0]
+  left_brake: [-1.0, 0.0, 0.8]
+  right_brake: [1.0, 0.0, 0.8]
+  gas: [0.0, 0.5, 0.0]
+  brake: [0.0, 0.0, 0.8]
+  none: [0.0, 0.0, 0.0]
+steer_threshold: 0.1   # |steer| >= this counts as left/right
+gas_threshold: 0.05
+brake_threshold: 0.05
+decode: argmax         # argmax | expectation (probability-weighted class actions)

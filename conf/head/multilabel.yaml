@@ -1,0 +1,9 @@
+# Four sigmoid outputs left / right / gas / brake with BCE.
+_target_: carbc.actions.MultiLabelCodec
+steer_threshold: 0.1
+gas_threshold: 0.05
+brake_threshold: 0.05
+thresholds: [0.5, 0.5, 0.5, 0.5]   # decision thresholds when driving
+steer: 1.0                          # action values a set label stands for
+gas: 0.5
+brake: 0.8

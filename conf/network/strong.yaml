@@ -1,0 +1,10 @@
+# A stronger net: more channels, batch norm, dropout, and the dashboard sensors fed
+# into the fully connected layers.
+_target_: carbc.models.ConvPolicyNet
+channels: [32, 64, 64, 128]
+kernels: [5, 3, 3, 3]
+strides: [2, 2, 2, 2]
+hidden: [512, 128]
+batch_norm: true
+dropout: 0.3
+use_sensors: true

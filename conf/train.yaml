@@ -1,0 +1,20 @@
+# `make train` / `python -m carbc.train`: demonstrations -> buffer -> loss -> optimiser
+# -> checkpoint -> course leaderboard score. Every choice below is a config group.
+defaults:
+  - env: default
+  - expert: default
+  - data: default
+  - network: small
+  - head: regression
+  - optimizer: adam
+  - augmentation: mirror
+  - train: default
+  - protocol: leaderboard
+  - paths: default
+  - hydra: default
+  - experiment: null
+  - _self_
+
+task_name: train        # run directories go to experiments/<task_name>/
+seed: 0
+workers: 2              # processes for collection and evaluation

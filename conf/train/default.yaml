@@ -1,0 +1,10 @@
+# The optimisation loop.
+steps: 3000             # gradient steps
+batch_size: 64
+eval_every: 500         # validation loss / metrics every this many steps (and at the end)
+log_every: 50
+threads: 2              # torch intra-op threads
+scheduler:              # optional learning-rate schedule (null = constant)
+  _target_: torch.optim.lr_scheduler.CosineAnnealingLR
+  _partial_: true
+  T_max: ${train.steps}
