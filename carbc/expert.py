@@ -80,6 +80,8 @@ class ExpertConfig:
     brake: float = 0.8  # brake when well above target (>= 0.9 locks the wheels)
     steer_gas_cut: float = 0.15  # no gas while |steer| exceeds this ...
     steer_gas_cut_speed: float = 20.0  # ... above this speed (it must be able to start)
+    slip_gas_cut: float = 90.0  # no gas while the slip angle exceeds this (degrees)
+    yaw_damping: float = 0.0  # wheel angle (rad) per rad/s of yaw rate beyond the path's
     line_margin: float = 2.5  # racing line keeps this far from the road edge (m)
     line_iterations: float = 300  # smoothing passes of the racing line (0 = centre line)
 
@@ -174,6 +176,9 @@ class ScriptedExpert:
         distance = max(np.linalg.norm(to_target), 1e-6)
         sin_alpha = (forward[0] * to_target[1] - forward[1] * to_target[0]) / distance  # left > 0
         wheel_angle = math.atan2(2.0 * WHEELBASE * sin_alpha, distance)  # left > 0
+        # Yaw damping: steer against yaw rate beyond the path's (catches fishtailing early).
+        wanted_yaw_rate = speed * 2.0 * sin_alpha / distance
+        wheel_angle -= c.yaw_damping * (hull.angularVelocity - wanted_yaw_rate)
         wheel_angle = max(-MAX_WHEEL_ANGLE, min(MAX_WHEEL_ANGLE, wheel_angle))
         wanted = max(-1.0, min(1.0, -c.steer_gain * wheel_angle))  # action: left < 0
         self._steer += max(-c.steer_rate, min(c.steer_rate, wanted - self._steer))
@@ -181,7 +186,11 @@ class ScriptedExpert:
         target = self._target_speed(index)
         gas = brake = 0.0
         steering_hard = abs(self._steer) > c.steer_gas_cut and speed > c.steer_gas_cut_speed
-        if speed < target - c.speed_band and not steering_hard:
+        velocity = np.array(hull.linearVelocity)
+        slip = math.degrees(math.atan2(abs(forward[0] * velocity[1] - forward[1] * velocity[0]),
+                                       max(float(forward @ velocity), 1e-6))) if speed > 5.0 else 0.0
+        sliding = slip > c.slip_gas_cut  # traction control: lift off while the car slides
+        if speed < target - c.speed_band and not steering_hard and not sliding:
             gas = c.gas
         elif speed > target + c.speed_band:
             brake = c.brake

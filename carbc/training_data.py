@@ -19,13 +19,15 @@ from collections.abc import Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs.transforms import Compose, Transform
 
 from carbc.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
 from carbc.envs import observation_transforms, observe_history
 
-__all__ = ["split_episodes", "build_rows", "StackedObservation", "make_buffer", "RANDOM_AUGMENTATIONS"]
+__all__ = ["split_episodes", "build_rows", "StackedObservation", "WeightedSampler", "make_buffer",
+           "RANDOM_AUGMENTATIONS"]
 
 RANDOM_AUGMENTATIONS = {"colour": RandomColour, "shift": RandomShift, "noise": RandomNoise}
 
@@ -105,6 +107,41 @@ class StackedObservation(Transform):
         return tensordict_reset
 
 
+class WeightedSampler(Sampler):
+    """Draw rows with replacement, with probability proportional to fixed ``weights``.
+
+    A balanced sampler: give each row the inverse frequency of its class. (TorchRL's
+    ``PrioritizedSampler`` would do, but needs its C++ extension, absent from the
+    CPU wheels used here.)
+    """
+
+    def __init__(self, weights: torch.Tensor, generator: torch.Generator | None = None):
+        super().__init__()
+        if weights.ndim != 1 or not torch.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
+            raise ValueError("sampling weights must be a 1-D tensor of finite non-negative numbers, not all 0")
+        self.weights = weights.double()
+        self.generator = generator
+
+    def sample(self, storage, batch_size: int):
+        weights = self.weights[: len(storage)]
+        return torch.multinomial(weights, batch_size, replacement=True, generator=self.generator), {}
+
+    def _empty(self) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {"weights": self.weights}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.weights = state_dict["weights"]
+
+    def dumps(self, path) -> None:
+        torch.save(self.state_dict(), f"{path}.pt")
+
+    def loads(self, path) -> None:
+        self.load_state_dict(torch.load(f"{path}.pt", weights_only=True))
+
+
 def random_augmentations(names: Sequence[str], options: Mapping | None = None,
                          generator: torch.Generator | None = None) -> list[Transform]:
     """Sample-time augmentation transforms by name (``colour``, ``shift``, ``noise``)."""
@@ -128,15 +165,10 @@ def make_buffer(rows: TensorDict, env_cfg: Mapping, batch_size: int, random: Seq
             class frequency); ``None`` samples uniformly.
     """
     storage = LazyTensorStorage(len(rows))
-    if weights is None:
-        sampler = RandomSampler()
-    else:
-        sampler = PrioritizedSampler(len(rows), alpha=1.0, beta=0.0)
+    sampler = RandomSampler() if weights is None else WeightedSampler(weights, generator)
     transforms = [StackedObservation(rows["pixels"], env_cfg),
                   *random_augmentations(random, random_options, generator)]
     buffer = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size,
                                     transform=Compose(*transforms))
     buffer.extend(rows.exclude("pixels"))
-    if weights is not None:
-        buffer.update_priority(torch.arange(len(rows)), weights.float())
     return buffer

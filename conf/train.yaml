@@ -1,6 +1,7 @@
 # `make train` / `python -m carbc.train`: demonstrations -> buffer -> loss -> optimiser
 # -> checkpoint -> course leaderboard score. Every choice below is a config group.
 defaults:
+  - _self_              # first: groups and experiment recipes override these values
   - env: default
   - expert: default
   - data: default
@@ -13,7 +14,6 @@ defaults:
   - paths: default
   - hydra: default
   - experiment: null
-  - _self_
 
 task_name: train        # run directories go to experiments/<task_name>/
 seed: 0

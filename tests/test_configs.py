@@ -1,0 +1,68 @@
+"""Every option of every config group composes, and its objects instantiate."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from carbc.config import CONF_DIR, compose_config, group_dict
+from carbc.envs import observation_transforms
+from carbc.policy import build_policy
+
+
+def _options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+
+
+def test_groups_have_the_documented_options():
+    assert {"small", "strong"} <= set(_options("network"))
+    assert set(_options("head")) == {"classification", "multilabel", "regression"}
+    assert {"adam", "adamw", "sgd"} <= set(_options("optimizer"))
+    assert {"none", "mirror", "colour", "shift", "noise"} <= set(_options("augmentation"))
+
+
+@pytest.mark.parametrize("network", _options("network"))
+@pytest.mark.parametrize("head", _options("head"))
+def test_network_and_head_instantiate_for_the_env(network, head):
+    cfg = compose_config("train", [f"network={network}", f"head={head}", "env.frame_stack=2", "env.color=rgb"])
+    policy = build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
+    obs = torch.rand(2, 6, 96, 96)  # rgb x 2 frames: channels follow the env config
+    args = (obs, torch.rand(2, 7)) if policy.network.use_sensors else (obs,)
+    assert policy.network(*args).shape == (2, policy.codec.num_outputs)
+
+
+@pytest.mark.parametrize("optimizer", _options("optimizer"))
+def test_optimizers_are_partials(optimizer):
+    cfg = compose_config("train", [f"optimizer={optimizer}"])
+    params = [torch.nn.Parameter(torch.zeros(3))]
+    opt = instantiate(cfg.optimizer)(params)
+    assert isinstance(opt, torch.optim.Optimizer)
+    scheduler = instantiate(cfg.train.scheduler)(opt)
+    assert isinstance(scheduler, torch.optim.lr_scheduler.LRScheduler)
+
+
+@pytest.mark.parametrize("augmentation", _options("augmentation"))
+def test_augmentations_compose(augmentation):
+    from carbc.training_data import RANDOM_AUGMENTATIONS, random_augmentations
+
+    cfg = compose_config("train", [f"augmentation={augmentation}"])
+    assert set(cfg.augmentation.materialise) <= {"mirror"}
+    transforms = random_augmentations(list(cfg.augmentation.random), OmegaConf.to_container(cfg.augmentation.options))
+    assert len(transforms) == len(cfg.augmentation.random) and set(cfg.augmentation.random) <= set(RANDOM_AUGMENTATIONS)
+
+
+@pytest.mark.parametrize("experiment", _options("experiment"))
+def test_experiment_recipes_compose(experiment):
+    cfg = compose_config("train", [f"experiment={experiment}"])
+    observation_transforms(group_dict(cfg, "env"))
+    build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
+
+
+@pytest.mark.parametrize("name", ["collect", "evaluate", "train"])
+@pytest.mark.parametrize("protocol", _options("protocol"))
+def test_entry_point_configs_compose(name, protocol):
+    overrides = [] if name == "collect" else [f"protocol={protocol}"]
+    cfg = compose_config(name, overrides)
+    assert cfg.env.id == "CarRacing-v3"

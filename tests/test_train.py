@@ -1,0 +1,71 @@
+"""A fast dev run of `python -m carbc.train`, then the run directory on its own."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from carbc.envs import make_env
+from carbc.policy import CheckpointError, load_driver, load_policy
+
+
+def _run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=600, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("root")
+    done = _run("carbc.train", "experiment=fast_dev_run", f"paths.root_dir={root}", "env.frame_stack=2",
+                "head=classification", "data.balance=class_weights")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "total score (fast_dev_run, 2 seeds, 30 steps)" in done.stdout
+    runs = list((root / "experiments" / "fast_dev_run" / "runs").iterdir())
+    assert len(runs) == 1
+    return runs[0]
+
+
+def test_run_directory_is_complete(run_dir):
+    for name in ("checkpoint.pt", "summary.json", "eval/fast_dev_run.json", ".hydra/config.yaml"):
+        assert (run_dir / name).is_file(), name
+    assert list((run_dir / "metrics").rglob("*.csv")), "TorchRL CSV logger wrote no metrics"
+    checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert checkpoint["config"]["env"]["frame_stack"] == 2
+    assert checkpoint["data"]["train_episodes"] == [0] and checkpoint["data"]["val_episodes"] == [1]
+    assert checkpoint["data"]["augmented_rows"] == 60  # the default recipe mirrors every training frame
+    assert "torchrl" in checkpoint["versions"]
+
+
+def test_driver_matches_the_actor(run_dir):
+    policy, cfg = load_policy(run_dir)
+    driver = load_driver(run_dir)
+    env = make_env(cfg["env"])
+    with torch.no_grad():
+        td = env.rollout(8, policy.actor, auto_reset=False, tensordict=env.reset(seed=1000))
+    driver.reset()
+    actions = np.stack([driver(frame.numpy()) for frame in td["pixels"]])
+    assert np.allclose(actions, td["action"].numpy(), atol=1e-6)
+
+
+def test_evaluate_rebuilds_the_run_and_reproduces_its_scores(run_dir):
+    done = _run("carbc.evaluate", "policy=run", f"run_dir={run_dir}", "protocol=leaderboard",
+                "protocol.name=again", "protocol.seeds=[1000,1001]", "protocol.max_steps=30", "workers=1")
+    assert done.returncode == 0, done.stderr[-3000:]
+    first = json.loads((run_dir / "eval" / "fast_dev_run.json").read_text())["episodes"]
+    again = json.loads((run_dir / "eval" / "again.json").read_text())["episodes"]
+    assert [e["reward"] for e in first] == [e["reward"] for e in again]  # 2 workers then 1: same scores
+
+
+def test_bad_run_directory_is_one_sentence(tmp_path):
+    done = _run("carbc.evaluate", "policy=run", f"run_dir={tmp_path / 'nope'}")
+    assert done.returncode != 0 and "Traceback" not in done.stderr
+    assert done.stderr.strip().startswith("error:") and "nope" in done.stderr
+    (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable carbc checkpoint"):
+        load_policy(tmp_path)

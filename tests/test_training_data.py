@@ -1,0 +1,131 @@
+"""The training buffer: same observations as the env, mirror augmentation, episode split."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from carbc.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
+from carbc.data import episode_frames
+from carbc.envs import make_env
+from carbc.transforms import read_sensors
+from carbc.training_data import build_rows, make_buffer, split_episodes
+from tests.conftest import VALIDATION_SEED
+
+
+@pytest.fixture(scope="module")
+def env_rollout(env_cfg):
+    """A 30-step random-action episode of the env with a 3-frame stack."""
+    cfg = {**env_cfg, "frame_stack": 3, "color": "gray"}
+    env = make_env(cfg)
+    torch.manual_seed(0)
+    td = env.rollout(30, auto_reset=False, tensordict=env.reset(seed=VALIDATION_SEED))
+    return cfg, td
+
+
+def _frames_of(td, episode=0) -> "TensorDict":  # noqa: F821
+    return episode_frames(td["pixels"], td["action"], td["next", "reward"], episode)
+
+
+def test_buffer_observations_equal_the_envs(env_rollout):
+    cfg, td = env_rollout
+    frames = _frames_of(td)
+    rows = build_rows(frames, [0], [], frame_stack=3)
+    buffer = make_buffer(rows, cfg, batch_size=8)
+    sample = buffer.sample()
+    index = sample["index"]
+    assert torch.equal(sample["observation"], td["observation"][index])  # the stack CatFrames built
+    assert torch.equal(sample["sensors"], td["sensors"][index])
+    assert torch.equal(sample["action"], td["action"][index])
+
+
+def test_stacks_never_cross_episodes(env_rollout):
+    cfg, td = env_rollout
+    frames = torch.cat([_frames_of(td, 0), _frames_of(td, 1)])
+    rows = build_rows(frames, [0, 1], [], frame_stack=3)
+    first_of_second = int((rows["episode"] == 1).nonzero()[0])
+    assert rows["history"][first_of_second].tolist() == [first_of_second] * 3
+    assert rows["history"][first_of_second + 1].tolist() == [first_of_second] * 2 + [first_of_second + 1]
+
+
+def test_mirror_rows_are_tagged_and_audit_back_to_their_source(env_rollout):
+    cfg, td = env_rollout
+    frames = _frames_of(td)
+    rows = build_rows(frames, [0], ["mirror"], frame_stack=1)
+    mirrored = rows[rows["augmentation"] == AUGMENTATIONS["mirror"]]
+    assert len(mirrored) == len(frames) == (rows["augmentation"] == 0).sum()
+    assert torch.equal(mirrored["pixels"], mirror_frames(frames["pixels"][mirrored["source"]]))
+    assert torch.equal(mirrored["action"][:, 0], -frames["action"][mirrored["source"], 0])
+    assert torch.equal(mirrored["action"][:, 1:], frames["action"][mirrored["source"], 1:])
+
+
+def test_mirrored_sensors_are_the_mirrored_cars(driven_episode):
+    frames = torch.from_numpy(driven_episode["frame"])
+    original, mirrored = read_sensors(frames), read_sensors(mirror_frames(frames))
+    assert torch.allclose(mirrored[:, 0], original[:, 0])  # speed
+    assert torch.allclose(mirrored[:, [1, 2, 3, 4]], original[:, [2, 1, 4, 3]], atol=1e-3)  # wheels swap sides
+    assert torch.allclose(mirrored[:, 5:], -original[:, 5:], atol=1e-3)  # steering, gyroscope change sign
+    # the road is flipped, the dashboard is not: the score digits stay where they were
+    assert torch.equal(mirror_frames(frames)[:, 84:, :12], frames[:, 84:, :12])
+    assert torch.equal(mirror_frames(frames)[:, :84], frames[:, :84].flip(-2))
+
+
+def test_mirror_matches_the_simulator_for_a_mirrored_turn():
+    """Steer left, then (new env, same seed) steer right: the dashboard readings mirror."""
+    import gymnasium as gym
+
+    frames = {}
+    for steer in (-0.6, 0.6):
+        env = gym.make("CarRacing-v3")
+        env.reset(seed=VALIDATION_SEED)
+        for t in range(45):  # a few steps of turning from standstill-ish: the car barely moves
+            frame, *_ = env.step(np.array([0.0 if t < 40 else steer, 0.2, 0.0], dtype=np.float32))
+        frames[steer] = torch.from_numpy(frame)
+    mirrored_left = read_sensors(mirror_frames(frames[-0.6]))
+    right = read_sensors(frames[0.6])
+    # the simulator's steering is symmetric: a mirrored left turn reads as the right turn
+    assert torch.isclose(mirrored_left[5], right[5], atol=0.02)
+    assert torch.isclose(mirrored_left[0], right[0], atol=0.02)
+
+
+def test_mirror_actions_only_negate_steering():
+    actions = torch.tensor([[0.3, 0.5, 0.0], [-1.0, 0.0, 0.8]])
+    assert torch.equal(mirror_actions(actions), torch.tensor([[-0.3, 0.5, 0.0], [1.0, 0.0, 0.8]]))
+
+
+@pytest.mark.parametrize("transform", [RandomColour(), RandomShift(pixels=3), RandomNoise(std=0.05)])
+def test_random_augmentations_change_samples_and_stay_in_range(transform):
+    from tensordict import TensorDict
+
+    obs = torch.rand(6, 2, 96, 96)
+    out = transform(TensorDict(observation=obs.clone(), batch_size=[6]))["observation"]
+    assert out.shape == obs.shape and out.min() >= 0 and out.max() <= 1
+    assert not torch.equal(out, obs)
+    transform.eval()  # a replay buffer does this: augmentation must not switch off
+    again = transform(TensorDict(observation=obs.clone(), batch_size=[6]))["observation"]
+    assert not torch.equal(again, obs)
+
+
+def test_shift_keeps_the_dashboard():
+    from tensordict import TensorDict
+
+    obs = torch.rand(4, 1, 96, 96)
+    out = RandomShift(pixels=4)(TensorDict(observation=obs.clone(), batch_size=[4]))["observation"]
+    assert torch.equal(out[..., 84:, :], obs[..., 84:, :])
+
+
+def test_split_is_by_episode():
+    train, val = split_episodes(range(10), 2)
+    assert train == list(range(8)) and val == [8, 9]
+    with pytest.raises(ValueError, match="val_episodes"):
+        split_episodes(range(2), 2)
+
+
+def test_weighted_sampler_prefers_heavy_rows(env_rollout):
+    cfg, td = env_rollout
+    rows = build_rows(_frames_of(td), [0], [], frame_stack=1)
+    weights = torch.full((len(rows),), 1e-3)
+    weights[:3] = 1.0
+    buffer = make_buffer(rows, {**cfg, "frame_stack": 1}, batch_size=64, weights=weights)
+    assert (buffer.sample()["index"] < 3).float().mean() > 0.8
