@@ -80,7 +80,7 @@ class ExpertConfig:
     brake: float = 0.8  # brake when well above target (>= 0.9 locks the wheels)
     steer_gas_cut: float = 0.15  # no gas while |steer| exceeds this ...
     steer_gas_cut_speed: float = 20.0  # ... above this speed (it must be able to start)
-    slip_gas_cut: float = 90.0  # no gas while the slip angle exceeds this (degrees)
+    slip_gas_cut: float = 4.0  # no gas while the slip angle exceeds this (degrees)
     yaw_damping: float = 0.0  # wheel angle (rad) per rad/s of yaw rate beyond the path's
     line_margin: float = 2.5  # racing line keeps this far from the road edge (m)
     line_iterations: float = 300  # smoothing passes of the racing line (0 = centre line)
