@@ -67,9 +67,9 @@ class ClassCodec:
         if decode not in ("argmax", "expectation"):
             raise ValueError(f"head decode={decode!r} is not one of argmax, expectation")
         self.names = list(classes)
-        self.class_actions = torch.tensor([list(map(float, a)) for a in classes.values()], dtype=torch.float32)
-        if self.class_actions.shape[1:] != (3,):
+        if any(len(a) != 3 for a in classes.values()):
             raise ValueError(f"each class must be [steer, gas, brake]; got {classes}")
+        self.class_actions = torch.tensor([list(map(float, a)) for a in classes.values()], dtype=torch.float32)
         self.thresholds = (steer_threshold, gas_threshold, brake_threshold)
         self.class_flags = action_flags(self.class_actions, *self.thresholds)
         self.decode = decode

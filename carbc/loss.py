@@ -14,6 +14,8 @@ head (codec ``kind``)     loss key         metrics
 
 Class imbalance is handled here by optional ``class_weights`` (CE) or
 ``pos_weight`` (BCE), or upstream by a balanced sampler (:mod:`carbc.train`).
+With weights, ``"mean"`` is the plain mean of the weighted per-sample losses (not
+PyTorch's division by the summed weights), so its scale does not depend on the batch.
 Following TorchRL's conventions (``BCLoss``): keys are configurable through
 ``_AcceptedKeys`` / :meth:`set_keys`, the reduction is ``"mean"``, ``"sum"`` or
 ``"none"``, and the output is a TensorDict of ``loss_*`` entries plus detached

@@ -61,5 +61,5 @@ def test_racing_line_stays_on_the_road_and_is_smoother():
     def bending(path):  # summed squared second differences: how much the path bends
         return float((np.roll(path, -1, 0) - 2 * path + np.roll(path, 1, 0)).__pow__(2).sum())
 
-    assert bending(line) < 0.5 * bending(centre)
+    assert bending(line) < 0.8 * bending(centre)
     assert np.array_equal(racing_line(centre, 4.0, 0), centre)

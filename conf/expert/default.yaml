@@ -14,5 +14,7 @@ gas: 1.0                # gas below target
 brake: 0.8              # brake above target (>= 0.9 locks the wheels)
 steer_gas_cut: 0.15     # no gas while |steer| exceeds this ...
 steer_gas_cut_speed: 20.0  # ... above this speed (so it can start)
+slip_gas_cut: 4.0       # traction control: no gas while the slip angle exceeds this (deg)
+yaw_damping: 0.0        # wheel angle (rad) per rad/s of yaw rate beyond the path's
 line_margin: 2.5        # the racing line keeps this far from the road edge (m)
 line_iterations: 300    # smoothing passes of the racing line (0 = drive the centre line)
