@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install demos test test-slow expert-score bench lock clean
+.PHONY: help install train evaluate demos test test-slow expert-score bench lock clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -18,6 +18,13 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
+
+train: $(STAMP) ## Train the default policy (collects demos if needed) and print its leaderboard score (ARGS=overrides)
+	$(PY) -m carbc.train $(ARGS)
+
+evaluate: $(STAMP) ## Score a run on the course leaderboard: make evaluate RUN=<run dir> [ARGS=protocol=...]
+	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make evaluate RUN=experiments/train/runs/<time>" >&2; exit 2; }
+	$(PY) -m carbc.evaluate policy=run run_dir=$(RUN) $(ARGS)
 
 demos: $(STAMP) ## Record expert demonstrations into experiments/demos/<name>/ (ARGS=hydra overrides)
 	$(PY) -m carbc.collect $(ARGS)

@@ -72,7 +72,7 @@ class ExpertConfig:
     steer_gain: float = 1.0  # action per radian of wheel angle requested
     steer_rate: float = 0.25  # max change of the steering action per step
     max_speed: float = 110.0  # target speed on straights
-    lateral_accel: float = 200.0  # allowed v^2 * curvature in curves
+    lateral_accel: float = 250.0  # allowed v^2 * curvature in curves
     brake_decel: float = 90.0  # deceleration assumed when planning braking (m/s^2)
     horizon: float = 70.0  # how far ahead the speed planner looks (m)
     speed_band: float = 3.0  # no gas / no brake within this band around the target

@@ -6,7 +6,7 @@ lookahead_max: 22.0
 steer_gain: 1.0         # steering action per radian of wheel angle
 steer_rate: 0.25        # max change of the steering action per step (smooth hands)
 max_speed: 110.0        # target speed on straights
-lateral_accel: 200.0    # allowed v^2 * curvature in curves
+lateral_accel: 250.0    # allowed v^2 * curvature in curves
 brake_decel: 90.0       # deceleration assumed when planning braking
 horizon: 70.0           # how far ahead the speed planner looks (m)
 speed_band: 3.0         # dead band around the target speed
