@@ -81,7 +81,8 @@ class ExpertConfig:
     steer_gas_cut: float = 0.15  # no gas while |steer| exceeds this ...
     steer_gas_cut_speed: float = 20.0  # ... above this speed (it must be able to start)
     slip_gas_cut: float = 4.0  # no gas while the slip angle exceeds this (degrees)
-    yaw_damping: float = 0.0  # wheel angle (rad) per rad/s of yaw rate beyond the path's
+    yaw_damping: float = 0.05  # wheel angle (rad) per rad/s of yaw rate beyond the path's
+    gas_grip_fraction: float = 0.6  # no gas while lateral acceleration exceeds this share of lateral_accel
     line_margin: float = 2.5  # racing line keeps this far from the road edge (m)
     line_iterations: float = 300  # smoothing passes of the racing line (0 = centre line)
 
@@ -125,6 +126,7 @@ class ScriptedExpert:
         kernel = np.ones(5) / 5
         curvature = np.convolve(np.concatenate([curvature[-2:], curvature, curvature[:2]]), kernel, "valid")
         self._points, self._seg_len, self._curvature = points, seg_len, curvature
+        self._speed_profile = self._plan_speeds()
         self._track_id = id(track)
         self._index = None
 
@@ -147,16 +149,26 @@ class ScriptedExpert:
             i = (i + 1) % n
         return self._points[i] + (self._points[(i + 1) % n] - self._points[i]) * (distance / self._seg_len[i])
 
-    def _target_speed(self, index: int) -> float:
+    def _plan_speeds(self) -> np.ndarray:
+        """Target speed at every waypoint: the curve limit ahead, reachable by braking.
+
+        ``v(i) = min_j sqrt(a_lat / kappa_j + 2 a_brake d(i, j))`` over the waypoints j
+        within ``horizon`` metres ahead of i (and at most ``max_speed``).
+        """
         c = self.config
         n = len(self._points)
-        target, travelled, i = c.max_speed, 0.0, index
-        while travelled < c.horizon:
-            v_curve = math.sqrt(c.lateral_accel / max(self._curvature[i], 1e-6))
-            target = min(target, math.sqrt(v_curve**2 + 2.0 * c.brake_decel * travelled))
-            travelled += self._seg_len[i]
-            i = (i + 1) % n
-        return target
+        v_curve_sq = c.lateral_accel / np.maximum(self._curvature, 1e-6)
+        ahead = int(np.ceil(c.horizon / max(self._seg_len.min(), 1e-6))) + 1
+        offsets = np.arange(min(ahead, n))
+        window = (np.arange(n)[:, None] + offsets[None, :]) % n  # [n, ahead]
+        distance = np.concatenate([[0.0], np.cumsum(np.concatenate([self._seg_len, self._seg_len]))])
+        travelled = distance[np.arange(n)[:, None] + offsets[None, :]] - distance[np.arange(n)][:, None]
+        reachable = np.sqrt(v_curve_sq[window] + 2.0 * c.brake_decel * travelled)
+        reachable[travelled >= c.horizon] = np.inf
+        return np.minimum(reachable.min(axis=1), c.max_speed)
+
+    def _target_speed(self, index: int) -> float:
+        return float(self._speed_profile[index])
 
     # ------------------------------------------------------------------ act
     def act(self, env) -> np.ndarray:
@@ -186,11 +198,12 @@ class ScriptedExpert:
         target = self._target_speed(index)
         gas = brake = 0.0
         steering_hard = abs(self._steer) > c.steer_gas_cut and speed > c.steer_gas_cut_speed
+        cornering = abs(speed * wanted_yaw_rate) > c.gas_grip_fraction * c.lateral_accel  # grip spent turning
         velocity = np.array(hull.linearVelocity)
         slip = math.degrees(math.atan2(abs(forward[0] * velocity[1] - forward[1] * velocity[0]),
                                        max(float(forward @ velocity), 1e-6))) if speed > 5.0 else 0.0
         sliding = slip > c.slip_gas_cut  # traction control: lift off while the car slides
-        if speed < target - c.speed_band and not steering_hard and not sliding:
+        if speed < target - c.speed_band and not (steering_hard or cornering or sliding):
             gas = c.gas
         elif speed > target + c.speed_band:
             brake = c.brake

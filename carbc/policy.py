@@ -115,8 +115,8 @@ class Driver:
         else:
             self.history.append(frame)
         observation, sensors = observe_history(self.observe, torch.stack(list(self.history))[None])
-        inputs = [observation, sensors] if len(self.policy.scores_module.in_keys) == 2 else [observation]
-        scores = self.policy.network(*inputs)
+        uses_sensors = getattr(self.policy.network, "use_sensors", False)
+        scores = self.policy.network(observation, sensors) if uses_sensors else self.policy.network(observation)
         return self.policy.codec.scores_to_action(scores)[0].numpy().astype(np.float32)
 
 

@@ -47,7 +47,7 @@ def obtain_store(cfg: DictConfig) -> DemoStore:
     if cfg.data.store:
         return DemoStore.load(cfg.data.store)
     data = cfg.data
-    path = Path(cfg.paths.demos_dir) / f"expert-{data.episodes}x{data.max_steps}-seed{data.first_seed}"
+    path = Path(cfg.paths.demos_dir) / data.name
     expert = OmegaConf.to_container(cfg.expert, resolve=True)
     if path.exists():
         store = DemoStore.load(path)

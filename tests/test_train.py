@@ -69,3 +69,9 @@ def test_bad_run_directory_is_one_sentence(tmp_path):
     (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a readable carbc checkpoint"):
         load_policy(tmp_path)
+
+
+def test_demonstrations_of_another_expert_are_not_reused_silently(run_dir):
+    root = run_dir.parents[3]  # <root>/experiments/fast_dev_run/runs/<time>
+    done = _run("carbc.train", "experiment=fast_dev_run", f"paths.root_dir={root}", "expert.max_speed=80")
+    assert done.returncode == 2 and "another expert config" in done.stderr and "Traceback" not in done.stderr

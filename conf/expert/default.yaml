@@ -1,5 +1,5 @@
 # Scripted expert knobs (carbc.expert.ExpertConfig); units are the simulator's (m, m/s).
-# Tuned on validation seeds 1000-1019, never on the course seeds.
+# Tuned on validation seeds 1000-1079, never on the course seeds.
 lookahead_min: 6.0      # pure-pursuit look-ahead at standstill (m)
 lookahead_gain: 0.18    # extra look-ahead per m/s of speed (s)
 lookahead_max: 22.0
@@ -15,6 +15,7 @@ brake: 0.8              # brake above target (>= 0.9 locks the wheels)
 steer_gas_cut: 0.15     # no gas while |steer| exceeds this ...
 steer_gas_cut_speed: 20.0  # ... above this speed (so it can start)
 slip_gas_cut: 4.0       # traction control: no gas while the slip angle exceeds this (deg)
-yaw_damping: 0.0        # wheel angle (rad) per rad/s of yaw rate beyond the path's
+yaw_damping: 0.05       # wheel angle (rad) per rad/s of yaw rate beyond the path's
+gas_grip_fraction: 0.6  # no gas while cornering uses more than this share of lateral_accel
 line_margin: 2.5        # the racing line keeps this far from the road edge (m)
 line_iterations: 300    # smoothing passes of the racing line (0 = drive the centre line)
