@@ -23,7 +23,7 @@ train: $(STAMP) ## Train the default policy (collects demos if needed) and print
 	$(PY) -m carbc.train $(ARGS)
 
 evaluate: $(STAMP) ## Score a run on the course leaderboard: make evaluate RUN=<run dir> [ARGS=protocol=...]
-	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make evaluate RUN=experiments/train/runs/<time>" >&2; exit 2; }
+	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make evaluate RUN=experiments/train/<date>_<time>" >&2; exit 2; }
 	$(PY) -m carbc.evaluate policy=run run_dir=$(RUN) $(ARGS)
 
 demos: $(STAMP) ## Record expert demonstrations into experiments/demos/<name>/ (ARGS=hydra overrides)

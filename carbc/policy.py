@@ -56,11 +56,15 @@ def build_policy(env_cfg, network_cfg, head_cfg) -> Policy:
     return Policy(codec, network, scores_module, TensorDictSequential(scores_module, decode))
 
 
-def save_checkpoint(path: Path, network: nn.Module, config: dict, extra: dict) -> None:
-    """Write ``checkpoint.pt`` atomically (temporary file, then rename)."""
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Write a checkpoint atomically (temporary file, then rename).
+
+    ``state`` holds at least ``network`` (state dict) and ``config`` (resolved); training
+    adds the optimiser and scheduler states, versions, git state and data manifest.
+    """
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"network": network.state_dict(), "config": config, **extra}, tmp)
+    torch.save(state, tmp)
     tmp.replace(path)
 
 
@@ -92,7 +96,7 @@ def load_policy(run_dir) -> tuple[Policy, dict]:
 
 
 class Driver:
-    """Drive from raw frames: ``driver(frame uint8 [96,96,3]) -> np.ndarray([steer, gas, brake])``.
+    """Drive from raw frames: ``driver.act(frame uint8 [96,96,3]) -> np.ndarray([steer, gas, brake])``.
 
     Call :meth:`reset` at every episode start; the frame stack is then filled with
     the first frame, as the env's ``CatFrames`` does.
@@ -108,7 +112,8 @@ class Driver:
         self.history.clear()
 
     @torch.no_grad()
-    def __call__(self, frame: np.ndarray) -> np.ndarray:
+    def act(self, frame: np.ndarray) -> np.ndarray:
+        """The action for one raw gymnasium frame (uint8 96x96x3)."""
         frame = torch.as_tensor(np.asarray(frame, dtype=np.uint8))
         if not self.history:
             self.history.extend([frame] * self.frame_stack)
@@ -118,6 +123,8 @@ class Driver:
         uses_sensors = getattr(self.policy.network, "use_sensors", False)
         scores = self.policy.network(observation, sensors) if uses_sensors else self.policy.network(observation)
         return self.policy.codec.scores_to_action(scores)[0].numpy().astype(np.float32)
+
+    __call__ = act
 
 
 def load_driver(run_dir) -> Driver:

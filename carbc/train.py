@@ -19,6 +19,7 @@ Everything lands in the Hydra run directory, which rebuilds the policy alone.
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -37,9 +38,26 @@ from carbc.envs import observe_history, observation_transforms
 from carbc.evaluate import print_scores, protocol_seeds, score, write_report
 from carbc.loss import CloningLoss
 from carbc.policy import CHECKPOINT, CheckpointError, build_policy, save_checkpoint
+
+LAST = "last.pt"  # the latest state (weights, optimiser, RNG) for resume=true
 from carbc.training_data import build_rows, make_buffer, split_episodes
 
-__all__ = ["obtain_store", "class_balance", "run_training", "main"]
+__all__ = ["obtain_store", "class_balance", "git_state", "run_training", "main"]
+
+
+def git_state() -> dict:
+    """The commit of the carbc checkout and whether it had uncommitted changes."""
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30).stdout
+
+    try:
+        commit = git("rev-parse", "HEAD").strip() or "unknown"
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no").strip())
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = "unknown", None
+    return {"commit": commit, "dirty": dirty}
 
 
 def obtain_store(cfg: DictConfig) -> DemoStore:
@@ -130,12 +148,32 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 
     logger = CSVLogger(exp_name="metrics", log_dir=str(run_dir))
     config = OmegaConf.to_container(cfg, resolve=True)
-    extra = {"versions": package_versions(), "data": {"store": str(store.path), **{k: store.manifest[k] for k in (
-        "episodes", "frames", "content_sha256") if k in store.manifest}, "train_episodes": train_eps,
-        "val_episodes": val_eps, "augmented_rows": int((train_rows["augmentation"] != 0).sum())}}
-    best = float("inf")
+    info = {"git": git_state(), "versions": package_versions(), "data": {
+        "store": str(store.path), **{k: store.manifest[k] for k in ("episodes", "frames", "content_sha256")
+                                    if k in store.manifest},
+        "train_episodes": train_eps, "val_episodes": val_eps,
+        "augmented_rows": int((train_rows["augmentation"] != 0).sum())}}
+    (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
+
+    def state(step: int, **more) -> dict:
+        return {"network": policy.network.state_dict(), "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict() if scheduler is not None else {}, "config": config,
+                "step": step, **info, **more}
+
+    first_step, best = 1, float("inf")
+    if cfg.resume and (run_dir / LAST).is_file():
+        last = torch.load(run_dir / LAST, map_location="cpu", weights_only=True)
+        policy.network.load_state_dict(last["network"])
+        optimizer.load_state_dict(last["optimizer"])
+        if scheduler is not None:
+            scheduler.load_state_dict(last["scheduler"])
+        torch.set_rng_state(last["rng"]["torch"])
+        generator.set_state(last["rng"]["generator"])
+        first_step, best = int(last["step"]) + 1, float(last["best"])
+        print(f"resuming {run_dir} after step {last['step']}")
     steps = int(cfg.train.steps)
-    bar = tqdm(range(1, steps + 1), desc="train", unit="step", dynamic_ncols=True)
+    bar = tqdm(range(first_step, steps + 1), desc="train", unit="step", dynamic_ncols=True, initial=first_step - 1,
+               total=steps)
     for step in bar:
         out = loss(buffer.sample())
         optimizer.zero_grad()
@@ -148,16 +186,16 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
             bar.set_postfix({k: f"{float(v):.3f}" for k, v in out.items()})
             for key, value in out.items():
                 logger.log_scalar(f"train/{key}", float(value), step=step)
-        if val_rows is not None and (step % int(cfg.train.eval_every) == 0 or step == steps):
-            metrics = _validate(loss, val_rows, env_cfg, 256)
+        if step % int(cfg.train.eval_every) == 0 or step == steps:
+            metrics = _validate(loss, val_rows, env_cfg, 256) if val_rows is not None else {}
             for key, value in metrics.items():
                 logger.log_scalar(f"val/{key}", value, step=step)
-            if metrics[loss.loss_key] < best:
-                best = metrics[loss.loss_key]
-                save_checkpoint(run_dir / CHECKPOINT, policy.network, config,
-                                {**extra, "step": step, "val": metrics})
-    if val_rows is None:
-        save_checkpoint(run_dir / CHECKPOINT, policy.network, config, {**extra, "step": steps, "val": {}})
+            value = metrics.get(loss.loss_key, -float(step))  # no validation episodes: keep the latest
+            if value < best:
+                best = value
+                save_checkpoint(run_dir / CHECKPOINT, state(step, val=metrics))
+            rng = {"torch": torch.get_rng_state(), "generator": generator.get_state()}
+            save_checkpoint(run_dir / LAST, state(step, val=metrics, best=best, rng=rng))
     train_seconds = time.perf_counter() - started
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)

@@ -18,3 +18,4 @@ defaults:
 task_name: train        # run directories go to experiments/<task_name>/
 seed: 0
 workers: 2              # processes for collection and evaluation
+resume: false           # continue this run directory (hydra.run.dir=<run dir>) from its last.pt

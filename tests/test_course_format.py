@@ -273,13 +273,15 @@ def cli_runs(tmp_path_factory):
 
 
 def _only_hydra_log_dirs(experiments: Path) -> None:
-    """Nothing under ``experiments/`` but Hydra's ``<job>/runs/...`` log directories."""
+    """Nothing under ``experiments/`` but Hydra's ``collect/<date>_<time>/`` log directories."""
     demos = experiments / "demos"
     assert not demos.exists() or list(demos.iterdir()) == [], sorted(p.name for p in demos.iterdir())
     for entry in experiments.iterdir():
         if entry.name == "demos":
             continue
-        assert entry.is_dir() and [p.name for p in entry.iterdir()] == ["runs"], entry
+        assert entry.name == "collect" and entry.is_dir(), entry
+        for run in entry.iterdir():  # a Hydra run directory: its log and .hydra/, nothing else
+            assert {p.name for p in run.iterdir()} <= {".hydra", "collect.log"}, run
 
 
 @pytest.mark.parametrize("case", [c for c in CLI_CASES if c != "good"])

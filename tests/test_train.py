@@ -26,7 +26,7 @@ def run_dir(tmp_path_factory) -> Path:
                 "head=classification", "data.balance=class_weights")
     assert done.returncode == 0, done.stderr[-3000:]
     assert "total score (fast_dev_run, 2 seeds, 30 steps)" in done.stdout
-    runs = list((root / "experiments" / "fast_dev_run" / "runs").iterdir())
+    runs = list((root / "experiments" / "fast_dev_run").iterdir())
     assert len(runs) == 1
     return runs[0]
 
@@ -72,6 +72,6 @@ def test_bad_run_directory_is_one_sentence(tmp_path):
 
 
 def test_demonstrations_of_another_expert_are_not_reused_silently(run_dir):
-    root = run_dir.parents[3]  # <root>/experiments/fast_dev_run/runs/<time>
+    root = run_dir.parents[2]  # <root>/experiments/fast_dev_run/<date>_<time>
     done = _run("carbc.train", "experiment=fast_dev_run", f"paths.root_dir={root}", "expert.max_speed=80")
     assert done.returncode == 2 and "another expert config" in done.stderr and "Traceback" not in done.stderr
