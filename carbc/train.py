@@ -7,9 +7,10 @@
    validation rows (held-out episodes), observations rebuilt at sample time;
 3. **loss / optimiser** — :class:`~carbc.loss.CloningLoss` for the head, the
    optimiser and optional LR schedule from their config groups;
-4. **train** — ``train.steps`` gradient steps, metrics to ``metrics/`` (TorchRL's
-   CSV logger), validation every ``train.eval_every`` steps, the best validation
-   checkpoint kept as ``checkpoint.pt``;
+4. **train** — ``train.steps`` gradient steps, metrics to ``metrics/`` (a TorchRL
+   logger from ``conf/logger/``: CSV by default, TensorBoard by config), validation
+   every ``train.eval_every`` steps, the best validation checkpoint kept as
+   ``checkpoint.pt`` and the latest state as ``last.pt`` (``resume=true``);
 5. **score** — the course leaderboard (``protocol``), printed, saved to
    ``eval/<protocol>.json`` and returned (for Hydra sweepers).
 
@@ -30,7 +31,6 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
-from torchrl.record.loggers import CSVLogger
 
 from carbc.collect import collect_expert
 from carbc.data import DemoDataError, DemoStore, package_versions
@@ -146,7 +146,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     optimizer = instantiate(cfg.optimizer)(policy.network.parameters())
     scheduler = instantiate(cfg.train.scheduler)(optimizer) if cfg.train.scheduler else None
 
-    logger = CSVLogger(exp_name="metrics", log_dir=str(run_dir))
+    logger = instantiate(cfg.logger, log_dir=str(run_dir))
     config = OmegaConf.to_container(cfg, resolve=True)
     info = {"git": git_state(), "versions": package_versions(), "data": {
         "store": str(store.path), **{k: store.manifest[k] for k in ("episodes", "frames", "content_sha256")

@@ -10,6 +10,7 @@ defaults:
   - optimizer: adam
   - augmentation: mirror
   - train: default
+  - logger: csv
   - protocol: leaderboard
   - paths: default
   - hydra: default

@@ -66,3 +66,9 @@ def test_entry_point_configs_compose(name, protocol):
     overrides = [] if name == "collect" else [f"protocol={protocol}"]
     cfg = compose_config(name, overrides)
     assert cfg.env.id == "CarRacing-v3"
+
+
+@pytest.mark.parametrize("logger", _options("logger"))
+def test_logger_configs_name_torchrl_loggers(logger):
+    cfg = compose_config("train", [f"logger={logger}"])
+    assert cfg.logger._target_.startswith("torchrl.record.loggers.")
