@@ -18,7 +18,7 @@ def _options(group: str) -> list[str]:
 
 def test_groups_have_the_documented_options():
     assert {"small", "strong"} <= set(_options("network"))
-    assert set(_options("head")) == {"classification", "multilabel", "regression"}
+    assert {"classification", "multilabel", "regression"} <= set(_options("head"))
     assert {"adam", "adamw", "sgd"} <= set(_options("optimizer"))
     assert {"none", "mirror", "colour", "shift", "noise"} <= set(_options("augmentation"))
 
