@@ -101,6 +101,9 @@ class MultiLabelCodec:
         steer_threshold, gas_threshold, brake_threshold: the flag rule (module doc).
         thresholds: decision thresholds on the four probabilities when decoding.
         steer, gas, brake: the action values a set label stands for.
+        decode: ``threshold`` (each label on or off) or ``expectation`` (steer and gas
+            scaled by their probabilities: ``steer * (p_right - p_left)``,
+            ``gas * p_gas``; brake stays thresholded).
     """
 
     kind = "multilabel"
@@ -108,7 +111,10 @@ class MultiLabelCodec:
 
     def __init__(self, steer_threshold: float = 0.1, gas_threshold: float = 0.05, brake_threshold: float = 0.05,
                  thresholds: Sequence[float] = (0.5, 0.5, 0.5, 0.5), steer: float = 1.0, gas: float = 0.5,
-                 brake: float = 0.8):
+                 brake: float = 0.8, decode: str = "threshold"):
+        if decode not in ("threshold", "expectation"):
+            raise ValueError(f"head decode={decode!r} is not one of threshold, expectation")
+        self.decode = decode
         if len(thresholds) != 4:
             raise ValueError(f"head thresholds must be 4 numbers (left, right, gas, brake), got {list(thresholds)}")
         self.flag_thresholds = (steer_threshold, gas_threshold, brake_threshold)
@@ -123,7 +129,10 @@ class MultiLabelCodec:
 
     def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
         """Logits ``[..., 4]`` -> actions ``[..., 3]`` (left and right together cancel)."""
-        on = (scores.sigmoid() > self.thresholds.to(scores.device)).float()
+        probabilities = scores.sigmoid()
+        on = (probabilities > self.thresholds.to(scores.device)).float()
+        if self.decode == "expectation":
+            on = torch.cat([probabilities[..., :3], on[..., 3:]], dim=-1)
         steer_value, gas_value, brake_value = self.values
         left, right, gas, brake = on.unbind(-1)
         return torch.stack([steer_value * (right - left), gas_value * gas, brake_value * brake], dim=-1)

@@ -3,11 +3,15 @@
 The expert reads the simulator's state, never pixels: track waypoints from
 ``env.unwrapped.track``, pose and velocity from ``env.unwrapped.car.hull``. It is
 
-* steering: pure pursuit on the track's centre line, with a look-ahead that grows
-  with speed, aimed from the rear axle, rate-limited like a human's hands;
-* speed: a target speed from the curvature ahead (``v = sqrt(a_lat / kappa)``) that
-  also respects a braking distance (``v^2 + 2 a_brake d``), met with gas or brake;
-  gas is cut while steering hard, so it never floors it mid-curve.
+* line: the centre line relaxed into a smoother racing line that stays
+  ``line_margin`` inside the road edges (:func:`racing_line`);
+* steering: pure pursuit on that line, with a look-ahead that grows with speed,
+  aimed from the rear axle, damped against excess yaw rate, rate-limited like a
+  human's hands;
+* speed: a per-track speed profile from the curvature ahead (``v = sqrt(a_lat /
+  kappa)``) that respects braking distances (``v^2 + 2 a_brake d``), met with gas
+  or brake; gas is cut while steering hard, while cornering uses most of the grip,
+  and while the car slides (traction control), so it never floors it mid-curve.
 
 Two faces, one brain:
 

@@ -285,3 +285,13 @@ def test_regression_batch_shapes(shape):
     assert codec.targets(actions).shape == (*shape, 3)
     scores = torch.randn(*shape, 3, generator=torch.Generator().manual_seed(4))
     assert codec.scores_to_action(scores).shape == (*shape, 3)
+
+
+def test_multilabel_expectation_decoding_scales_steer_and_gas_by_probability():
+    codec = MultiLabelCodec(decode="expectation", steer=1.0, gas=1.0, brake=0.8)
+    logits = torch.tensor([[0.0, 2.0, -1.0, 3.0]])  # p(left)=0.5, p(right)=0.88, p(gas)=0.27, brake on
+    p = torch.sigmoid(logits)[0]
+    action = codec.scores_to_action(logits)[0]
+    assert torch.allclose(action, torch.stack([p[1] - p[0], p[2], torch.tensor(0.8)]))
+    with pytest.raises(ValueError, match="decode"):
+        MultiLabelCodec(decode="soft")

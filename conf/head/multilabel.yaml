@@ -7,3 +7,4 @@ thresholds: [0.5, 0.5, 0.5, 0.5]   # decision thresholds when driving
 steer: 1.0                          # action values a set label stands for
 gas: 0.5
 brake: 0.8
+decode: threshold                   # threshold | expectation (steer, gas scaled by probabilities)
