@@ -41,7 +41,7 @@ class ConvPolicyNet(nn.Module):
                              f"{list(strides)} must have the same length")
         layers: list[nn.Module] = []
         previous = in_channels
-        for out, kernel, stride in zip(channels, kernels, strides):
+        for out, kernel, stride in zip(channels, kernels, strides, strict=True):
             layers.append(nn.Conv2d(previous, out, kernel, stride=stride, padding=kernel // 2))
             if batch_norm:
                 layers.append(nn.BatchNorm2d(out))

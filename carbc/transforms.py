@@ -119,7 +119,7 @@ class SensorStrip(Transform):
         return self._call(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        for in_key, out_key in zip(self.in_keys, self.out_keys):
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             pixel_spec = observation_spec[in_key]
             observation_spec[out_key] = Unbounded(
                 shape=pixel_spec.shape[:-3] + (len(SENSOR_NAMES),),
