@@ -34,13 +34,12 @@ from tqdm.auto import tqdm
 
 from carbc.collect import collect_expert
 from carbc.data import DemoDataError, DemoStore, package_versions
-from carbc.envs import observe_history, observation_transforms
 from carbc.evaluate import print_scores, protocol_seeds, score, write_report
 from carbc.loss import CloningLoss
 from carbc.policy import CHECKPOINT, CheckpointError, build_policy, save_checkpoint
 
 LAST = "last.pt"  # the latest state (weights, optimiser, RNG) for resume=true
-from carbc.training_data import build_rows, make_buffer, split_episodes
+from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
 
 __all__ = ["obtain_store", "class_balance", "git_state", "run_training", "main"]
 
@@ -108,12 +107,11 @@ def class_balance(codec, actions: torch.Tensor, mode: str) -> tuple[torch.Tensor
 @torch.no_grad()
 def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int) -> dict[str, float]:
     """Mean loss and metrics over all validation rows (no augmentation)."""
-    observe = observation_transforms(env_cfg, stack=False)
+    stack = StackedObservation(rows["pixels"], env_cfg)  # what the training buffer's samples go through
     loss.network.eval()
     totals: dict[str, float] = {}
     for start in range(0, len(rows), batch_size):
-        batch = rows[start : start + batch_size].clone()
-        batch["observation"], batch["sensors"] = observe_history(observe, rows["pixels"][batch["history"]])
+        batch = stack(rows[start : start + batch_size].exclude("pixels"))
         for key, value in loss(batch).items():
             totals[key] = totals.get(key, 0.0) + float(value) * len(batch)
     loss.network.train()
