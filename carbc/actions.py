@@ -104,6 +104,11 @@ class MultiLabelCodec:
         decode: ``threshold`` (each label on or off) or ``expectation`` (steer and gas
             scaled by their probabilities: ``steer * (p_right - p_left)``,
             ``gas * p_gas``; brake stays thresholded).
+        targets: ``hard`` (the binary flags of the module doc's rule) or ``soft``
+            (how much of each label's action value the demonstration used:
+            ``clamp(-steer_demo / steer, 0, 1)`` for left, ``clamp(gas_demo / gas, 0, 1)``
+            for gas, ...; BCE takes such probabilities as targets, and
+            ``decode=expectation`` turns them back into the demonstrated action).
     """
 
     kind = "multilabel"
@@ -111,10 +116,15 @@ class MultiLabelCodec:
 
     def __init__(self, steer_threshold: float = 0.1, gas_threshold: float = 0.05, brake_threshold: float = 0.05,
                  thresholds: Sequence[float] = (0.5, 0.5, 0.5, 0.5), steer: float = 1.0, gas: float = 0.5,
-                 brake: float = 0.8, decode: str = "threshold"):
+                 brake: float = 0.8, decode: str = "threshold", targets: str = "hard"):
         if decode not in ("threshold", "expectation"):
             raise ValueError(f"head decode={decode!r} is not one of threshold, expectation")
+        if targets not in ("hard", "soft"):
+            raise ValueError(f"head targets={targets!r} is not one of hard, soft")
+        if min(steer, gas, brake) <= 0:
+            raise ValueError(f"head steer, gas and brake must be > 0, got {steer}, {gas}, {brake}")
         self.decode = decode
+        self.target_kind = targets
         if len(thresholds) != 4:
             raise ValueError(f"head thresholds must be 4 numbers (left, right, gas, brake), got {list(thresholds)}")
         self.flag_thresholds = (steer_threshold, gas_threshold, brake_threshold)
@@ -124,8 +134,13 @@ class MultiLabelCodec:
     num_outputs = 4
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
-        """Float labels ``[..., 4]`` of actions ``[..., 3]``."""
-        return action_flags(actions, *self.flag_thresholds)
+        """Float labels ``[..., 4]`` of actions ``[..., 3]`` (in [0, 1]; exactly 0 or 1 if hard)."""
+        if self.target_kind == "hard":
+            return action_flags(actions, *self.flag_thresholds)
+        steer, gas, brake = actions.float().unbind(-1)
+        steer_value, gas_value, brake_value = self.values
+        return torch.stack([-steer / steer_value, steer / steer_value, gas / gas_value, brake / brake_value],
+                           dim=-1).clamp(0.0, 1.0)
 
     def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
         """Logits ``[..., 4]`` -> actions ``[..., 3]`` (left and right together cancel)."""

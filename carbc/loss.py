@@ -116,7 +116,7 @@ class CloningLoss(LossModule):
         elif self.codec.kind == "multilabel":
             loss = F.binary_cross_entropy_with_logits(scores, targets, pos_weight=self.pos_weight,
                                                       reduction="none").mean(-1)
-            correct = ((scores > 0).float() == targets).float()
+            correct = ((scores > 0) == (targets > 0.5)).float()
             for i, name in enumerate(self.codec.names):
                 metrics[f"accuracy_{name}"] = correct[..., i].mean()
             metrics["accuracy"] = correct.all(-1).float().mean()

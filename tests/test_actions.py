@@ -295,3 +295,25 @@ def test_multilabel_expectation_decoding_scales_steer_and_gas_by_probability():
     assert torch.allclose(action, torch.stack([p[1] - p[0], p[2], torch.tensor(0.8)]))
     with pytest.raises(ValueError, match="decode"):
         MultiLabelCodec(decode="soft")
+
+
+def test_multilabel_soft_targets_are_fractions_of_the_label_values():
+    codec = MultiLabelCodec(targets="soft", steer=0.5, gas=1.0, brake=0.8)
+    actions = torch.tensor([[-0.25, 1.0, 0.0], [0.1, 0.4, 0.8], [-0.9, 0.0, 0.4], [0.0, 0.0, 0.0]])
+    expected = torch.tensor([[0.5, 0.0, 1.0, 0.0], [0.0, 0.2, 0.4, 1.0], [1.0, 0.0, 0.0, 0.5], [0.0, 0.0, 0.0, 0.0]])
+    torch.testing.assert_close(codec.targets(actions), expected)
+
+
+def test_multilabel_soft_targets_decode_back_to_the_action_by_expectation():
+    codec = MultiLabelCodec(targets="soft", decode="expectation", steer=0.5, gas=1.0, brake=0.8)
+    actions = torch.tensor([[-0.3, 0.7, 0.0], [0.45, 0.2, 0.8], [0.0, 1.0, 0.0]])
+    targets = codec.targets(actions).clamp(1e-6, 1 - 1e-6)
+    decoded = codec.scores_to_action(torch.logit(targets))  # brake decodes by its threshold: 0 or 0.8
+    torch.testing.assert_close(decoded, actions, atol=1e-5, rtol=0)
+
+
+def test_multilabel_bad_target_kind_and_values_raise():
+    with pytest.raises(ValueError, match="targets='fuzzy'"):
+        MultiLabelCodec(targets="fuzzy")
+    with pytest.raises(ValueError, match="must be > 0"):
+        MultiLabelCodec(steer=0.0)

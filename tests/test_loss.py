@@ -29,10 +29,10 @@ METRICS = {
 }
 
 
-def make_policy(head: str, seed: int = 0, **network_overrides):
+def make_policy(head: str, seed: int = 0, head_overrides: dict | None = None, **network_overrides):
     torch.manual_seed(seed)
     network_cfg = OmegaConf.merge(OmegaConf.load(CONF / "network" / "small.yaml"), TINY, network_overrides)
-    head_cfg = OmegaConf.load(CONF / "head" / f"{head}.yaml")
+    head_cfg = OmegaConf.merge(OmegaConf.load(CONF / "head" / f"{head}.yaml"), head_overrides or {})
     return build_policy(ENV_CFG, network_cfg, head_cfg)
 
 
@@ -254,3 +254,17 @@ def test_network_with_sensors_consumes_them(head):
     # without sensors in the batch it fails loudly
     with pytest.raises((KeyError, ValueError), match="sensors"):
         loss_fn(batch.exclude("sensors"))
+
+
+def test_multilabel_soft_targets_loss_and_accuracy():
+    """BCE against soft targets; a label counts as correct when the decision matches target > 0.5."""
+    policy = make_policy("multilabel", head_overrides={"targets": "soft"})
+    batch = make_batch()
+    out = CloningLoss(policy.scores_module, policy.codec)(batch)
+    with torch.no_grad():
+        scores = policy.network(batch["observation"])
+    targets = policy.codec.targets(batch["action"])
+    assert ((targets > 0) & (targets < 1)).any()  # genuinely soft
+    torch.testing.assert_close(out["loss_bce"].detach(), F.binary_cross_entropy_with_logits(scores, targets))
+    correct = (scores > 0) == (targets > 0.5)
+    torch.testing.assert_close(out["accuracy"], correct.all(-1).float().mean())

@@ -8,3 +8,4 @@ steer: 1.0                          # action values a set label stands for
 gas: 0.5
 brake: 0.8
 decode: threshold                   # threshold | expectation (steer, gas scaled by probabilities)
+targets: hard                       # hard (binary flags) | soft (fraction of each action value)
