@@ -1,136 +1,239 @@
-"""``python -m carbc.evaluate``: score a driver the way the course leaderboard does.
+"""``python -m carbc.evaluate``: score a driver on protocols, and write its reports.
 
-An episode with seed ``s`` is ``env.reset(seed=s)``; it runs for the protocol's
-``max_steps`` or until it terminates (lap finished, or off the playfield with -100)
-and scores the sum of its rewards. The protocol's score is the mean over its seeds.
-Output follows the course: ``episode k  reward r`` per seed, then the total.
+``make evaluate RUN=<run dir>`` rebuilds the policy from the run directory alone and
+runs two protocols (``conf/protocol/``):
 
-Drivers: ``policy=expert`` (the scripted expert, ``conf/expert/``) or ``policy=run
-run_dir=<dir>`` (a trained policy, rebuilt from its run directory alone). Results
-go to ``eval/<protocol>.json`` in the run directory (or this command's own Hydra
-directory for the expert).
+* ``protocol`` (default ``leaderboard``: the 10 course seeds, 600 steps), printed in
+  the course's output form (``episode k  reward r``, then the total);
+* ``benchmark`` (default 100 held-out seeds, 1000 steps): mean ± std, min, median,
+  share of laps finished, share of steps with all wheels on grass. ``benchmark=null``
+  skips it; ``protocol=validation`` etc. pick other seed lists and step counts.
+
+Every report also holds the scripted expert's score on the same seeds and the
+policy ÷ expert ratio (``compare_expert``); expert scores are cached under
+``paths.expert_cache`` keyed by expert config, seeds and steps. Results go to
+``eval/<protocol>.json`` and ``eval/<protocol>.csv`` (per seed) in the run directory
+(this command's Hydra directory for ``policy=expert``), plots to ``plots/`` and
+videos of chosen episodes (default: best and worst of the first protocol) to ``videos/``.
 """
 
 from __future__ import annotations
 
-import functools
+import csv
+import hashlib
+import io
 import json
+import os
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import hydra
+import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from carbc.envs import make_env
-from carbc.expert import expert_rollout
 from carbc.policy import CheckpointError, load_policy
-from carbc.rollouts import map_episodes
+from carbc.scoring import (Episode, EpisodeScore, EvaluationError, print_scores, protocol_seeds, run_episodes,
+                           summarise)
 
-__all__ = ["EpisodeScore", "protocol_seeds", "score_episode", "score", "print_scores", "main"]
+__all__ = ["expert_reference", "evaluate_protocol", "write_report", "main"]
 
-
-@dataclass
-class EpisodeScore:
-    """One scored episode."""
-
-    seed: int
-    reward: float
-    steps: int
-    terminated: bool
+CSV_FIELDS = ["seed", "reward", "steps", "terminated", "lap_finished", "grass_steps", "expert_reward"]
 
 
-def protocol_seeds(protocol) -> list[int]:
-    """The protocol's seeds: an explicit ``seeds`` list, or ``first_seed`` + ``count``."""
-    if protocol.get("seeds") is not None:
-        return [int(s) for s in protocol["seeds"]]
-    return [int(protocol["first_seed"]) + i for i in range(int(protocol["count"]))]
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
-@functools.lru_cache(maxsize=4)
-def _run_policy(run_dir: str):
-    """A run's actor and env config, loaded once per worker process."""
-    policy, cfg = load_policy(run_dir)
-    return policy.actor, cfg["env"]
+def _cache_file(cache_dir: Path, protocol: dict, expert_cfg: dict) -> Path:
+    key = json.dumps({"expert": expert_cfg, "seeds": protocol_seeds(protocol), "max_steps": protocol["max_steps"]},
+                     sort_keys=True)
+    return Path(cache_dir) / f"{protocol['name']}-{hashlib.sha256(key.encode()).hexdigest()[:12]}.json"
 
 
-def _rollout(driver: dict, seed: int, max_steps: int):
-    if driver["kind"] == "expert":
-        return expert_rollout(driver["env"], driver["expert"], seed, max_steps)
-    actor, env_cfg = _run_policy(driver["run_dir"])
-    env = make_env(env_cfg)
-    try:
-        with torch.no_grad():
-            return env.rollout(max_steps, actor, auto_reset=False, tensordict=env.reset(seed=seed),
-                               break_when_any_done=True)
-    finally:
-        env.close()
+def expert_reference(protocol: dict, env_cfg: dict, expert_cfg: dict, workers: int,
+                     cache_dir: Path | None) -> list[EpisodeScore]:
+    """The expert's scores on the protocol's seeds, from the cache when it has them."""
+    file = _cache_file(cache_dir, protocol, expert_cfg) if cache_dir is not None else None
+    if file is not None and file.is_file():
+        try:
+            return [EpisodeScore(**e) for e in json.loads(file.read_text())["episodes"]]
+        except (ValueError, KeyError, TypeError):
+            print(f"warning: ignoring the unreadable expert cache {file}; scoring the expert again", file=sys.stderr)
+    driver = {"kind": "expert", "env": env_cfg, "expert": expert_cfg}
+    scores = [e.score for e in run_episodes(driver, protocol_seeds(protocol), protocol["max_steps"], workers,
+                                            desc=f"expert reference ({protocol['name']})")]
+    if file is not None:
+        _atomic_write(file, json.dumps({"protocol": protocol, "expert": expert_cfg,
+                                        "episodes": [asdict(s) for s in scores]}, indent=2) + "\n")
+    return scores
 
 
-def score_episode(job: tuple[dict, int, int]) -> EpisodeScore:
-    """Score one episode: ``job = (driver, seed, max_steps)``.
-
-    ``driver`` is ``{"kind": "expert", "env": ..., "expert": ...}`` or
-    ``{"kind": "run", "run_dir": ...}``.
-    """
-    driver, seed, max_steps = job
-    rollout = _rollout(driver, seed, max_steps)
-    return EpisodeScore(seed=seed, reward=float(rollout["next", "reward"].sum()), steps=rollout.shape[0],
-                        terminated=bool(rollout["next", "terminated"][-1]))
-
-
-def score(driver: dict, seeds: list[int], max_steps: int, workers: int, desc: str = "episodes") -> list[EpisodeScore]:
-    """Score ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is)."""
-    jobs = [(driver, seed, max_steps) for seed in seeds]
-    return map_episodes(score_episode, jobs, workers=workers, desc=desc, steps_of=lambda s: s.steps)
-
-
-def print_scores(scores: list[EpisodeScore], label: str) -> float:
-    """Print the course's output form and return the mean."""
-    for k, s in enumerate(scores):
-        print(f"episode {k}  reward {s.reward:.2f}")
-    total = sum(s.reward for s in scores) / len(scores)
-    print(f"total score ({label}): {total:.2f}")
-    return total
+def evaluate_protocol(driver: dict, protocol: dict, workers: int, reference: list[EpisodeScore] | None = None,
+                      keep: tuple[str, ...] = ()) -> tuple[dict, list[Episode]]:
+    """Run ``driver`` on ``protocol``; returns the report (see :func:`write_report`) and the episodes."""
+    episodes = run_episodes(driver, protocol_seeds(protocol), protocol["max_steps"], workers, keep=keep,
+                            desc=f"{driver['kind']} episodes ({protocol['name']})")
+    scores = [e.score for e in episodes]
+    expert = None
+    if reference is not None:
+        for s, r in zip(scores, reference, strict=True):
+            s.expert_reward = r.reward
+        expert = {"summary": summarise(reference)}
+    summary = summarise(scores)
+    ratio = summary["mean"] / expert["summary"]["mean"] if expert and expert["summary"]["mean"] else None
+    report = {"protocol": protocol, "policy": driver["kind"], "run_dir": driver.get("run_dir"), "summary": summary,
+              "expert": expert, "ratio": ratio, "episodes": [asdict(s) for s in scores]}
+    return report, episodes
 
 
-def write_report(out_dir: Path, protocol: dict, policy: str, scores: list[EpisodeScore]) -> Path:
-    """``<out_dir>/eval/<protocol>.json`` with the per-seed scores."""
-    out = Path(out_dir) / "eval" / f"{protocol['name']}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    mean = sum(s.reward for s in scores) / len(scores)
-    out.write_text(json.dumps({"protocol": protocol, "policy": policy, "mean": mean,
-                               "episodes": [asdict(s) for s in scores]}, indent=2) + "\n")
-    return out
+def write_report(out_dir: Path, report: dict) -> tuple[Path, Path]:
+    """``<out_dir>/eval/<protocol>.json`` (report) and ``.csv`` (one row per seed), atomically."""
+    name = report["protocol"]["name"]
+    base = Path(out_dir) / "eval"
+    json_path, csv_path = base / f"{name}.json", base / f"{name}.csv"
+    _atomic_write(json_path, json.dumps(report, indent=2) + "\n")
+    rows = io.StringIO()
+    writer = csv.DictWriter(rows, fieldnames=CSV_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows({k: e[k] for k in CSV_FIELDS} for e in report["episodes"])
+    _atomic_write(csv_path, rows.getvalue())
+    return json_path, csv_path
+
+
+def print_summary(report: dict) -> None:
+    """One line: mean ± std, min, median, laps, grass and the expert ratio."""
+    s, p = report["summary"], report["protocol"]
+    line = (f"{p['name']} ({s['episodes']} seeds, {p['max_steps']} steps): {s['mean']:.1f} ± {s['std']:.1f}, "
+            f"min {s['min']:.1f}, median {s['median']:.1f}, laps finished {100 * s['lap_share']:.0f} %, "
+            f"all wheels on grass {100 * s['grass_share']:.1f} % of steps")
+    if report["expert"] is not None:
+        line += f"; expert {report['expert']['summary']['mean']:.1f}, policy ÷ expert {report['ratio']:.3f}"
+    print(line)
+
+
+def _video_seeds(report: dict, choices) -> list[tuple[str, int]]:
+    """(label, seed) of the chosen episodes: ``best``, ``worst`` or a seed of the protocol."""
+    episodes = report["episodes"]
+    picked = []
+    for choice in choices:
+        if choice == "best":
+            picked.append(("best", max(episodes, key=lambda e: e["reward"])["seed"]))
+        elif choice == "worst":
+            picked.append(("worst", min(episodes, key=lambda e: e["reward"])["seed"]))
+        elif int(choice) in {e["seed"] for e in episodes}:
+            picked.append(("seed", int(choice)))
+        else:
+            raise ValueError(f"video.episodes: {choice!r} is neither best, worst nor a seed of protocol "
+                             f"{report['protocol']['name']}")
+    return list(dict.fromkeys(picked))
+
+
+def write_videos(out_dir: Path, driver: dict, report: dict, video_cfg: dict) -> list[Path]:
+    """Re-drive the chosen episodes with pixels kept and write them with an action overlay."""
+    from carbc.video import record_episode  # imageio only when videos are asked for
+
+    paths = []
+    for label, seed in _video_seeds(report, video_cfg["episodes"]):
+        path = Path(out_dir) / "videos" / f"{report['protocol']['name']}_{label}_{seed}.{video_cfg['format']}"
+        reward = record_episode(driver, seed, report["protocol"]["max_steps"], path, fps=int(video_cfg["fps"]),
+                                scale=int(video_cfg["scale"]), expert_overlay=bool(video_cfg["expert_overlay"]))
+        scored = next(e["reward"] for e in report["episodes"] if e["seed"] == seed)
+        if abs(reward - scored) > 1e-3:
+            print(f"warning: the video of seed {seed} scored {reward:.2f}, the evaluation {scored:.2f}", file=sys.stderr)
+        paths.append(path)
+    return paths
+
+
+def write_plots(out_dir: Path, reports: list[dict], traces: list[dict], codec) -> list[Path]:
+    """Learning curves (runs), per-seed bars, and action plots from the first protocol's traces."""
+    from carbc import plots
+
+    out_dir = Path(out_dir)
+    paths = []
+    if (out_dir / "metrics" / "scalars").is_dir():
+        paths.append(plots.learning_curves(out_dir, out_dir / "plots" / "learning_curves.png"))
+    for report in reports:
+        paths.append(plots.score_bars(report, out_dir / "plots" / f"scores_{report['protocol']['name']}.png"))
+    labelled = [t for t in traces if t and "expert_action" in t]
+    if labelled:
+        name = reports[0]["protocol"]["name"]
+        policy_actions = np.concatenate([t["action"] for t in labelled])
+        expert_actions = np.concatenate([t["expert_action"] for t in labelled])
+        paths.append(plots.action_histograms(policy_actions, expert_actions, out_dir / "plots" / f"actions_{name}.png"))
+        if codec is not None and codec.kind == "classification":
+            chosen = np.concatenate([t["scores"].argmax(-1) for t in labelled])
+            demanded = codec.targets(torch.from_numpy(expert_actions)).numpy()
+            paths.append(plots.confusion_matrix(demanded, chosen, codec.names, out_dir / "plots" / f"confusion_{name}.png",
+                                                title=f"classes on {name} states: expert (rows) vs policy"))
+    return paths
+
+
+def _driver(cfg: DictConfig) -> tuple[dict, Path, object]:
+    """(driver, output directory, codec or None) from the command line; exits on bad input."""
+    expert_cfg = OmegaConf.to_container(cfg.expert, resolve=True)
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    if cfg.policy == "expert":
+        return {"kind": "expert", "env": env_cfg, "expert": expert_cfg}, Path(HydraConfig.get().runtime.output_dir), None
+    if cfg.policy != "run":
+        raise ValueError(f"policy={cfg.policy!r} is not one of expert, run")
+    if not cfg.run_dir:
+        raise ValueError("policy=run needs run_dir=<training run directory>")
+    codec = load_policy(str(cfg.run_dir))[0].codec  # fails here, with one sentence, not in a worker
+    return {"kind": "run", "run_dir": str(cfg.run_dir), "expert": expert_cfg}, Path(cfg.run_dir), codec
+
+
+def run(cfg: DictConfig) -> list[dict]:
+    """Evaluate on ``protocol`` (and ``benchmark``); write reports, plots and videos."""
+    driver, out_dir, codec = _driver(cfg)
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    protocols = [OmegaConf.to_container(p, resolve=True) for p in (cfg.protocol, cfg.get("benchmark")) if p]
+    if len({p["name"] for p in protocols}) < len(protocols):
+        raise ValueError(f"protocol and benchmark are both named {protocols[0]['name']!r}; give benchmark=null "
+                         f"or another benchmark")
+    _video_seeds({"protocol": protocols[0], "episodes": [{"seed": s, "reward": 0} for s in protocol_seeds(protocols[0])]},
+                 cfg.video.episodes)  # a bad video choice fails before any episode runs or any report is written
+    workers = int(cfg.workers)
+    reports, traces = [], []
+    for k, protocol in enumerate(protocols):
+        reference = None
+        if cfg.compare_expert and driver["kind"] == "run":
+            reference = expert_reference(protocol, env_cfg, driver["expert"], workers, Path(cfg.paths.expert_cache))
+        keep = ("action", "scores", "expert_action") if k == 0 and driver["kind"] == "run" and cfg.plots else ()
+        report, episodes = evaluate_protocol(driver, protocol, workers, reference, keep=keep)
+        if driver["kind"] == "expert" and cfg.compare_expert:  # the expert is its own reference
+            report["expert"], report["ratio"] = {"summary": report["summary"]}, 1.0
+        if k == 0:
+            print_scores([EpisodeScore(**e) for e in report["episodes"]],
+                         f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps, "
+                         f"policy={driver['kind']}")
+            traces = [e.trace for e in episodes]
+        print_summary(report)
+        for path in write_report(out_dir, report):
+            print(f"wrote {path}")
+        reports.append(report)
+    if cfg.plots:
+        for path in write_plots(out_dir, reports, traces, codec):
+            print(f"wrote {path}")
+    if cfg.video.episodes:
+        for path in write_videos(out_dir, driver, reports[0], OmegaConf.to_container(cfg.video, resolve=True)):
+            print(f"wrote {path}")
+    return reports
 
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    if cfg.policy == "expert":
-        driver = {"kind": "expert", "env": OmegaConf.to_container(cfg.env, resolve=True),
-                  "expert": OmegaConf.to_container(cfg.expert, resolve=True)}
-        out_dir = Path(HydraConfig.get().runtime.output_dir)
-    elif cfg.policy == "run":
-        if not cfg.run_dir:
-            print("error: policy=run needs run_dir=<training run directory>", file=sys.stderr)
-            sys.exit(2)
-        try:
-            _run_policy(str(cfg.run_dir))  # fail here, with one sentence, not in a worker
-        except CheckpointError as error:
-            print(f"error: {error}", file=sys.stderr)
-            sys.exit(2)
-        driver = {"kind": "run", "run_dir": str(cfg.run_dir)}
-        out_dir = Path(cfg.run_dir)
-    else:
-        print(f"error: policy={cfg.policy!r} is not one of expert, run", file=sys.stderr)
+def main(cfg: DictConfig) -> float:
+    try:
+        reports = run(cfg)
+    except (CheckpointError, EvaluationError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
-    protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
-    scores = score(driver, protocol_seeds(protocol), int(protocol["max_steps"]), int(cfg.workers),
-                   desc=f"{cfg.policy} episodes")
-    print_scores(scores, f"{protocol['name']}, {len(scores)} seeds, {protocol['max_steps']} steps, policy={cfg.policy}")
-    print(f"wrote {write_report(out_dir, protocol, cfg.policy, scores)}")
+    return reports[0]["summary"]["mean"]
 
 
 if __name__ == "__main__":

@@ -5,6 +5,10 @@ one episode per task in a pool of processes scales with cores (measured here: tw
 gymnasium processes 222 steps/s vs 119 for one), where TorchRL's ``ParallelEnv``
 synchronises every step (93 steps/s for two). Results come back in job order, so
 they do not depend on the number of workers.
+
+Workers are forked from a ``forkserver`` that has imported carbc's rollout code once
+(torch, TorchRL, gymnasium: seconds per process with ``spawn``); forking from it is
+safe with torch's thread pools, unlike forking the main process.
 """
 
 from __future__ import annotations
@@ -20,6 +24,9 @@ __all__ = ["map_episodes"]
 
 Job = TypeVar("Job")
 Result = TypeVar("Result")
+
+
+_PRELOAD = ["carbc.scoring", "carbc.collect"]
 
 
 def _init_worker() -> None:
@@ -56,10 +63,16 @@ def map_episodes(
             bar.update()
 
         if workers == 1 or len(jobs) <= 1:
-            for index, job in enumerate(jobs):
-                record(index, work(job))
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)  # as in a worker: batch-1 inference is fastest on one thread
+            try:
+                for index, job in enumerate(jobs):
+                    record(index, work(job))
+            finally:
+                torch.set_num_threads(threads)
         else:
-            context = mp.get_context("spawn")
+            context = mp.get_context("forkserver")
+            context.set_forkserver_preload(_PRELOAD)
             with context.Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
                 for index, result in pool.imap_unordered(_indexed, [(work, i, job) for i, job in enumerate(jobs)]):
                     record(index, result)

@@ -34,12 +34,13 @@ from tqdm.auto import tqdm
 
 from carbc.collect import collect_expert
 from carbc.data import DemoDataError, DemoStore, package_versions
-from carbc.evaluate import print_scores, protocol_seeds, score, write_report
+from carbc.evaluate import evaluate_protocol, write_report
 from carbc.loss import CloningLoss
 from carbc.policy import CHECKPOINT, CheckpointError, build_policy, save_checkpoint
+from carbc.scoring import print_scores
+from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
 
 LAST = "last.pt"  # the latest state (weights, optimiser, RNG) for resume=true
-from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
 
 __all__ = ["obtain_store", "class_balance", "git_state", "run_training", "main"]
 
@@ -197,10 +198,10 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     train_seconds = time.perf_counter() - started
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
-    scores = score({"kind": "run", "run_dir": str(run_dir)}, protocol_seeds(protocol), int(protocol["max_steps"]),
-                   int(cfg.workers), desc=f"{protocol['name']} episodes")
-    total = print_scores(scores, f"{protocol['name']}, {len(scores)} seeds, {protocol['max_steps']} steps")
-    write_report(run_dir, protocol, "run", scores)
+    report, episodes = evaluate_protocol({"kind": "run", "run_dir": str(run_dir)}, protocol, int(cfg.workers))
+    total = print_scores([e.score for e in episodes],
+                         f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps")
+    write_report(run_dir, report)
     summary = {"score": total, "protocol": protocol["name"], "best_val_loss": best,
                "train_seconds": train_seconds, "total_seconds": time.perf_counter() - started}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

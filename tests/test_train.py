@@ -55,7 +55,8 @@ def test_driver_matches_the_actor(run_dir):
 
 def test_evaluate_rebuilds_the_run_and_reproduces_its_scores(run_dir):
     done = _run("carbc.evaluate", "policy=run", f"run_dir={run_dir}", "protocol=leaderboard",
-                "protocol.name=again", "protocol.seeds=[1000,1001]", "protocol.max_steps=30", "workers=1")
+                "protocol.name=again", "protocol.seeds=[1000,1001]", "protocol.max_steps=30", "workers=1",
+                "benchmark=null", "compare_expert=false", "plots=false", "video.episodes=[]")
     assert done.returncode == 0, done.stderr[-3000:]
     first = json.loads((run_dir / "eval" / "fast_dev_run.json").read_text())["episodes"]
     again = json.loads((run_dir / "eval" / "again.json").read_text())["episodes"]

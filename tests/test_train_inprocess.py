@@ -7,29 +7,15 @@ from pathlib import Path
 import pytest
 import torch
 
-from carbc.collect import collect_expert
-from carbc.config import compose_config, group_dict
-from carbc.data import DemoStore
-from carbc.train import LAST, run_training
-
-TINY = ["train.steps=6", "train.eval_every=3", "train.log_every=2", "train.batch_size=8", "data.val_episodes=1",
-        "protocol.name=tiny", "protocol.seeds=[1000]", "protocol.max_steps=10", "workers=1",
-        "network.channels=[4,8]", "network.kernels=[5,3]", "network.strides=[4,4]", "network.hidden=[16]"]
-
+from carbc.train import LAST
+from tests.tiny import TINY, tiny_store, train_tiny
 
 @pytest.fixture(scope="module")
 def store_path(tmp_path_factory) -> Path:
-    cfg = compose_config("train")
-    episodes = collect_expert(group_dict(cfg, "env"), group_dict(cfg, "expert"), [100000, 100001], 40, workers=1)
-    path = tmp_path_factory.mktemp("demos") / "tiny"
-    DemoStore.write(path, episodes, info={"source": "expert"})
-    return path
+    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
 
 
-def _train(store_path: Path, run_dir: Path, *overrides: str) -> dict:
-    cfg = compose_config("train", [*TINY, f"data.store={store_path}", f"paths.root_dir={run_dir}", *overrides])
-    run_dir.mkdir(parents=True, exist_ok=True)
-    return run_training(cfg, run_dir)
+_train = train_tiny
 
 
 def _weights(run_dir: Path) -> dict:

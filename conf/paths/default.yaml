@@ -2,3 +2,4 @@
 root_dir: ${oc.env:CARBC_ROOT,${hydra:runtime.cwd}}
 experiments_dir: ${paths.root_dir}/experiments
 demos_dir: ${paths.experiments_dir}/demos
+expert_cache: ${paths.experiments_dir}/expert_scores   # expert scores per protocol (carbc.evaluate)

@@ -1,0 +1,193 @@
+"""Scoring episodes the way the course leaderboard does, with per-episode metrics.
+
+An episode with seed ``s`` is ``env.reset(seed=s)``; it runs for ``max_steps`` or
+until it terminates (lap finished, or off the playfield with -100) and scores the
+sum of its rewards. Each :class:`EpisodeScore` also records whether the lap was
+finished and how many steps had all four wheels on grass (read from the simulator
+by :class:`WheelsOnGrass`).
+
+Drivers are plain dicts, so they travel to worker processes:
+``{"kind": "expert", "env": ..., "expert": ...}`` (the scripted expert) or
+``{"kind": "run", "run_dir": ...}`` (a trained policy rebuilt from its run directory).
+Episodes run over worker processes (:func:`carbc.rollouts.map_episodes`); results
+come back in seed order and do not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import functools
+import statistics
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from carbc.envs import make_env
+from carbc.expert import ExpertAction, expert_policy
+from carbc.policy import load_policy
+from carbc.rollouts import map_episodes
+
+__all__ = ["TRACE_KEYS", "EvaluationError", "WheelsOnGrass", "EpisodeScore", "Episode", "protocol_seeds", "run_episode",
+           "run_episodes", "score", "summarise", "print_scores"]
+
+
+TRACE_KEYS = ("action", "scores", "expert_action", "pixels")
+
+
+class EvaluationError(RuntimeError):
+    """A policy failed during an episode; the message names the seed and the step."""
+
+
+class WheelsOnGrass(Transform):
+    """Write ``on_grass`` (bool ``[1]``): all four wheels touch no road tile.
+
+    Privileged: it reads the simulator through ``parent.base_env._env.unwrapped``.
+    """
+
+    def __init__(self, out_key: str = "on_grass"):
+        super().__init__(in_keys=[], out_keys=[out_key])
+
+    def _read(self, tensordict: TensorDictBase) -> TensorDictBase:
+        wheels = self.parent.base_env._env.unwrapped.car.wheels
+        tensordict.set(self.out_keys[0], torch.tensor([all(len(w.tiles) == 0 for w in wheels)]))
+        return tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._read(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._read(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec[self.out_keys[0]] = Unbounded(shape=(1,), dtype=torch.bool, device=observation_spec.device)
+        return observation_spec
+
+
+@dataclass
+class EpisodeScore:
+    """One scored episode (``expert_reward``: the expert's sum on the same seed, if known)."""
+
+    seed: int
+    reward: float
+    steps: int
+    terminated: bool
+    lap_finished: bool = False
+    grass_steps: int = 0
+    expert_reward: float | None = None
+
+
+@dataclass
+class Episode:
+    """A scored episode and the per-step arrays it was asked to keep.
+
+    ``trace`` maps keys of :data:`TRACE_KEYS` to numpy arrays over the visited states:
+    ``action`` ``[T, 3]``, ``scores`` ``[T, K]`` (trained policies), ``expert_action``
+    ``[T, 3]`` (the expert's action for the same state), ``pixels`` ``[T, 96, 96, 3]``.
+    """
+
+    score: EpisodeScore
+    trace: dict[str, np.ndarray] | None = None
+
+
+def protocol_seeds(protocol: Mapping) -> list[int]:
+    """The protocol's seeds: an explicit ``seeds`` list, or ``first_seed`` + ``count``."""
+    if protocol.get("seeds") is not None:
+        return [int(s) for s in protocol["seeds"]]
+    return [int(protocol["first_seed"]) + i for i in range(int(protocol["count"]))]
+
+
+@functools.lru_cache(maxsize=4)
+def _run_policy(run_dir: str):
+    """A run's actor and env config, loaded once per worker process."""
+    policy, cfg = load_policy(run_dir)
+    return policy.actor, cfg["env"]
+
+
+class _Guarded:
+    """Call a policy; a crash or a non-finite action becomes an :class:`EvaluationError`."""
+
+    def __init__(self, policy, seed: int):
+        self.policy, self.seed = policy, seed
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        step = int(tensordict["step_count"].reshape(-1)[0]) if "step_count" in tensordict.keys() else -1
+        try:
+            tensordict = self.policy(tensordict)
+        except Exception as error:
+            raise EvaluationError(f"the policy crashed at seed {self.seed}, step {step}: "
+                                  f"{type(error).__name__}: {error}") from error
+        action = tensordict["action"]
+        if not torch.isfinite(action).all():
+            raise EvaluationError(f"the policy returned a non-finite action {action.tolist()} at seed {self.seed}, "
+                                  f"step {step}; check the run's weights (NaN) or its input")
+        return tensordict
+
+
+def run_episode(job: tuple) -> Episode:
+    """One episode: ``job = (driver, seed, max_steps, keep)``, ``keep`` a subset of :data:`TRACE_KEYS`."""
+    driver, seed, max_steps, keep = job
+    unknown = set(keep) - set(TRACE_KEYS)
+    if unknown:
+        raise ValueError(f"cannot keep {sorted(unknown)}; known: {list(TRACE_KEYS)}")
+    extra: list[Transform] = [WheelsOnGrass()]
+    if driver["kind"] == "expert":
+        env_cfg, policy = driver["env"], expert_policy()
+        extra.append(ExpertAction(driver["expert"]))
+    else:
+        actor, env_cfg = _run_policy(driver["run_dir"])
+        policy = _Guarded(actor, seed)
+        if "expert_action" in keep:
+            if driver.get("expert") is None:
+                raise ValueError("keeping expert_action needs the driver's expert config (driver['expert'])")
+            extra.append(ExpertAction(driver["expert"]))
+    env = make_env(env_cfg, extra_transforms=extra)
+    try:
+        with torch.no_grad():
+            rollout = env.rollout(max_steps, policy, auto_reset=False, tensordict=env.reset(seed=seed),
+                                  break_when_any_done=True)
+        simulator = env.base_env._env.unwrapped
+        lap_finished = bool(simulator.new_lap or simulator.tile_visited_count == len(simulator.track))
+    finally:
+        env.close()
+    result = EpisodeScore(seed=seed, reward=float(rollout["next", "reward"].sum()), steps=rollout.shape[0],
+                          terminated=bool(rollout["next", "terminated"][-1]), lap_finished=lap_finished,
+                          grass_steps=int(rollout["next", "on_grass"].sum()))
+    trace = {k: rollout[k].numpy() for k in keep if k in rollout.keys()} if keep else None
+    return Episode(result, trace)
+
+
+def run_episodes(driver: dict, seeds: Sequence[int], max_steps: int, workers: int, keep: Sequence[str] = (),
+                 desc: str = "episodes") -> list[Episode]:
+    """Run ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is)."""
+    jobs = [(driver, int(seed), int(max_steps), tuple(keep)) for seed in seeds]
+    return map_episodes(run_episode, jobs, workers=workers, desc=desc, steps_of=lambda e: e.score.steps)
+
+
+def score(driver: dict, seeds: Sequence[int], max_steps: int, workers: int,
+          desc: str = "episodes") -> list[EpisodeScore]:
+    """The :class:`EpisodeScore` of each seed (see :func:`run_episodes`)."""
+    return [episode.score for episode in run_episodes(driver, seeds, max_steps, workers, desc=desc)]
+
+
+def summarise(scores: Sequence[EpisodeScore]) -> dict:
+    """Mean, std (population), min, median, max of the rewards; lap and grass shares."""
+    rewards = [s.reward for s in scores]
+    steps = sum(s.steps for s in scores)
+    return {"mean": statistics.fmean(rewards), "std": statistics.pstdev(rewards), "min": min(rewards),
+            "median": statistics.median(rewards), "max": max(rewards),
+            "lap_share": sum(s.lap_finished for s in scores) / len(scores),
+            "grass_share": sum(s.grass_steps for s in scores) / max(steps, 1),
+            "episodes": len(scores), "steps": steps}
+
+
+def print_scores(scores: Sequence[EpisodeScore], label: str) -> float:
+    """Print the course's output form (``episode k  reward r``, then the total); return the mean."""
+    for k, s in enumerate(scores):
+        print(f"episode {k}  reward {s.reward:.2f}")
+    total = statistics.fmean(s.reward for s in scores)
+    print(f"total score ({label}): {total:.2f}")
+    return total

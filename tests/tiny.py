@@ -1,0 +1,30 @@
+"""Tiny real training runs for tests: a 2-episode expert store and a few optimizer steps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from carbc.collect import collect_expert
+from carbc.config import compose_config, group_dict
+from carbc.data import DemoStore
+from carbc.train import run_training
+
+__all__ = ["TINY", "tiny_store", "train_tiny"]
+
+TINY = ["train.steps=6", "train.eval_every=3", "train.log_every=2", "train.batch_size=8", "data.val_episodes=1",
+        "protocol.name=tiny", "protocol.seeds=[1000]", "protocol.max_steps=10", "workers=1",
+        "network.channels=[4,8]", "network.kernels=[5,3]", "network.strides=[4,4]", "network.hidden=[16]"]
+
+
+def tiny_store(path: Path) -> Path:
+    """Two 40-step expert episodes (demonstration seeds 100000, 100001) written to ``path``."""
+    cfg = compose_config("train")
+    episodes = collect_expert(group_dict(cfg, "env"), group_dict(cfg, "expert"), [100000, 100001], 40, workers=1)
+    return DemoStore.write(path, episodes, info={"source": "expert"}).path
+
+
+def train_tiny(store: Path, run_dir: Path, *overrides: str) -> dict:
+    """Train a tiny policy from ``store`` into ``run_dir`` (created); returns the run's summary."""
+    cfg = compose_config("train", [*TINY, f"data.store={store}", f"paths.root_dir='{run_dir}'", *overrides])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_training(cfg, run_dir)
