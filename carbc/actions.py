@@ -101,9 +101,10 @@ class MultiLabelCodec:
         steer_threshold, gas_threshold, brake_threshold: the flag rule (module doc).
         thresholds: decision thresholds on the four probabilities when decoding.
         steer, gas, brake: the action values a set label stands for.
-        decode: ``threshold`` (each label on or off) or ``expectation`` (steer and gas
-            scaled by their probabilities: ``steer * (p_right - p_left)``,
-            ``gas * p_gas``; brake stays thresholded).
+        decode: ``threshold`` (each label on or off), ``expectation`` (each value
+            scaled by its probability: ``steer * (p_right - p_left)``, ``gas * p_gas``,
+            ``brake * p_brake``) or ``expectation_threshold_brake`` (steer and gas by
+            expectation, brake on or off).
         targets: ``hard`` (the binary flags of the module doc's rule) or ``soft``
             (how much of each label's action value the demonstration used:
             ``clamp(-steer_demo / steer, 0, 1)`` for left, ``clamp(gas_demo / gas, 0, 1)``
@@ -113,12 +114,13 @@ class MultiLabelCodec:
 
     kind = "multilabel"
     names = ("left", "right", "gas", "brake")
+    DECODINGS = ("threshold", "expectation", "expectation_threshold_brake")
 
     def __init__(self, steer_threshold: float = 0.1, gas_threshold: float = 0.05, brake_threshold: float = 0.05,
                  thresholds: Sequence[float] = (0.5, 0.5, 0.5, 0.5), steer: float = 1.0, gas: float = 0.5,
                  brake: float = 0.8, decode: str = "threshold", targets: str = "hard"):
-        if decode not in ("threshold", "expectation"):
-            raise ValueError(f"head decode={decode!r} is not one of threshold, expectation")
+        if decode not in self.DECODINGS:
+            raise ValueError(f"head decode={decode!r} is not one of {', '.join(self.DECODINGS)}")
         if targets not in ("hard", "soft"):
             raise ValueError(f"head targets={targets!r} is not one of hard, soft")
         if min(steer, gas, brake) <= 0:
@@ -147,6 +149,8 @@ class MultiLabelCodec:
         probabilities = scores.sigmoid()
         on = (probabilities > self.thresholds.to(scores.device)).float()
         if self.decode == "expectation":
+            on = probabilities
+        elif self.decode == "expectation_threshold_brake":
             on = torch.cat([probabilities[..., :3], on[..., 3:]], dim=-1)
         steer_value, gas_value, brake_value = self.values
         left, right, gas, brake = on.unbind(-1)

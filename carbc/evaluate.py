@@ -112,7 +112,7 @@ def print_summary(report: dict) -> None:
     line = (f"{p['name']} ({s['episodes']} seeds, {p['max_steps']} steps): {s['mean']:.1f} ± {s['std']:.1f}, "
             f"min {s['min']:.1f}, median {s['median']:.1f}, laps finished {100 * s['lap_share']:.0f} %, "
             f"all wheels on grass {100 * s['grass_share']:.1f} % of steps")
-    if report["expert"] is not None:
+    if report["ratio"] is not None:
         line += f"; expert {report['expert']['summary']['mean']:.1f}, policy ÷ expert {report['ratio']:.3f}"
     print(line)
 
@@ -126,7 +126,7 @@ def _video_seeds(report: dict, choices) -> list[tuple[str, int]]:
             picked.append(("best", max(episodes, key=lambda e: e["reward"])["seed"]))
         elif choice == "worst":
             picked.append(("worst", min(episodes, key=lambda e: e["reward"])["seed"]))
-        elif int(choice) in {e["seed"] for e in episodes}:
+        elif str(choice).lstrip("-").isdigit() and int(choice) in {e["seed"] for e in episodes}:
             picked.append(("seed", int(choice)))
         else:
             raise ValueError(f"video.episodes: {choice!r} is neither best, worst nor a seed of protocol "
@@ -197,7 +197,7 @@ def run(cfg: DictConfig) -> list[dict]:
         raise ValueError(f"protocol and benchmark are both named {protocols[0]['name']!r}; give benchmark=null "
                          f"or another benchmark")
     _video_seeds({"protocol": protocols[0], "episodes": [{"seed": s, "reward": 0} for s in protocol_seeds(protocols[0])]},
-                 cfg.video.episodes)  # a bad video choice fails before any episode runs or any report is written
+                 cfg.video.episodes or [])  # a bad video choice fails before any episode runs or report is written
     workers = int(cfg.workers)
     reports, traces = [], []
     for k, protocol in enumerate(protocols):

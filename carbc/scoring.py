@@ -120,6 +120,10 @@ class _Guarded:
         except Exception as error:
             raise EvaluationError(f"the policy crashed at seed {self.seed}, step {step}: "
                                   f"{type(error).__name__}: {error}") from error
+        scores = tensordict.get("scores", None)
+        if scores is not None and not torch.isfinite(scores).all():
+            raise EvaluationError(f"the policy's network returned non-finite scores at seed {self.seed}, step {step}; "
+                                  f"check the run's weights (NaN) or its input")
         action = tensordict["action"]
         if not torch.isfinite(action).all():
             raise EvaluationError(f"the policy returned a non-finite action {action.tolist()} at seed {self.seed}, "

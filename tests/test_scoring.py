@@ -14,8 +14,15 @@ import pytest
 import torch
 
 from carbc.envs import make_env
-from carbc.scoring import (EpisodeScore, EvaluationError, WheelsOnGrass, print_scores, run_episode, run_episodes,
-                           summarise)
+from carbc.scoring import (
+    EpisodeScore,
+    EvaluationError,
+    WheelsOnGrass,
+    print_scores,
+    run_episode,
+    run_episodes,
+    summarise,
+)
 from tests.tiny import tiny_store, train_tiny
 
 SEEDS = [1000, 1001]  # validation seeds; tests never use the course seeds
@@ -144,12 +151,24 @@ def test_a_nan_policy_names_seed_and_step(nan_run):
         run_episode(({"kind": "run", "run_dir": str(nan_run)}, 1001, 5, ()))
 
 
+def test_nan_scores_fail_even_when_the_decoded_action_is_finite(nan_run, tmp_path):
+    """argmax over NaN class scores still picks a class: the scores themselves are checked."""
+    copy = Path(shutil.copytree(nan_run, tmp_path / "run"))
+    checkpoint = torch.load(copy / "checkpoint.pt", weights_only=True)
+    checkpoint["config"]["head"] = {"_target_": "carbc.actions.ClassCodec"}
+    head_width = len(checkpoint["network"][next(reversed(checkpoint["network"]))])
+    checkpoint["config"]["head"]["classes"] = {f"c{i}": [0.0, 0.5, 0.0] for i in range(head_width)}
+    torch.save(checkpoint, copy / "checkpoint.pt")
+    with pytest.raises(EvaluationError, match=r"non-finite scores at seed 1000, step 0\b"):
+        run_episode(({"kind": "run", "run_dir": str(copy)}, 1000, 5, ()))
+
+
 def test_a_nan_policy_on_the_command_line_is_one_sentence(nan_run):
     before = sorted(p.name for p in (nan_run / "eval").iterdir())
     done = subprocess.run([sys.executable, "-m", "carbc.evaluate", "policy=run", f"run_dir='{nan_run}'",
                            "protocol.seeds=[1000]", "protocol.max_steps=5", "benchmark=null", "compare_expert=false",
                            "plots=false", "video.episodes=[]", "workers=1", f"paths.root_dir='{nan_run.parent}'"],
-                          capture_output=True, text=True, timeout=600, cwd=nan_run.parent)
+                          check=False, capture_output=True, text=True, timeout=600, cwd=nan_run.parent)
     assert done.returncode == 2, done.stderr[-3000:]
     assert "Traceback" not in done.stderr
     errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
@@ -170,7 +189,7 @@ def test_lap_finished(env_cfg, expert_cfg):
         env.reset(seed=1000)
         total = 0.0
         for t, action in enumerate(full.trace["action"]):
-            _, reward, terminated, truncated, _ = env.step(action)
+            _, reward, terminated, _, _ = env.step(action)
             total += float(reward)
             assert terminated == (t == full.score.steps - 1)
         sim = env.unwrapped
