@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install train evaluate demos test test-slow expert-score bench lock clean
+.PHONY: help install train evaluate report demos test test-slow expert-score bench lock clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -22,9 +22,13 @@ $(STAMP): pyproject.toml constraints.txt
 train: $(STAMP) ## Train the default policy (collects demos if needed) and print its leaderboard score (ARGS=overrides)
 	$(PY) -m carbc.train $(ARGS)
 
-evaluate: $(STAMP) ## Score a run on the course leaderboard: make evaluate RUN=<run dir> [ARGS=protocol=...]
+evaluate: $(STAMP) ## Leaderboard + 100-seed benchmark of a run, vs the expert, with plots and videos: make evaluate RUN=<run dir> [ARGS=...]
 	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make evaluate RUN=experiments/train/<date>_<time>" >&2; exit 2; }
 	$(PY) -m carbc.evaluate policy=run run_dir=$(RUN) $(ARGS)
+
+report: $(STAMP) ## Markdown table + bar plot over run directories: make report RUNS="<dirs or globs>"
+	@test -n "$(RUNS)" || { echo "error: give RUNS=<run or sweep directories, or globs>, e.g. make report RUNS=experiments/train" >&2; exit 2; }
+	$(PY) -m carbc.report $(RUNS) $(ARGS)
 
 demos: $(STAMP) ## Record expert demonstrations into experiments/demos/<name>/ (ARGS=hydra overrides)
 	$(PY) -m carbc.collect $(ARGS)
@@ -36,8 +40,7 @@ test-slow: $(STAMP) ## Run only the slow tests
 	$(PY) -m pytest -m slow $(ARGS)
 
 expert-score: $(STAMP) ## Score the scripted expert: course leaderboard (600 steps) + 20 held-out seeds (1000 steps)
-	$(PY) -m carbc.evaluate policy=expert protocol=leaderboard $(ARGS)
-	$(PY) -m carbc.evaluate policy=expert protocol=expert_check $(ARGS)
+	$(PY) -m carbc.evaluate policy=expert protocol=leaderboard protocol@benchmark=expert_check video.episodes=[] $(ARGS)
 
 lock: $(STAMP) ## Rewrite constraints.txt from the installed environment
 	{ head -2 constraints.txt; $(PY) -m pip freeze --exclude-editable | sed 's/+cpu//'; } > constraints.tmp && mv constraints.tmp constraints.txt
@@ -45,5 +48,5 @@ lock: $(STAMP) ## Rewrite constraints.txt from the installed environment
 clean: ## Remove the virtual environment and caches (keeps experiments/)
 	rm -rf $(VENV) .pytest_cache carbc.egg-info
 
-bench: $(STAMP) ## Throughput side by side in one run: raw gymnasium vs carbc collection on 1 and 2 workers
+bench: $(STAMP) ## Throughput side by side in one run: raw gymnasium vs carbc collection; evaluation on 1 vs 2 workers
 	$(PY) -m carbc.bench $(ARGS)

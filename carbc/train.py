@@ -202,6 +202,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     total = print_scores([e.score for e in episodes],
                          f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps")
     write_report(run_dir, report)
+    logger.log_scalar(f"eval/{protocol['name']}", total, step=int(cfg.train.steps))
     summary = {"score": total, "protocol": protocol["name"], "best_val_loss": best,
                "train_seconds": train_seconds, "total_seconds": time.perf_counter() - started}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

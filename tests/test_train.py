@@ -35,6 +35,10 @@ def test_run_directory_is_complete(run_dir):
     for name in ("checkpoint.pt", "summary.json", "eval/fast_dev_run.json", ".hydra/config.yaml"):
         assert (run_dir / name).is_file(), name
     assert list((run_dir / "metrics").rglob("*.csv")), "TorchRL CSV logger wrote no metrics"
+    score = json.loads((run_dir / "summary.json").read_text())["score"]
+    logged = (run_dir / "metrics" / "scalars" / "eval" / "fast_dev_run.csv").read_text().split()
+    step, value = logged[-1].split(",")
+    assert int(float(step)) == 20 and float(value) == pytest.approx(score)  # the leaderboard-style score, logged
     checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert checkpoint["config"]["env"]["frame_stack"] == 2
     assert checkpoint["data"]["train_episodes"] == [0] and checkpoint["data"]["val_episodes"] == [1]
@@ -54,7 +58,8 @@ def test_driver_matches_the_actor(run_dir):
 
 
 def test_evaluate_rebuilds_the_run_and_reproduces_its_scores(run_dir):
-    done = _run("carbc.evaluate", "policy=run", f"run_dir={run_dir}", "protocol=leaderboard",
+    done = _run("carbc.evaluate", "policy=run", f"run_dir={run_dir}", f"paths.root_dir={run_dir.parents[2]}",
+                "protocol=leaderboard",
                 "protocol.name=again", "protocol.seeds=[1000,1001]", "protocol.max_steps=30", "workers=1",
                 "benchmark=null", "compare_expert=false", "plots=false", "video.episodes=[]")
     assert done.returncode == 0, done.stderr[-3000:]
@@ -64,7 +69,7 @@ def test_evaluate_rebuilds_the_run_and_reproduces_its_scores(run_dir):
 
 
 def test_bad_run_directory_is_one_sentence(tmp_path):
-    done = _run("carbc.evaluate", "policy=run", f"run_dir={tmp_path / 'nope'}")
+    done = _run("carbc.evaluate", "policy=run", f"run_dir={tmp_path / 'nope'}", f"paths.root_dir={tmp_path}")
     assert done.returncode != 0 and "Traceback" not in done.stderr
     assert done.stderr.strip().startswith("error:") and "nope" in done.stderr
     (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
