@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install train evaluate report demos test test-slow expert-score bench lock clean
+.PHONY: help install train sweep evaluate report demos test test-slow expert-score bench lock clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -21,6 +21,9 @@ $(STAMP): pyproject.toml constraints.txt
 
 train: $(STAMP) ## Train the default policy (collects demos if needed) and print its leaderboard score (ARGS=overrides)
 	$(PY) -m carbc.train $(ARGS)
+
+sweep: $(STAMP) ## The default sweep: heads x {none, mirror} augmentation, then report.md/png in its sweep dir (ARGS=overrides)
+	$(PY) -m carbc.train -m experiment=heads_sweep $(ARGS)
 
 evaluate: $(STAMP) ## Leaderboard + 100-seed benchmark of a run, vs the expert, with plots and videos: make evaluate RUN=<run dir> [ARGS=...]
 	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make evaluate RUN=experiments/train/<date>_<time>" >&2; exit 2; }

@@ -15,6 +15,7 @@ defaults:
   - paths: default
   - hydra: default
   - experiment: null
+  - hparams_search: null   # hparams_search=optuna: an Optuna search (a multirun)
 
 task_name: train        # run directories go to experiments/<task_name>/
 seed: 0

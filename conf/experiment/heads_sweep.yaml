@@ -1,0 +1,12 @@
+# @package _global_
+# The default sweep (`make sweep`): every head x {no augmentation, mirror}, each job a
+# complete default training run scored on the course leaderboard; the sweep directory
+# ends with report.md / report.png comparing them.
+#   python -m carbc.train -m experiment=heads_sweep
+task_name: heads_sweep
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    params:
+      head: classification,multilabel_fine,regression
+      augmentation: none,mirror
