@@ -339,7 +339,7 @@ def markdown_table(rows: Sequence[dict], relative_to: os.PathLike | str | None =
     if not rows:
         return ""
     base = Path(relative_to) if relative_to is not None else _common_parent([r["run"] for r in rows])
-    columns = ["run", *rows[0]["choices"], "leaderboard", "benchmark", "× expert", "train s"]
+    columns = ["run", *rows[0]["choices"], "score (protocol)", "leaderboard", "benchmark", "× expert", "train s"]
     lines = ["| " + " | ".join(_cell(c) for c in columns) + " |", "|" + " --- |" * len(columns)]
 
     def number(value, spec: str) -> str:
@@ -349,7 +349,9 @@ def markdown_table(rows: Sequence[dict], relative_to: os.PathLike | str | None =
         benchmark = MISSING if row["benchmark"] is None else (
             number(row["benchmark"], ".1f") + ("" if row["benchmark_std"] is None
                                                else f" ± {number(row['benchmark_std'], '.1f')}"))
-        cells = [Path(os.path.relpath(row["run"], base)).as_posix(), *row["choices"].values(),
+        trained = row["summary"]
+        score = f"{number(trained.get('score'), '.1f')} ({trained.get('protocol', MISSING)})"
+        cells = [Path(os.path.relpath(row["run"], base)).as_posix(), *row["choices"].values(), score,
                  number(row["leaderboard"], ".1f"), benchmark, number(row["ratio"], ".2f"),
                  number(row["train_seconds"], ".0f")]
         lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
@@ -396,7 +398,8 @@ def _write(rows: Sequence[dict], out: Path, name: str) -> tuple[Path, Path]:
     stds = [r[std_key] if std_key else None for r in shown]
     expert_mean = None if key == "score" else next(
         (r["expert_mean"] for r in shown if r["expert_mean"] is not None), None)
-    text = (f"# {name}\n\n{len(rows)} runs (paths relative to this file). leaderboard: mean of "
+    text = (f"# {name}\n\n{len(rows)} runs (paths relative to this file). score (protocol): the score "
+            f"training printed, on the protocol it used; leaderboard: mean of "
             f"eval/leaderboard.json, else the training-time score when training scored the leaderboard protocol; "
             f"benchmark: mean ± std of eval/benchmark.json; × expert: the leaderboard (else benchmark) report's "
             f"ratio to the expert; train s: training seconds.\n\n{markdown_table(rows, relative_to=out)}")

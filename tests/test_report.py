@@ -80,9 +80,11 @@ def test_table_shows_both_runs_and_the_choice_that_differs(sweep):
     assert regression["label"] == "head=RegressionCodec"
 
     table = markdown_table(rows, relative_to=sweep).splitlines()
-    assert table[0] == "| run | head | leaderboard | benchmark | × expert | train s |"
-    assert table[2].startswith(f"| head=classification | ClassCodec | {summary['score']:.1f} | – | – | ")
-    assert table[3].startswith("| head=regression | RegressionCodec | – | – | – | ")
+    assert table[0] == "| run | head | score (protocol) | leaderboard | benchmark | × expert | train s |"
+    assert table[2].startswith(f"| head=classification | ClassCodec | {summary['score']:.1f} (leaderboard) | "
+                               f"{summary['score']:.1f} | – | – | ")
+    regression_score = json.loads((sweep / "head=regression" / "summary.json").read_text())["score"]
+    assert table[3].startswith(f"| head=regression | RegressionCodec | {regression_score:.1f} (tiny) | – | – | – | ")
 
     alone = summarise([sweep / "head=regression"])  # one run: nothing differs
     assert alone[0]["choices"] == {} and alone[0]["label"] == "head=regression"
@@ -105,7 +107,7 @@ def test_new_and_old_report_formats_fill_leaderboard_benchmark_and_ratio(sweep, 
     assert main([str(sweep)]) == 0
     out = capsys.readouterr().out
     line = next(line for line in out.splitlines() if line.startswith("| head=regression"))
-    assert line.startswith("| head=regression | RegressionCodec | 512.3 | 200.0 ± 100.0 | 0.63 | ")
+    assert line.startswith("| head=regression | RegressionCodec | ") and " (tiny) | 512.3 | 200.0 ± 100.0 | 0.63 | " in line
     assert "| 321.0 ± 12.0 | 0.40 |" in out
     md, png = sweep / "report.md", sweep / "report.png"
     assert f"wrote {md}" in out and f"wrote {png}" in out
