@@ -40,6 +40,7 @@ __all__ = [
     "action_histograms",
     "confusion_counts",
     "confusion_matrix",
+    "dagger_curve",
     "learning_curves",
     "read_scalars",
     "score_bars",
@@ -489,3 +490,37 @@ def score_comparison(
         ax.set_title(title)
         ax.grid(True, axis="x", alpha=0.3)
     return Path(out)
+
+
+def dagger_curve(record: Mapping[str, Any], out: str | os.PathLike) -> Path:
+    """Score per DAgger round (policy) beside the expert's score, labelled frames on a second axis.
+
+    Args:
+        record: ``dagger.json`` of a DAgger run: ``rounds`` (``round``, ``score``,
+            ``labelled_frames``), ``expert_score`` and ``protocol``.
+        out: the PNG to write.
+    """
+    rounds = list(record.get("rounds") or [])
+    if not rounds:
+        raise ValueError("the DAgger record has no rounds to plot")
+    x = np.array([r["round"] for r in rounds])
+    with _drawing(6.5, 4.0, out) as fig:
+        ax = fig.subplots()
+        ax.plot(x, [r["score"] for r in rounds], marker="o", color="tab:blue", label="policy")
+        if record.get("expert_score") is not None:
+            ax.axhline(float(record["expert_score"]), color="tab:orange", linestyle="--", label="expert")
+        ax.set_xlabel("DAgger round")
+        ax.set_ylabel(f"score ({record.get('protocol', 'protocol')})")
+        ax.set_xticks(x)
+        ax.grid(alpha=0.3)
+        frames = ax.twinx()
+        frames.bar(x, [r["labelled_frames"] for r in rounds], alpha=0.2, color="gray", label="labelled frames")
+        frames.set_ylabel("labelled frames (cumulative)")
+        lines, labels = ax.get_legend_handles_labels()
+        bars, bar_labels = frames.get_legend_handles_labels()
+        ax.legend(lines + bars, labels + bar_labels, loc="lower right", fontsize="small")
+        ax.set_zorder(frames.get_zorder() + 1)
+        ax.patch.set_visible(False)
+        fig.suptitle("DAgger: score per round")
+    return Path(out)
+

@@ -26,7 +26,7 @@ from torch import nn
 from carbc.envs import observation_channels, observation_transforms, observe_history
 
 __all__ = ["Policy", "build_policy", "save_checkpoint", "load_policy", "load_driver", "CheckpointError",
-           "CHECKPOINT"]
+           "CHECKPOINT", "read_checkpoint"]
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -68,7 +68,8 @@ def save_checkpoint(path: Path, state: dict) -> None:
     tmp.replace(path)
 
 
-def _read_checkpoint(run_dir) -> dict:
+def read_checkpoint(run_dir) -> dict:
+    """The checkpoint of a run directory (or a checkpoint file), checked; :class:`CheckpointError` if unusable."""
     run_dir = Path(run_dir)
     file = run_dir / CHECKPOINT if run_dir.is_dir() else run_dir
     if not file.is_file():
@@ -84,7 +85,7 @@ def _read_checkpoint(run_dir) -> dict:
 
 def load_policy(run_dir) -> tuple[Policy, dict]:
     """The policy of a run directory (eval mode) and its resolved config."""
-    checkpoint = _read_checkpoint(run_dir)
+    checkpoint = read_checkpoint(run_dir)
     cfg = checkpoint["config"]
     policy = build_policy(cfg["env"], cfg["network"], cfg["head"])
     try:

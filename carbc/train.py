@@ -36,7 +36,7 @@ from carbc.collect import collect_expert
 from carbc.data import DemoDataError, DemoStore, package_versions
 from carbc.evaluate import evaluate_protocol, write_report
 from carbc.loss import CloningLoss
-from carbc.policy import CHECKPOINT, CheckpointError, build_policy, save_checkpoint
+from carbc.policy import CHECKPOINT, CheckpointError, build_policy, read_checkpoint, save_checkpoint
 from carbc.scoring import print_scores
 from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
 
@@ -134,6 +134,12 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     val_rows = build_rows(frames, val_eps, [], int(cfg.env.frame_stack)) if val_eps else None
 
     policy = build_policy(env_cfg, cfg.network, cfg.head)
+    if cfg.train.get("init_from"):  # fine-tuning: start from another run's weights
+        try:
+            policy.network.load_state_dict(read_checkpoint(cfg.train.init_from)["network"])
+        except RuntimeError as error:
+            raise CheckpointError(f"train.init_from={cfg.train.init_from}: its weights do not fit this network "
+                                  f"config ({error})") from None
     loss_weights, sample_weights = class_balance(policy.codec, train_rows["action"], cfg.data.balance)
     is_ce = policy.codec.kind == "classification"
     loss = CloningLoss(policy.scores_module, policy.codec, class_weights=loss_weights if is_ce else None,

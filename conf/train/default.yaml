@@ -4,6 +4,7 @@ batch_size: 64
 eval_every: 500         # validation loss / metrics every this many steps (and at the end)
 log_every: 50
 threads: 2              # torch intra-op threads
+init_from: null         # a run directory or checkpoint.pt whose weights to start from (fine-tuning)
 scheduler:              # optional learning-rate schedule (null = constant)
   _target_: torch.optim.lr_scheduler.CosineAnnealingLR
   _partial_: true

@@ -1,0 +1,189 @@
+"""``make dagger`` / ``python -m carbc.dagger``: DAgger with the scripted expert.
+
+Plain behavioural cloning only sees the expert's own states; once the learner drifts
+it is in states no demonstration shows. DAgger (Ross et al., 2011) rolls out a
+mixture of expert and learner, asks the expert what it would have done in every
+visited state, aggregates those labelled frames and retrains:
+
+* round 0: train on the demonstration store (``data``), as ``make train`` does;
+* round i = 1..R: drive ``dagger.episodes`` episodes with the mixture policy (each
+  step the expert's action with probability β_i, the learner's otherwise; seeds
+  ``dagger.first_seed + ...``, disjoint from every evaluation list), label every
+  frame with :class:`~carbc.expert.ExpertAction`, add the episodes to the data
+  (tagged with their round in the store's manifest), train again (fine-tuning the
+  previous round's weights when ``dagger.fine_tune``) and score on ``protocol``.
+
+Everything lands in one run directory: ``round_<i>/`` (a complete training run),
+``data/aggregate/`` (the aggregated store, rewritten each round; its manifest's
+``rounds`` tags each episode with the round that added it), ``dagger.json`` (per-round
+β, frame counts, scores, the expert's score on the same protocol, and the labelled
+frames it took to reach 0.95 × the expert), ``plots/dagger.png`` and ``checkpoint.pt``
+(the last round's, so ``load_driver(run_dir)`` drives it).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict, TensorDictBase
+
+from carbc.data import DemoDataError, DemoStore, episode_frames
+from carbc.envs import make_env
+from carbc.evaluate import expert_reference
+from carbc.expert import ExpertAction
+from carbc.policy import CHECKPOINT, CheckpointError, load_policy
+from carbc.rollouts import map_episodes
+from carbc.train import obtain_store, run_training
+
+__all__ = ["beta_schedule", "MixturePolicy", "dagger_episode", "run_dagger", "main"]
+
+
+def beta_schedule(schedule: Mapping, rounds: int) -> list[float]:
+    """β for rounds 1..R: ``constant`` (start), ``linear`` (start -> end), ``exponential`` (start * decay^(i-1))."""
+    kind, start = schedule["kind"], float(schedule["start"])
+    if kind == "constant":
+        betas = [start] * rounds
+    elif kind == "linear":
+        end = float(schedule["end"])
+        betas = [start + (end - start) * (i / (rounds - 1) if rounds > 1 else 0.0) for i in range(rounds)]
+    elif kind == "exponential":
+        betas = [start * float(schedule["decay"]) ** i for i in range(rounds)]
+    else:
+        raise ValueError(f"dagger.beta.kind={kind!r} is not one of constant, linear, exponential")
+    if any(not 0.0 <= b <= 1.0 for b in betas):
+        raise ValueError(f"dagger.beta gives {betas}; every β must lie in [0, 1]")
+    return betas
+
+
+class MixturePolicy:
+    """Each step the expert's label (``expert_action``) with probability ``beta``, else the learner's action.
+
+    The coin flips come from a generator seeded per episode, so a rollout is reproducible.
+    ``expert_steps`` counts the steps the expert drove.
+    """
+
+    def __init__(self, learner, beta: float, seed: int):
+        self.learner, self.beta = learner, float(beta)
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.expert_steps = 0
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        expert_drives = bool(torch.rand((), generator=self.generator) < self.beta)
+        if expert_drives:
+            self.expert_steps += 1
+            return tensordict.set("action", tensordict["expert_action"].clone())
+        return self.learner(tensordict)
+
+
+def dagger_episode(job: tuple) -> tuple[TensorDict, torch.Tensor, int]:
+    """One mixture episode: ``job = (env_cfg, expert_cfg, learner_run_dir, beta, seed, max_steps, index)``.
+
+    Returns the store frames (``action`` = the expert's label for each visited state),
+    the actions that were executed, and how many steps the expert drove.
+    """
+    env_cfg, expert_cfg, learner_run_dir, beta, seed, max_steps, index = job
+    learner = load_policy(learner_run_dir)[0].actor
+    env = make_env(env_cfg, extra_transforms=[ExpertAction(expert_cfg)])
+    policy = MixturePolicy(learner, beta, seed)
+    try:
+        with torch.no_grad():
+            rollout = env.rollout(max_steps, policy, auto_reset=False,
+                                  tensordict=env.reset(seed=seed), break_when_any_done=True)
+    finally:
+        env.close()
+    frames = episode_frames(rollout["pixels"], rollout["expert_action"], rollout["next", "reward"], index)
+    return frames, rollout["action"].clone(), policy.expert_steps
+
+
+def _round_cfg(cfg: DictConfig, store: Path, init_from: Path | None, steps: int) -> DictConfig:
+    round_cfg = cfg.copy()
+    round_cfg.data.store = str(store)
+    round_cfg.train.steps = steps
+    round_cfg.train.init_from = str(init_from) if init_from is not None else None
+    return round_cfg
+
+
+def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
+    """All rounds into ``run_dir``; returns the per-round record (also ``dagger.json``)."""
+    run_dir = Path(run_dir)
+    d = cfg.dagger
+    betas = beta_schedule(d.beta, int(d.rounds))
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    expert_cfg = OmegaConf.to_container(cfg.expert, resolve=True)
+    protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
+
+    demos = obtain_store(cfg)
+    episodes = [demos.episode(i).clone() for i in range(int(demos.manifest["episodes"]))]
+    rounds_of = [0] * len(episodes)
+    seeds_of = list(demos.manifest.get("seeds", [None] * len(episodes)))
+    expert = expert_reference(protocol, env_cfg, expert_cfg, int(cfg.workers), Path(cfg.paths.expert_cache))
+    record = {"betas": betas, "protocol": protocol["name"],
+              "expert_score": sum(s.reward for s in expert) / len(expert), "rounds": []}
+
+    def write_record() -> None:
+        tmp = run_dir / "dagger.json.tmp"
+        tmp.write_text(json.dumps(record, indent=2) + "\n")
+        tmp.replace(run_dir / "dagger.json")
+
+    summary = run_training(_round_cfg(cfg, demos.path, None, int(cfg.train.steps)), run_dir / "round_0")
+    record["rounds"].append({"round": 0, "beta": 1.0, "new_frames": len(demos), "labelled_frames": 0,
+                             "expert_steps": len(demos), "total_frames": len(demos), "score": summary["score"]})
+    write_record()
+    labelled = 0
+    for i, beta in enumerate(betas, start=1):
+        count = int(d.episodes)
+        seeds = [int(d.first_seed) + (i - 1) * count + k for k in range(count)]
+        jobs = [(env_cfg, expert_cfg, str(run_dir / f"round_{i - 1}"), beta, seed, int(d.max_steps),
+                 len(episodes) + k) for k, seed in enumerate(seeds)]
+        results = map_episodes(dagger_episode, jobs, workers=int(cfg.workers), desc=f"dagger round {i} (β={beta:.2f})",
+                               steps_of=lambda r: len(r[0]))
+        new = [frames for frames, _, _ in results]
+        new_frames = sum(len(f) for f in new)
+        expert_steps = sum(steps for _, _, steps in results)
+        episodes += new
+        rounds_of += [i] * count
+        seeds_of += seeds
+        labelled += new_frames
+        store = DemoStore.write(run_dir / "data" / "aggregate", episodes, overwrite=True, info={
+            "source": "dagger", "seeds": seeds_of, "rounds": rounds_of, "expert": expert_cfg,
+            "max_steps": int(d.max_steps), "demonstrations": str(demos.path)})
+        init = run_dir / f"round_{i - 1}" / CHECKPOINT if d.fine_tune else None
+        steps = int(d.steps_per_round) if d.fine_tune else int(cfg.train.steps)
+        summary = run_training(_round_cfg(cfg, store.path, init, steps), run_dir / f"round_{i}")
+        record["rounds"].append({"round": i, "beta": beta, "new_frames": new_frames, "labelled_frames": labelled,
+                                 "expert_steps": expert_steps, "total_frames": len(store), "score": summary["score"]})
+        record["labelled_frames_to_95pct_expert"] = next(
+            (r["labelled_frames"] for r in record["rounds"] if r["score"] >= 0.95 * record["expert_score"]), None)
+        write_record()
+    last = run_dir / f"round_{len(betas)}"
+    shutil.copyfile(last / CHECKPOINT, run_dir / CHECKPOINT)
+    from carbc.plots import dagger_curve
+
+    dagger_curve(record, run_dir / "plots" / "dagger.png")
+    return record
+
+
+@hydra.main(config_path="../conf", config_name="dagger", version_base="1.3")
+def main(cfg: DictConfig) -> float:
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        record = run_dagger(cfg, run_dir)
+    except (DemoDataError, CheckpointError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
+    for r in record["rounds"]:
+        print(f"round {r['round']}  β {r['beta']:.2f}  frames {r['total_frames']}  score {r['score']:.2f}")
+    print(f"expert on {record['protocol']}: {record['expert_score']:.2f}; run directory: {run_dir}")
+    return record["rounds"][-1]["score"]
+
+
+if __name__ == "__main__":
+    main()
