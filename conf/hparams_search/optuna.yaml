@@ -4,7 +4,7 @@
 # entry point returns: the leaderboard-style score (sum of rewards per episode, mean
 # over seeds) on the *validation* seeds. Tuning on the 10 course seeds would overfit
 # the course's evaluation; score the chosen config there afterwards.
-#   python -m carbc.train -m +hparams_search=optuna [hydra.sweeper.n_trials=...]
+#   python -m carbc.train -m hparams_search=optuna [hydra.sweeper.n_trials=...]
 # Results: <sweep dir>/optimization_results.yaml (best params and value) + report.md.
 defaults:
   - override /hydra/sweeper: optuna
