@@ -122,6 +122,8 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
 
     demos = obtain_store(cfg)
     episodes = [demos.episode(i).clone() for i in range(int(demos.manifest["episodes"]))]
+    if any(len(e) == 0 for e in episodes):
+        raise DemoDataError(f"{demos.path}: episodes must be numbered 0..{len(episodes) - 1}; re-create the store")
     rounds_of = [0] * len(episodes)
     seeds_of = list(demos.manifest.get("seeds", [None] * len(episodes)))
     expert = expert_reference(protocol, env_cfg, expert_cfg, int(cfg.workers), Path(cfg.paths.expert_cache))
@@ -136,6 +138,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     summary = run_training(_round_cfg(cfg, demos.path, None, int(cfg.train.steps)), run_dir / "round_0")
     record["rounds"].append({"round": 0, "beta": 1.0, "new_frames": len(demos), "labelled_frames": 0,
                              "expert_steps": len(demos), "total_frames": len(demos), "score": summary["score"]})
+    record["labelled_frames_to_95pct_expert"] = 0 if summary["score"] >= 0.95 * record["expert_score"] else None
     write_record()
     labelled = 0
     for i, beta in enumerate(betas, start=1):
