@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install train dagger sweep evaluate report demos test test-slow expert-score bench lock clean
+.PHONY: help install train dagger teach sweep evaluate report demos test test-slow expert-score bench lock clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -24,6 +24,9 @@ train: $(STAMP) ## Train the default policy (collects demos if needed) and print
 
 dagger: $(STAMP) ## DAgger with the scripted expert: rounds of mixture rollouts, expert labels, retraining (ARGS=overrides)
 	$(PY) -m carbc.dagger $(ARGS)
+
+teach: $(STAMP) ## Drive CarRacing yourself (arrows; TAB save, SPACE new track, ESC quit) into experiments/demos/<name>/ (ARGS=overrides)
+	$(PY) -m carbc.teach $(ARGS)
 
 sweep: $(STAMP) ## The default sweep: heads x {none, mirror} augmentation, then report.md/png in its sweep dir (ARGS=overrides)
 	$(PY) -m carbc.train -m experiment=heads_sweep $(ARGS)

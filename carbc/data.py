@@ -32,7 +32,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
-__all__ = ["DemoStore", "DemoDataError", "FRAME_KEYS", "package_versions", "episode_frames"]
+__all__ = ["DemoStore", "DemoDataError", "FRAME_KEYS", "MANIFEST", "package_versions", "episode_frames", "replace_directory"]
 
 FRAME_KEYS = ("pixels", "action", "reward", "episode", "step", "done")
 MANIFEST = "manifest.json"
@@ -101,8 +101,8 @@ def _check_files(storage_dir: Path, layout: dict, frames: int) -> None:
             raise DemoDataError(f"{file} {problem}; the store is damaged, re-create it")
 
 
-def _replace(staging: Path, path: Path) -> None:
-    """Move a finished store into place; an old store is removed only after the new one is in."""
+def replace_directory(staging: Path, path: Path) -> None:
+    """Move a finished directory (a store, an export) into place; an old one is removed only after the new one is in."""
     if not path.exists():
         staging.rename(path)
         return
@@ -173,7 +173,7 @@ class DemoStore:
                 "content_sha256": _content_hash(frames),
             }
             (staging / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-            _replace(staging, path)
+            replace_directory(staging, path)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
