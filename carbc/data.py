@@ -32,7 +32,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
-__all__ = ["DemoStore", "DemoDataError", "FRAME_KEYS", "MANIFEST", "package_versions", "episode_frames", "replace_directory"]
+__all__ = ["DemoStore", "DemoDataError", "FRAME_KEYS", "MANIFEST", "package_versions", "episode_frames", "concat_episodes",
+           "replace_directory"]
 
 FRAME_KEYS = ("pixels", "action", "reward", "episode", "step", "done")
 MANIFEST = "manifest.json"
@@ -71,6 +72,18 @@ def episode_frames(pixels, action, reward, episode: int) -> TensorDict:
         done=done,
         batch_size=[n],
     )
+
+
+def concat_episodes(frame_sets: Sequence[TensorDict]) -> TensorDict:
+    """Frames of several stores as one set in RAM, episodes renumbered 0, 1, ... in order."""
+    parts, offset = [], 0
+    for frames in frame_sets:
+        frames = frames.clone()  # out of the memory map
+        if len(frames):
+            frames["episode"] = frames["episode"] - frames["episode"].min() + offset
+            offset = int(frames["episode"].max()) + 1
+        parts.append(frames)
+    return torch.cat(parts, 0)
 
 
 def _content_hash(frames: TensorDict) -> str:

@@ -33,7 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from carbc.collect import collect_expert
-from carbc.data import DemoDataError, DemoStore, package_versions
+from carbc.data import DemoDataError, DemoStore, concat_episodes, package_versions
 from carbc.evaluate import evaluate_protocol, write_report
 from carbc.loss import CloningLoss
 from carbc.policy import CHECKPOINT, CheckpointError, build_policy, read_checkpoint, save_checkpoint
@@ -127,8 +127,10 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     started = time.perf_counter()
 
     store = obtain_store(cfg)
-    frames = store.frames.clone()  # into RAM: sampling gathers histories at random
-    train_eps, val_eps = split_episodes(range(int(store.manifest["episodes"])), int(cfg.data.val_episodes))
+    extra = [DemoStore.load(path) for path in cfg.data.get("extra_stores") or []]
+    frames = concat_episodes([store.frames, *(s.frames for s in extra)])  # into RAM: histories are gathered at random
+    episodes = int(frames["episode"].max()) + 1
+    train_eps, val_eps = split_episodes(range(episodes), int(cfg.data.val_episodes))
     aug = cfg.augmentation
     train_rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
     val_rows = build_rows(frames, val_eps, [], int(cfg.env.frame_stack)) if val_eps else None
@@ -156,6 +158,9 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     info = {"git": git_state(), "versions": package_versions(), "data": {
         "store": str(store.path), **{k: store.manifest[k] for k in ("episodes", "frames", "content_sha256")
                                     if k in store.manifest},
+        "extra_stores": [{"store": str(s.path), **{k: s.manifest[k] for k in ("source", "episodes", "frames",
+                                                                               "content_sha256") if k in s.manifest}}
+                         for s in extra],
         "train_episodes": train_eps, "val_episodes": val_eps,
         "augmented_rows": int((train_rows["augmentation"] != 0).sum())}}
     (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")

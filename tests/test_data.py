@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.data import FRAME_KEYS, DemoDataError, DemoStore, episode_frames
+from carbc.data import FRAME_KEYS, DemoDataError, DemoStore, concat_episodes, episode_frames
 
 LENGTHS = (5, 7)
 FRAME_BYTES = 96 * 96 * 3  # 27648: one raw uint8 observation
@@ -336,3 +336,12 @@ def test_loaded_buffer_samples_stored_frames(store, episodes):
     pixels = expected_frames(episodes)["pixels"]
     for sample in batch["pixels"]:
         assert any(torch.equal(plain(sample), frame) for frame in pixels)
+
+
+def test_concat_episodes_renumbers_in_order():
+    a = torch.cat([episode_frames(torch.zeros(2, 96, 96, 3), torch.zeros(2, 3), torch.zeros(2), 0),
+                   episode_frames(torch.ones(1, 96, 96, 3), torch.zeros(1, 3), torch.zeros(1), 1)])
+    b = episode_frames(torch.full((2, 96, 96, 3), 7), torch.ones(2, 3), torch.ones(2), 5)
+    both = concat_episodes([a, b])
+    assert both["episode"].tolist() == [0, 0, 1, 2, 2]
+    assert torch.equal(both["pixels"][3:], b["pixels"]) and b["episode"].tolist() == [5, 5]  # inputs untouched

@@ -52,3 +52,12 @@ def test_resume_continues_exactly_where_it_stopped(store_path, tmp_path, capsys)
     whole, split = _weights(tmp_path / "whole"), _weights(tmp_path / "split")
     assert torch.load(tmp_path / "split" / LAST, weights_only=True)["step"] == 6
     assert all(torch.equal(whole[k], split[k]) for k in whole)
+
+
+def test_extra_stores_join_the_training_set(store_path, tmp_path):
+    """Demonstrations from several stores (e.g. expert + human) train together, episodes renumbered."""
+    summary = _train(store_path, tmp_path, f"data.extra_stores=['{store_path}']", "data.val_episodes=1")
+    assert isinstance(summary["score"], float)
+    data = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["data"]
+    assert data["train_episodes"] == [0, 1, 2] and data["val_episodes"] == [3]
+    assert [s["store"] for s in data["extra_stores"]] == [str(store_path)]
