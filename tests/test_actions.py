@@ -287,12 +287,15 @@ def test_regression_batch_shapes(shape):
     assert codec.scores_to_action(scores).shape == (*shape, 3)
 
 
-def test_multilabel_expectation_decoding_scales_steer_and_gas_by_probability():
-    codec = MultiLabelCodec(decode="expectation", steer=1.0, gas=1.0, brake=0.8)
-    logits = torch.tensor([[0.0, 2.0, -1.0, 3.0]])  # p(left)=0.5, p(right)=0.88, p(gas)=0.27, brake on
+def test_multilabel_expectation_decoding_scales_every_value_by_probability():
+    logits = torch.tensor([[0.0, 2.0, -1.0, 3.0]])  # p(left)=0.5, p(right)=0.88, p(gas)=0.27, p(brake)=0.95
     p = torch.sigmoid(logits)[0]
+    codec = MultiLabelCodec(decode="expectation", steer=1.0, gas=1.0, brake=0.8)
     action = codec.scores_to_action(logits)[0]
-    assert torch.allclose(action, torch.stack([p[1] - p[0], p[2], torch.tensor(0.8)]))
+    assert torch.allclose(action, torch.stack([p[1] - p[0], p[2], 0.8 * p[3]]))
+    codec = MultiLabelCodec(decode="expectation_threshold_brake", steer=1.0, gas=1.0, brake=0.8)
+    action = codec.scores_to_action(logits)[0]
+    assert torch.allclose(action, torch.stack([p[1] - p[0], p[2], torch.tensor(0.8)]))  # brake on or off
     with pytest.raises(ValueError, match="decode"):
         MultiLabelCodec(decode="soft")
 
