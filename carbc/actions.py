@@ -47,6 +47,17 @@ def action_flags(actions: torch.Tensor, steer_threshold: float, gas_threshold: f
     ).float()
 
 
+def _class_action(name: str, action) -> list[float]:
+    """``head.classes.<name>`` as 3 floats, or one sentence saying what is wrong with it."""
+    try:
+        values = [float(v) for v in action]
+    except (TypeError, ValueError):
+        values = []
+    if len(values) != 3:
+        raise ValueError(f"head.classes.{name}={action!r} must be 3 numbers [steer, gas, brake]")
+    return values
+
+
 class ClassCodec:
     """Cross-entropy targets over a set of action classes.
 
@@ -63,13 +74,12 @@ class ClassCodec:
                  gas_threshold: float = 0.05, brake_threshold: float = 0.05, decode: str = "argmax"):
         classes = dict(classes or KEYBOARD_CLASSES)
         if len(classes) < 2:
-            raise ValueError(f"a classification head needs at least 2 classes, got {list(classes)}")
+            raise ValueError(f"head.classes has {list(classes)}, but a classification head needs at least 2 classes; "
+                             f"add classes or pick another head")
         if decode not in ("argmax", "expectation"):
-            raise ValueError(f"head decode={decode!r} is not one of argmax, expectation")
+            raise ValueError(f"head.decode={decode!r} is not one of argmax, expectation")
         self.names = list(classes)
-        if any(len(a) != 3 for a in classes.values()):
-            raise ValueError(f"each class must be [steer, gas, brake]; got {classes}")
-        self.class_actions = torch.tensor([list(map(float, a)) for a in classes.values()], dtype=torch.float32)
+        self.class_actions = torch.tensor([_class_action(n, a) for n, a in classes.items()], dtype=torch.float32)
         self.thresholds = (steer_threshold, gas_threshold, brake_threshold)
         self.class_flags = action_flags(self.class_actions, *self.thresholds)
         self.decode = decode
@@ -77,6 +87,17 @@ class ClassCodec:
     @property
     def num_outputs(self) -> int:
         return len(self.names)
+
+    def shadowed(self) -> dict[str, str]:
+        """``{class: earlier class with the same flags}``: classes no action can ever be the target of."""
+        first: dict[tuple, str] = {}
+        shadowed = {}
+        for name, flags in zip(self.names, map(tuple, self.class_flags.tolist()), strict=True):
+            if flags in first:
+                shadowed[name] = first[flags]
+            else:
+                first[flags] = name
+        return shadowed
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         """Class index (int64 ``[...]``) of each action ``[..., 3]`` (module doc's rule)."""
@@ -120,15 +141,15 @@ class MultiLabelCodec:
                  thresholds: Sequence[float] = (0.5, 0.5, 0.5, 0.5), steer: float = 1.0, gas: float = 0.5,
                  brake: float = 0.8, decode: str = "threshold", targets: str = "hard"):
         if decode not in self.DECODINGS:
-            raise ValueError(f"head decode={decode!r} is not one of {', '.join(self.DECODINGS)}")
+            raise ValueError(f"head.decode={decode!r} is not one of {', '.join(self.DECODINGS)}")
         if targets not in ("hard", "soft"):
-            raise ValueError(f"head targets={targets!r} is not one of hard, soft")
+            raise ValueError(f"head.targets={targets!r} is not one of hard, soft")
         if min(steer, gas, brake) <= 0:
-            raise ValueError(f"head steer, gas and brake must be > 0, got {steer}, {gas}, {brake}")
+            raise ValueError(f"head.steer, head.gas and head.brake must be > 0, got {steer}, {gas}, {brake}")
         self.decode = decode
         self.target_kind = targets
         if len(thresholds) != 4:
-            raise ValueError(f"head thresholds must be 4 numbers (left, right, gas, brake), got {list(thresholds)}")
+            raise ValueError(f"head.thresholds must be 4 numbers (left, right, gas, brake), got {list(thresholds)}")
         self.flag_thresholds = (steer_threshold, gas_threshold, brake_threshold)
         self.thresholds = torch.tensor(list(map(float, thresholds)))
         self.values = (float(steer), float(gas), float(brake))

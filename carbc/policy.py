@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
@@ -26,7 +27,7 @@ from torch import nn
 from carbc.envs import observation_channels, observation_transforms, observe_history
 
 __all__ = ["Policy", "build_policy", "save_checkpoint", "load_policy", "load_driver", "CheckpointError",
-           "CHECKPOINT", "read_checkpoint"]
+           "CHECKPOINT", "read_checkpoint", "build_codec"]
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -45,9 +46,19 @@ class Policy:
     actor: TensorDictSequential  # ... -> scores -> action
 
 
+def build_codec(head_cfg):
+    """The action codec of a ``head`` config; a bad head config raises the codec's own one-sentence ValueError."""
+    try:
+        return instantiate(head_cfg, _convert_="all")
+    except InstantiationException as error:  # Hydra wraps it in a multi-line message
+        if isinstance(error.__cause__, ValueError):
+            raise error.__cause__ from None
+        raise
+
+
 def build_policy(env_cfg, network_cfg, head_cfg) -> Policy:
     """Instantiate codec and network; input channels follow the env config."""
-    codec = instantiate(head_cfg, _convert_="all")
+    codec = build_codec(head_cfg)
     network = instantiate(network_cfg, in_channels=observation_channels(env_cfg), num_outputs=codec.num_outputs,
                           _convert_="all")
     in_keys = ["observation", "sensors"] if getattr(network, "use_sensors", False) else ["observation"]
@@ -68,12 +79,15 @@ def save_checkpoint(path: Path, state: dict) -> None:
     tmp.replace(path)
 
 
-def read_checkpoint(run_dir) -> dict:
-    """The checkpoint of a run directory (or a checkpoint file), checked; :class:`CheckpointError` if unusable."""
+def read_checkpoint(run_dir, key: str = "run_dir") -> dict:
+    """The checkpoint of a run directory (or a checkpoint file), checked; :class:`CheckpointError` if unusable.
+
+    ``key`` is the setting that named ``run_dir``, for the error message.
+    """
     run_dir = Path(run_dir)
     file = run_dir / CHECKPOINT if run_dir.is_dir() else run_dir
     if not file.is_file():
-        raise CheckpointError(f"{file} does not exist; give run_dir=<a training run directory with {CHECKPOINT}>")
+        raise CheckpointError(f"{file} does not exist; give {key}=<a training run directory with {CHECKPOINT}>")
     try:
         checkpoint = torch.load(file, map_location="cpu", weights_only=True)
         checkpoint["network"], checkpoint["config"]["env"]  # noqa: B018 - the parts every load needs

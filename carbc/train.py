@@ -34,15 +34,16 @@ from tqdm.auto import tqdm
 
 from carbc.collect import collect_expert
 from carbc.data import DemoDataError, DemoStore, concat_episodes, package_versions
+from carbc.envs import observation_channels
 from carbc.evaluate import evaluate_protocol, write_report
 from carbc.loss import CloningLoss
-from carbc.policy import CHECKPOINT, CheckpointError, build_policy, read_checkpoint, save_checkpoint
+from carbc.policy import CHECKPOINT, CheckpointError, build_codec, build_policy, read_checkpoint, save_checkpoint
 from carbc.scoring import print_scores
 from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
 
 LAST = "last.pt"  # the latest state (weights, optimiser, RNG) for resume=true
 
-__all__ = ["obtain_store", "class_balance", "git_state", "run_training", "main"]
+__all__ = ["obtain_store", "class_balance", "git_state", "check_config", "run_training", "main"]
 
 
 def git_state() -> dict:
@@ -105,6 +106,27 @@ def class_balance(codec, actions: torch.Tensor, mode: str) -> tuple[torch.Tensor
     return None, rarity
 
 
+def check_config(cfg: DictConfig) -> None:
+    """Refuse a bad configuration with one sentence (``ValueError``) before any data is collected or file written."""
+    for key in ("train.steps", "train.batch_size", "train.eval_every", "train.log_every", "train.threads", "workers"):
+        value = OmegaConf.select(cfg, key)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ValueError(f"{key}={value} must be a whole number >= 1")
+    lr = cfg.optimizer.get("lr")
+    if lr is not None and not (isinstance(lr, (int, float)) and not isinstance(lr, bool) and lr > 0):
+        raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")
+    observation_channels(OmegaConf.to_container(cfg.env, resolve=True))  # env.color, env.frame_stack
+    codec = build_codec(cfg.head)  # the head's own checks (head.classes, head.decode, ...)
+    shadowed = codec.shadowed() if codec.kind == "classification" else {}
+    if shadowed:
+        name, earlier = next(iter(shadowed.items()))
+        k = codec.names.index(name)
+        flags = "+".join(f for f, on in zip(("left", "right", "gas", "brake"), codec.class_flags[k].tolist()) if on)
+        raise ValueError(f"head.classes.{name}={codec.class_actions[k].tolist()} has the same flags "
+                         f"({flags or 'none set'}) as head.classes.{earlier} under the head's thresholds, so no "
+                         f"demonstration could ever be its target; give it another action or remove it")
+
+
 @torch.no_grad()
 def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int) -> dict[str, float]:
     """Mean loss and metrics over all validation rows (no augmentation)."""
@@ -121,10 +143,12 @@ def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int) -> dict[str, fl
 
 def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     """Train one policy into ``run_dir``; returns a summary (scores included)."""
+    check_config(cfg)
     torch.manual_seed(int(cfg.seed))
     torch.set_num_threads(int(cfg.train.threads))
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     started = time.perf_counter()
+    init = read_checkpoint(cfg.train.init_from, key="train.init_from") if cfg.train.get("init_from") else None
 
     store = obtain_store(cfg)
     extra = [DemoStore.load(path) for path in cfg.data.get("extra_stores") or []]
@@ -136,12 +160,12 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     val_rows = build_rows(frames, val_eps, [], int(cfg.env.frame_stack)) if val_eps else None
 
     policy = build_policy(env_cfg, cfg.network, cfg.head)
-    if cfg.train.get("init_from"):  # fine-tuning: start from another run's weights
+    if init is not None:  # fine-tuning: start from another run's weights
         try:
-            policy.network.load_state_dict(read_checkpoint(cfg.train.init_from)["network"])
+            policy.network.load_state_dict(init["network"])
         except RuntimeError as error:
             raise CheckpointError(f"train.init_from={cfg.train.init_from}: its weights do not fit this network "
-                                  f"config ({error})") from None
+                                  f"config ({' '.join(str(error).split())}); give a run of the same network") from None
     loss_weights, sample_weights = class_balance(policy.codec, train_rows["action"], cfg.data.balance)
     is_ce = policy.codec.kind == "classification"
     loss = CloningLoss(policy.scores_module, policy.codec, class_weights=loss_weights if is_ce else None,
@@ -181,6 +205,9 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
         generator.set_state(last["rng"]["generator"])
         first_step, best = int(last["step"]) + 1, float(last["best"])
         print(f"resuming {run_dir} after step {last['step']}")
+    elif cfg.resume:  # e.g. the first start of a job that a cluster may requeue: nothing to resume yet
+        print(f"resume=true: {run_dir} has no {LAST} yet, so training starts at step 1 "
+              f"(give hydra.run.dir=<the run directory> to continue a run)")
     steps = int(cfg.train.steps)
     bar = tqdm(range(first_step, steps + 1), desc="train", unit="step", dynamic_ncols=True, initial=first_step - 1,
                total=steps)

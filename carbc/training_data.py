@@ -36,8 +36,8 @@ def split_episodes(episodes: Sequence[int], val_episodes: int) -> tuple[list[int
     """(train, validation) episode ids: the last ``val_episodes`` episodes validate."""
     episodes = sorted(int(e) for e in episodes)
     if not 0 <= val_episodes < len(episodes):
-        raise ValueError(f"data.val_episodes={val_episodes} must leave at least one of the {len(episodes)} "
-                         f"episodes for training")
+        raise ValueError(f"data.val_episodes={val_episodes} must be from 0 to {len(episodes) - 1}, leaving at least "
+                         f"one of the {len(episodes)} episodes for training")
     cut = len(episodes) - val_episodes
     return episodes[:cut], episodes[cut:]
 

@@ -1,0 +1,207 @@
+"""Issue 7: a bad configuration ends in one sentence naming the value and what to do.
+
+Exit code != 0, no Traceback, nothing half-written. The command line is run only where
+the exit code and the one-line form must be proven (one case per way an error reaches
+``main``: a Hydra composition error, a ``ValueError``, a head's ``ValueError`` that Hydra's
+``instantiate`` would wrap, a ``CheckpointError``); every other case runs
+:func:`carbc.train.run_training` in-process, where the same exceptions surface before
+``main`` turns them into ``error: <message>`` and exit code 2.
+
+Decided here:
+
+* a class set where two classes have the same flags (e.g. a duplicated action) is
+  refused for training: the later class could never be a target (argmin takes the
+  first), so its output would never be trained. Loading an old checkpoint with such a
+  head still works (only :func:`~carbc.train.check_config` refuses it);
+* ``resume=true`` on a run directory without ``last.pt`` trains from step 1 and says so:
+  the first start of a job that a cluster may requeue has nothing to resume yet.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra.errors import MissingConfigException
+
+from carbc.config import compose_config
+from carbc.evaluate import run as run_evaluation
+from carbc.policy import CheckpointError
+from carbc.train import LAST, run_training
+from tests.tiny import TINY, tiny_store
+
+WRITTEN = ("checkpoint.pt", "last.pt", "run_info.json", "summary.json")  # what a failing run must not leave
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> Path:
+    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
+
+
+def _cfg(store: Path, root: Path, *overrides: str):
+    return compose_config("train", [*TINY, f"data.store={store}", f"paths.root_dir='{root}'", *overrides])
+
+
+def _train_cli(store: Path, root: Path, *overrides: str) -> subprocess.CompletedProcess:
+    args = [*TINY, f"data.store='{store}'", f"paths.root_dir='{root}'", *overrides]
+    return subprocess.run([sys.executable, "-m", "carbc.train", *args], capture_output=True, text=True, timeout=300)
+
+
+def _nothing_written(root: Path) -> None:
+    assert not [p for name in WRITTEN for p in root.rglob(name)], sorted(root.rglob("*"))
+    for run_dir in (root / "experiments" / "train").glob("*"):  # Hydra's own record of the command, no more
+        assert {p.name for p in run_dir.iterdir()} <= {".hydra", "train.log"}, sorted(run_dir.iterdir())
+
+
+def _one_sentence(done: subprocess.CompletedProcess, *names: str) -> str:
+    assert done.returncode == 2, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and done.stderr.strip().splitlines()[-1] == errors[0], done.stderr[-3000:]
+    for name in names:
+        assert name in errors[0], errors[0]
+    return errors[0]
+
+
+def _refused(store: Path, tmp_path: Path, error: type[Exception], *overrides: str) -> str:
+    """Train in-process; the run must fail with ``error`` in one line, writing nothing."""
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    with pytest.raises(error) as caught:
+        run_training(_cfg(store, tmp_path, *overrides), run_dir)
+    message = str(caught.value)
+    assert "\n" not in message, message
+    assert not list(run_dir.iterdir())
+    _nothing_written(tmp_path)
+    return message
+
+
+# ---------------------------------------------------------------- the command line
+
+
+def test_unknown_group_option_is_hydras_own_message(store, tmp_path):
+    done = _train_cli(store, tmp_path, "head=nonsense")
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr[-3000:]
+    assert "Could not find 'head/nonsense'" in done.stderr
+    assert "Available options in 'head'" in done.stderr and "regression" in done.stderr
+    assert not (tmp_path / "experiments").exists()  # composition fails before any run directory exists
+    with pytest.raises(MissingConfigException, match="network/huge"):  # the same for every group
+        compose_config("train", ["network=huge"])
+
+
+def test_frame_stack_of_zero_on_the_command_line(store, tmp_path):
+    line = _one_sentence(_train_cli(store, tmp_path, "env.frame_stack=0"), "env.frame_stack=0", ">= 1")
+    assert line == "error: env.frame_stack=0 must be >= 1 (1 = no stacking)"
+    _nothing_written(tmp_path)
+
+
+def test_a_class_of_two_numbers_on_the_command_line(store, tmp_path):
+    """The head's ValueError reaches the user as is, not wrapped in Hydra's InstantiationException."""
+    done = _train_cli(store, tmp_path, "head=classification", "head.classes.left=[-1,0]")
+    line = _one_sentence(done, "head.classes.left=[-1, 0]", "[steer, gas, brake]")
+    assert "InstantiationException" not in done.stderr and "full_key" not in done.stderr, line
+    _nothing_written(tmp_path)
+
+
+def test_init_from_a_missing_run_on_the_command_line(store, tmp_path):
+    nope = tmp_path / "nope"
+    _one_sentence(_train_cli(store, tmp_path, f"train.init_from='{nope}'"), "train.init_from=", str(nope))
+    _nothing_written(tmp_path)
+
+
+# ---------------------------------------------------------------- in-process: the same checks, every value
+
+
+@pytest.mark.parametrize("value", ["0", "-1"])
+def test_frame_stack_must_be_positive(store, tmp_path, value):
+    message = _refused(store, tmp_path, ValueError, f"env.frame_stack={value}")
+    assert message == f"env.frame_stack={value} must be >= 1 (1 = no stacking)"
+
+
+@pytest.mark.parametrize("overrides, expected", [
+    (["head=classification", "head.classes.left=[-1,0]"], "head.classes.left=[-1, 0] must be 3 numbers"),
+    (["head=classification", "head.classes.left=fast"], "head.classes.left='fast' must be 3 numbers"),
+    (["head=classification", "~head.classes", "+head.classes={only:[0,0.5,0]}"],
+     "head.classes has ['only'], but a classification head needs at least 2 classes"),
+    (["head=classification", "head.classes.left_gas=[-1,0,0]"],  # a duplicate of `left`
+     "head.classes.left_gas=[-1.0, 0.0, 0.0] has the same flags (left) as head.classes.left"),
+    (["head=classification", "head.classes.gas=[0,0.01,0]"],  # gas below gas_threshold: the flags of `none`...
+     "head.classes.none=[0.0, 0.0, 0.0] has the same flags (none set) as head.classes.gas"),  # ...which comes later
+    (["head=classification", "head.decode=sideways"], "head.decode='sideways' is not one of argmax, expectation"),
+    (["head=multilabel", "head.decode=sideways"], "head.decode='sideways' is not one of threshold, expectation"),
+    (["head=multilabel", "head.targets=fuzzy"], "head.targets='fuzzy' is not one of hard, soft"),
+])
+def test_incompatible_heads_are_refused(store, tmp_path, overrides, expected):
+    assert _refused(store, tmp_path, ValueError, *overrides).startswith(expected)
+
+
+@pytest.mark.parametrize("overrides", [["optimizer.lr=0"], ["optimizer.lr=-1"], ["optimizer=sgd", "optimizer.lr=0"],
+                                       ["optimizer=adamw", "optimizer.lr=fast"]])
+def test_learning_rate_must_be_positive(store, tmp_path, overrides):
+    value = overrides[-1].split("=")[1]
+    message = _refused(store, tmp_path, ValueError, *overrides)
+    assert message == f"optimizer.lr={value} must be a number > 0 (e.g. optimizer.lr=1e-3)"
+
+
+@pytest.mark.parametrize("key", ["train.steps", "train.batch_size", "train.eval_every", "train.log_every",
+                                 "train.threads", "workers"])
+def test_counts_must_be_positive(store, tmp_path, key):
+    assert _refused(store, tmp_path, ValueError, f"{key}=0") == f"{key}=0 must be a whole number >= 1"
+
+
+@pytest.mark.parametrize("value", [2, 5, -1])
+def test_validation_must_leave_training_episodes(store, tmp_path, value):
+    message = _refused(store, tmp_path, ValueError, f"data.val_episodes={value}")
+    assert message == (f"data.val_episodes={value} must be from 0 to 1, leaving at least one of the 2 episodes "
+                       f"for training")
+
+
+def test_init_from_a_directory_without_checkpoint(store, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    message = _refused(store, tmp_path, CheckpointError, f"train.init_from='{empty}'")
+    assert message == (f"{empty / 'checkpoint.pt'} does not exist; give train.init_from=<a training run directory "
+                       f"with checkpoint.pt>")
+
+
+def test_evaluate_a_missing_run_directory(tmp_path):
+    cfg = compose_config("evaluate", ["policy=run", f"run_dir='{tmp_path / 'nope'}'", f"paths.root_dir='{tmp_path}'"])
+    with pytest.raises(CheckpointError, match=r"nope does not exist; give run_dir=<a training run directory"):
+        run_evaluation(cfg)
+    with pytest.raises(ValueError, match=r"^policy=run needs run_dir=<training run directory>$"):
+        run_evaluation(compose_config("evaluate", ["policy=run", f"paths.root_dir='{tmp_path}'"]))
+    assert not list(tmp_path.iterdir())
+
+
+# ---------------------------------------------------------------- resume without last.pt; init_from another network
+
+
+@pytest.fixture(scope="module")
+def fresh_resume(store, tmp_path_factory) -> tuple[Path, str]:
+    """``resume=true`` on a run directory without ``last.pt``: trains from step 1, with a note."""
+    import contextlib
+    import io
+
+    root = tmp_path_factory.mktemp("resume")
+    run_dir = root / "nonexistent"  # what hydra.run.dir=<a new directory> gives run_training: an empty directory
+    run_dir.mkdir()
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        run_training(_cfg(store, root, "resume=true"), run_dir)
+    return run_dir, out.getvalue()
+
+
+def test_resume_without_last_starts_fresh_and_says_so(fresh_resume):
+    run_dir, out = fresh_resume
+    assert f"resume=true: {run_dir} has no {LAST} yet, so training starts at step 1" in out
+    assert "resuming" not in out
+    assert (run_dir / "checkpoint.pt").is_file() and (run_dir / LAST).is_file()
+
+
+def test_init_from_a_run_of_another_network_is_one_sentence(store, tmp_path, fresh_resume):
+    run_dir, _ = fresh_resume
+    message = _refused(store, tmp_path, CheckpointError, f"train.init_from='{run_dir}'", "network.hidden=[32]")
+    assert message.startswith(f"train.init_from={run_dir}: its weights do not fit this network config (")
+    assert message.endswith("); give a run of the same network") and "size mismatch" in message
