@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -35,6 +34,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
+from carbc.config import user_errors
 from carbc.data import DemoDataError, DemoStore, episode_frames
 from carbc.envs import make_env
 from carbc.evaluate import expert_reference
@@ -177,11 +177,8 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
 @hydra.main(config_path="../conf", config_name="dagger", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
+    with user_errors(DemoDataError, CheckpointError, ValueError):
         record = run_dagger(cfg, run_dir)
-    except (DemoDataError, CheckpointError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        sys.exit(2)
     for r in record["rounds"]:
         print(f"round {r['round']}  β {r['beta']:.2f}  frames {r['total_frames']}  score {r['score']:.2f}")
     print(f"expert on {record['protocol']}: {record['expert_score']:.2f}; run directory: {run_dir}")

@@ -34,9 +34,9 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from carbc.config import user_errors
 from carbc.policy import CheckpointError, load_policy
-from carbc.scoring import (Episode, EpisodeScore, EvaluationError, print_scores, protocol_seeds, run_episodes,
-                           summarise)
+from carbc.scoring import Episode, EpisodeScore, EvaluationError, print_scores, protocol_seeds, run_episodes, summarise
 
 __all__ = ["expert_reference", "evaluate_protocol", "write_report", "main"]
 
@@ -228,11 +228,8 @@ def run(cfg: DictConfig) -> list[dict]:
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> float:
-    try:
+    with user_errors(CheckpointError, EvaluationError, ValueError):
         reports = run(cfg)
-    except (CheckpointError, EvaluationError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        sys.exit(2)
     return reports[0]["summary"]["mean"]
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -33,6 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from carbc.collect import collect_expert
+from carbc.config import user_errors
 from carbc.data import DemoDataError, DemoStore, concat_episodes, package_versions
 from carbc.envs import observation_channels
 from carbc.evaluate import evaluate_protocol, write_report
@@ -250,11 +250,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
+    with user_errors(DemoDataError, CheckpointError, ValueError):
         summary = run_training(cfg, run_dir)
-    except (DemoDataError, CheckpointError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        sys.exit(2)
     print(f"run directory: {run_dir}  (train {summary['train_seconds']:.0f} s, total {summary['total_seconds']:.0f} s)")
     return summary["score"]
 
