@@ -23,7 +23,6 @@ frames it took to reach 0.95 × the expert), ``plots/dagger.png`` and ``checkpoi
 
 from __future__ import annotations
 
-import json
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -39,6 +38,7 @@ from carbc.data import DemoDataError, DemoStore, episode_frames
 from carbc.envs import make_env
 from carbc.evaluate import expert_reference
 from carbc.expert import ExpertAction
+from carbc.files import write_json
 from carbc.policy import CHECKPOINT, CheckpointError, load_policy
 from carbc.rollouts import map_episodes
 from carbc.train import obtain_store, run_training
@@ -130,16 +130,11 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     record = {"betas": betas, "protocol": protocol["name"],
               "expert_score": sum(s.reward for s in expert) / len(expert), "rounds": []}
 
-    def write_record() -> None:
-        tmp = run_dir / "dagger.json.tmp"
-        tmp.write_text(json.dumps(record, indent=2) + "\n")
-        tmp.replace(run_dir / "dagger.json")
-
     summary = run_training(_round_cfg(cfg, demos.path, None, int(cfg.train.steps)), run_dir / "round_0")
     record["rounds"].append({"round": 0, "beta": 1.0, "new_frames": len(demos), "labelled_frames": 0,
                              "expert_steps": len(demos), "total_frames": len(demos), "score": summary["score"]})
     record["labelled_frames_to_95pct_expert"] = 0 if summary["score"] >= 0.95 * record["expert_score"] else None
-    write_record()
+    write_json(run_dir / "dagger.json", record)
     labelled = 0
     for i, beta in enumerate(betas, start=1):
         count = int(d.episodes)
@@ -165,7 +160,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
                                  "expert_steps": expert_steps, "total_frames": len(store), "score": summary["score"]})
         record["labelled_frames_to_95pct_expert"] = next(
             (r["labelled_frames"] for r in record["rounds"] if r["score"] >= 0.95 * record["expert_score"]), None)
-        write_record()
+        write_json(run_dir / "dagger.json", record)
     last = run_dir / f"round_{len(betas)}"
     shutil.copyfile(last / CHECKPOINT, run_dir / CHECKPOINT)
     from carbc.plots import dagger_curve

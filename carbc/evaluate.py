@@ -23,7 +23,6 @@ import csv
 import hashlib
 import io
 import json
-import os
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -35,19 +34,13 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from carbc.config import user_errors
+from carbc.files import atomic_write_text, write_json
 from carbc.policy import CheckpointError, load_policy
 from carbc.scoring import Episode, EpisodeScore, EvaluationError, print_scores, protocol_seeds, run_episodes, summarise
 
 __all__ = ["expert_reference", "evaluate_protocol", "write_report", "main"]
 
 CSV_FIELDS = ["seed", "reward", "steps", "terminated", "lap_finished", "grass_steps", "expert_reward"]
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _cache_file(cache_dir: Path, protocol: dict, expert_cfg: dict) -> Path:
@@ -69,8 +62,7 @@ def expert_reference(protocol: dict, env_cfg: dict, expert_cfg: dict, workers: i
     scores = [e.score for e in run_episodes(driver, protocol_seeds(protocol), protocol["max_steps"], workers,
                                             desc=f"expert reference ({protocol['name']})")]
     if file is not None:
-        _atomic_write(file, json.dumps({"protocol": protocol, "expert": expert_cfg,
-                                        "episodes": [asdict(s) for s in scores]}, indent=2) + "\n")
+        write_json(file, {"protocol": protocol, "expert": expert_cfg, "episodes": [asdict(s) for s in scores]})
     return scores
 
 
@@ -97,12 +89,12 @@ def write_report(out_dir: Path, report: dict) -> tuple[Path, Path]:
     name = report["protocol"]["name"]
     base = Path(out_dir) / "eval"
     json_path, csv_path = base / f"{name}.json", base / f"{name}.csv"
-    _atomic_write(json_path, json.dumps(report, indent=2) + "\n")
+    write_json(json_path, report)
     rows = io.StringIO()
     writer = csv.DictWriter(rows, fieldnames=CSV_FIELDS, lineterminator="\n")
     writer.writeheader()
     writer.writerows({k: e[k] for k in CSV_FIELDS} for e in report["episodes"])
-    _atomic_write(csv_path, rows.getvalue())
+    atomic_write_text(csv_path, rows.getvalue())
     return json_path, csv_path
 
 

@@ -19,7 +19,6 @@ Everything lands in the Hydra run directory, which rebuilds the policy alone.
 
 from __future__ import annotations
 
-import json
 import subprocess
 import time
 from pathlib import Path
@@ -36,6 +35,7 @@ from carbc.config import user_errors
 from carbc.data import DemoDataError, DemoStore, concat_episodes, package_versions
 from carbc.envs import observation_channels
 from carbc.evaluate import evaluate_protocol, write_report
+from carbc.files import write_json
 from carbc.loss import CloningLoss
 from carbc.policy import CHECKPOINT, CheckpointError, build_codec, build_policy, read_checkpoint, save_checkpoint
 from carbc.scoring import print_scores
@@ -187,7 +187,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                          for s in extra],
         "train_episodes": train_eps, "val_episodes": val_eps,
         "augmented_rows": int((train_rows["augmentation"] != 0).sum())}}
-    (run_dir / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
+    write_json(run_dir / "run_info.json", info)
 
     def state(step: int, **more) -> dict:
         return {"network": policy.network.state_dict(), "optimizer": optimizer.state_dict(),
@@ -243,7 +243,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     logger.log_scalar(f"eval/{protocol['name']}", total, step=int(cfg.train.steps))
     summary = {"score": total, "protocol": protocol["name"], "best_val_loss": best,
                "train_seconds": train_seconds, "total_seconds": time.perf_counter() - started}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(run_dir / "summary.json", summary)
     return summary
 
 
