@@ -67,7 +67,8 @@ class MixturePolicy:
     """Each step the expert's label (``expert_action``) with probability ``beta``, else the learner's action.
 
     The coin flips come from a generator seeded per episode, so a rollout is reproducible.
-    ``expert_steps`` counts the steps the expert drove.
+    ``expert_steps`` counts the steps the expert drove. The learner sees every step,
+    also those the expert drives, so a recurrent learner's memory follows the episode.
     """
 
     def __init__(self, learner, beta: float, seed: int):
@@ -77,10 +78,11 @@ class MixturePolicy:
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         expert_drives = bool(torch.rand((), generator=self.generator) < self.beta)
+        tensordict = self.learner(tensordict)
         if expert_drives:
             self.expert_steps += 1
-            return tensordict.set("action", tensordict["expert_action"].clone())
-        return self.learner(tensordict)
+            tensordict.set("action", tensordict["expert_action"].clone())
+        return tensordict
 
 
 def dagger_episode(job: tuple) -> tuple[TensorDict, torch.Tensor, int]:
@@ -90,9 +92,9 @@ def dagger_episode(job: tuple) -> tuple[TensorDict, torch.Tensor, int]:
     the actions that were executed, and how many steps the expert drove.
     """
     env_cfg, expert_cfg, learner_run_dir, beta, seed, max_steps, index = job
-    learner = load_policy(learner_run_dir)[0].actor
-    env = make_env(env_cfg, extra_transforms=[ExpertAction(expert_cfg)])
-    policy = MixturePolicy(learner, beta, seed)
+    learner = load_policy(learner_run_dir)[0]
+    env = make_env(env_cfg, extra_transforms=[*learner.env_transforms(), ExpertAction(expert_cfg)])
+    policy = MixturePolicy(learner.actor, beta, seed)
     try:
         with torch.no_grad():
             rollout = env.rollout(max_steps, policy, auto_reset=False,

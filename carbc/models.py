@@ -4,6 +4,11 @@ Each network maps ``observation`` ``[B, C, 96, 96]`` (and optionally ``sensors``
 ``[B, 7]``) to raw scores ``[B, num_outputs]``; what the scores mean is the head's
 business (:mod:`carbc.actions`). ``in_channels`` and ``num_outputs`` are filled in
 by the training code from the env and head configs, so a user never repeats them.
+
+:class:`RecurrentPolicyNet` adds memory: the conv features of each frame go through
+TorchRL's ``GRUModule``, whose hidden state ``recurrent_state`` is carried across the
+steps of an episode and reset where ``is_init`` is set (the env's ``InitTracker``).
+It trains on ``[B, T]`` sequences (recurrent mode) and drives one step at a time.
 """
 
 from __future__ import annotations
@@ -11,9 +16,15 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
+from torchrl.envs import InitTracker
+from torchrl.envs.transforms import Transform
+from torchrl.modules import GRUModule
 
-__all__ = ["ConvPolicyNet"]
+__all__ = ["ConvPolicyNet", "RecurrentPolicyNet", "RECURRENT_STATE"]
+
+RECURRENT_STATE = "recurrent_state"  # the GRU's hidden state in rollouts: [num_layers, hidden_size]
 
 
 class ConvPolicyNet(nn.Module):
@@ -69,3 +80,51 @@ class ConvPolicyNet(nn.Module):
                 raise ValueError("this network was built with use_sensors=true but got no sensors")
             features = torch.cat([features, sensors.reshape(-1, sensors.shape[-1])], dim=-1)
         return self.head(features).reshape(*batch_shape, -1)
+
+
+class RecurrentPolicyNet(nn.Module):
+    """Conv features -> GRU -> linear scores: a policy that remembers past frames.
+
+    Args:
+        in_channels, num_outputs: as :class:`ConvPolicyNet`.
+        hidden_size: the GRU's state size.
+        num_layers: stacked GRU layers.
+        embedding: size of the per-frame features fed to the GRU (the conv stack's
+            output, a :class:`ConvPolicyNet` with ``num_outputs=embedding``).
+        **encoder: the conv stack's options (channels, kernels, strides, hidden,
+            batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`.
+
+    It is used through :meth:`tensordict_module` (keys ``observation`` [, ``sensors``],
+    ``is_init``, ``recurrent_state`` -> ``scores``, ``("next", "recurrent_state")``);
+    driving envs need :meth:`env_transforms` so the state is primed and carried.
+    """
+
+    def __init__(self, in_channels: int, num_outputs: int, hidden_size: int = 128, num_layers: int = 1,
+                 embedding: int = 128, **encoder):
+        super().__init__()
+        self.encoder = ConvPolicyNet(in_channels, embedding, **encoder)
+        self.use_sensors = self.encoder.use_sensors
+        self.gru = GRUModule(input_size=embedding, hidden_size=hidden_size, num_layers=num_layers,
+                             in_keys=["embedding", RECURRENT_STATE, "is_init"],
+                             out_keys=["memory", ("next", RECURRENT_STATE)])
+        self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size, num_outputs))
+
+    def tensordict_module(self, in_keys: list[str]) -> TensorDictSequential:
+        """The scores module: ``in_keys`` (+ ``is_init``, ``recurrent_state``) -> ``scores``.
+
+        One step per call by default; under ``torchrl.modules.set_recurrent_mode(True)``
+        it runs ``[B, T]`` sequences, resetting the state where ``is_init`` is set.
+        """
+        return TensorDictSequential(
+            TensorDictModule(self.encoder, in_keys=in_keys, out_keys=["embedding"]),
+            self.gru,
+            TensorDictModule(self.output, in_keys=["memory"], out_keys=["scores"]),
+        )
+
+    def env_transforms(self) -> list[Transform]:
+        """Fresh transforms a driving env needs: ``InitTracker`` and the state's primer."""
+        return [InitTracker(), self.gru.make_tensordict_primer()]
+
+    def initial_state(self, batch: int = 1) -> torch.Tensor:
+        """The zero hidden state ``[batch, num_layers, hidden_size]``."""
+        return torch.zeros(batch, self.gru.gru.num_layers, self.gru.gru.hidden_size)

@@ -8,7 +8,8 @@ network, head), package versions and the demonstration manifest. It is read with
 * :func:`build_policy` — codec + network + TorchRL actor from configs.
 * :func:`load_policy` — the actor of a run directory (for ``env.rollout``).
 * :func:`load_driver` — a plain-numpy driver (``driver(frame) -> action``) for scripts
-  outside TorchRL; it keeps its own frame history and resets it per episode.
+  outside TorchRL; it keeps its own frame history (and a recurrent policy's hidden
+  state) and resets them per episode.
 """
 
 from __future__ import annotations
@@ -21,10 +22,13 @@ import numpy as np
 import torch
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
+from torchrl.envs.transforms import Transform
 
 from carbc.envs import observation_channels, observation_transforms, observe_history
+from carbc.models import RECURRENT_STATE
 
 __all__ = ["Policy", "build_policy", "save_checkpoint", "load_policy", "load_driver", "CheckpointError",
            "CHECKPOINT", "read_checkpoint", "build_codec"]
@@ -45,6 +49,15 @@ class Policy:
     scores_module: TensorDictModule  # observation (+ sensors) -> scores
     actor: TensorDictSequential  # ... -> scores -> action
 
+    @property
+    def recurrent(self) -> bool:
+        """Whether the network carries a hidden state across steps (it then defines ``env_transforms``)."""
+        return hasattr(self.network, "env_transforms")
+
+    def env_transforms(self) -> list[Transform]:
+        """Fresh transforms an env driven by this policy needs (a recurrent state's tracker and primer)."""
+        return self.network.env_transforms() if self.recurrent else []
+
 
 def build_codec(head_cfg):
     """The action codec of a ``head`` config; a bad head config raises the codec's own one-sentence ValueError."""
@@ -62,7 +75,10 @@ def build_policy(env_cfg, network_cfg, head_cfg) -> Policy:
     network = instantiate(network_cfg, in_channels=observation_channels(env_cfg), num_outputs=codec.num_outputs,
                           _convert_="all")
     in_keys = ["observation", "sensors"] if getattr(network, "use_sensors", False) else ["observation"]
-    scores_module = TensorDictModule(network, in_keys=in_keys, out_keys=["scores"])
+    if hasattr(network, "tensordict_module"):  # networks with more keys than observation -> scores (recurrent)
+        scores_module = network.tensordict_module(in_keys)
+    else:
+        scores_module = TensorDictModule(network, in_keys=in_keys, out_keys=["scores"])
     decode = TensorDictModule(codec.scores_to_action, in_keys=["scores"], out_keys=["action"])
     return Policy(codec, network, scores_module, TensorDictSequential(scores_module, decode))
 
@@ -114,7 +130,8 @@ class Driver:
     """Drive from raw frames: ``driver.act(frame uint8 [96,96,3]) -> np.ndarray([steer, gas, brake])``.
 
     Call :meth:`reset` at every episode start; the frame stack is then filled with
-    the first frame, as the env's ``CatFrames`` does.
+    the first frame, as the env's ``CatFrames`` does, and a recurrent policy's hidden
+    state starts from zero, as the env's ``InitTracker`` makes it.
     """
 
     def __init__(self, policy: Policy, env_cfg: dict):
@@ -122,22 +139,31 @@ class Driver:
         self.frame_stack = int(env_cfg["frame_stack"])
         self.observe = observation_transforms(env_cfg, stack=False)
         self.history: collections.deque = collections.deque(maxlen=self.frame_stack)
+        self.state: torch.Tensor | None = None  # a recurrent policy's hidden state
 
     def reset(self) -> None:
         self.history.clear()
+        self.state = None
 
     @torch.no_grad()
     def act(self, frame: np.ndarray) -> np.ndarray:
         """The action for one raw gymnasium frame (uint8 96x96x3)."""
         frame = torch.as_tensor(np.asarray(frame, dtype=np.uint8))
-        if not self.history:
+        first = not self.history
+        if first:
             self.history.extend([frame] * self.frame_stack)
         else:
             self.history.append(frame)
         observation, sensors = observe_history(self.observe, torch.stack(list(self.history))[None])
-        uses_sensors = getattr(self.policy.network, "use_sensors", False)
-        scores = self.policy.network(observation, sensors) if uses_sensors else self.policy.network(observation)
-        return self.policy.codec.scores_to_action(scores)[0].numpy().astype(np.float32)
+        step = TensorDict(observation=observation, sensors=sensors, batch_size=[1])
+        if self.policy.recurrent:
+            step["is_init"] = torch.tensor([[first]])
+            if self.state is not None:
+                step[RECURRENT_STATE] = self.state
+        step = self.policy.scores_module(step)
+        if self.policy.recurrent:
+            self.state = step["next", RECURRENT_STATE]
+        return self.policy.codec.scores_to_action(step["scores"])[0].numpy().astype(np.float32)
 
     __call__ = act
 

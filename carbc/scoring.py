@@ -102,9 +102,9 @@ def protocol_seeds(protocol: Mapping) -> list[int]:
 
 @functools.lru_cache(maxsize=4)
 def _run_policy(run_dir: str):
-    """A run's actor and env config, loaded once per worker process."""
+    """A run's policy and env config, loaded once per worker process."""
     policy, cfg = load_policy(run_dir)
-    return policy.actor, cfg["env"]
+    return policy, cfg["env"]
 
 
 class _Guarded:
@@ -142,8 +142,9 @@ def run_episode(job: tuple) -> Episode:
         env_cfg, policy = driver["env"], expert_policy()
         extra.append(ExpertAction(driver["expert"]))
     else:
-        actor, env_cfg = _run_policy(driver["run_dir"])
-        policy = _Guarded(actor, seed)
+        learner, env_cfg = _run_policy(driver["run_dir"])
+        policy = _Guarded(learner.actor, seed)
+        extra += learner.env_transforms()
         if "expert_action" in keep:
             if driver.get("expert") is None:
                 raise ValueError("keeping expert_action needs the driver's expert config (driver['expert'])")

@@ -28,6 +28,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from torchrl.modules import set_recurrent_mode
 from tqdm.auto import tqdm
 
 from carbc.collect import collect_expert
@@ -39,7 +40,7 @@ from carbc.files import write_json
 from carbc.loss import CloningLoss
 from carbc.policy import CHECKPOINT, CheckpointError, build_codec, build_policy, read_checkpoint, save_checkpoint
 from carbc.scoring import print_scores
-from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
+from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes, trajectories
 
 LAST = "last.pt"  # the latest state (weights, optimiser, RNG) for resume=true
 
@@ -108,7 +109,8 @@ def class_balance(codec, actions: torch.Tensor, mode: str) -> tuple[torch.Tensor
 
 def check_config(cfg: DictConfig) -> None:
     """Refuse a bad configuration with one sentence (``ValueError``) before any data is collected or file written."""
-    for key in ("train.steps", "train.batch_size", "train.eval_every", "train.log_every", "train.threads", "workers"):
+    for key in ("train.steps", "train.batch_size", "train.eval_every", "train.log_every", "train.threads",
+                "train.sequence_length", "workers"):
         value = OmegaConf.select(cfg, key)
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{key}={value} must be a whole number >= 1")
@@ -128,15 +130,24 @@ def check_config(cfg: DictConfig) -> None:
 
 
 @torch.no_grad()
-def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int) -> dict[str, float]:
-    """Mean loss and metrics over all validation rows (no augmentation)."""
+def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int, recurrent: bool = False) -> dict[str, float]:
+    """Mean loss and metrics over all validation rows (no augmentation).
+
+    A recurrent policy runs each validation episode as one sequence from its first step.
+    """
     stack = StackedObservation(rows["pixels"], env_cfg)  # what the training buffer's samples go through
+    rows = rows.exclude("pixels")
+    if recurrent:
+        chunks = trajectories(rows)
+    else:
+        chunks = [rows[start : start + batch_size] for start in range(0, len(rows), batch_size)]
     loss.network.eval()
     totals: dict[str, float] = {}
-    for start in range(0, len(rows), batch_size):
-        batch = stack(rows[start : start + batch_size].exclude("pixels"))
-        for key, value in loss(batch).items():
-            totals[key] = totals.get(key, 0.0) + float(value) * len(batch)
+    with set_recurrent_mode(True):
+        for chunk in chunks:
+            batch = stack(chunk).unsqueeze(0) if recurrent else stack(chunk)  # one sequence [1, T]
+            for key, value in loss(batch).items():
+                totals[key] = totals.get(key, 0.0) + float(value) * len(chunk)
     loss.network.train()
     return {key: value / len(rows) for key, value in totals.items()}
 
@@ -173,7 +184,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     generator = torch.Generator().manual_seed(int(cfg.seed))
     buffer = make_buffer(train_rows, env_cfg, int(cfg.train.batch_size), random=list(aug.random),
                          random_options=OmegaConf.to_container(aug.options, resolve=True), weights=sample_weights,
-                         generator=generator)
+                         generator=generator,
+                         sequence_length=int(cfg.train.sequence_length) if policy.recurrent else None)
     optimizer = instantiate(cfg.optimizer)(policy.network.parameters())
     scheduler = instantiate(cfg.train.scheduler)(optimizer) if cfg.train.scheduler else None
 
@@ -211,8 +223,11 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     steps = int(cfg.train.steps)
     bar = tqdm(range(first_step, steps + 1), desc="train", unit="step", dynamic_ncols=True, initial=first_step - 1,
                total=steps)
+    sequence = int(cfg.train.sequence_length) if policy.recurrent else None
     for step in bar:
-        out = loss(buffer.sample())
+        batch = buffer.sample() if sequence is None else buffer.sample().reshape(-1, sequence)
+        with set_recurrent_mode(True):  # a recurrent policy trains on [B, T] sequences
+            out = loss(batch)
         optimizer.zero_grad()
         out[loss.loss_key].backward()
         optimizer.step()
@@ -224,7 +239,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
             for key, value in out.items():
                 logger.log_scalar(f"train/{key}", float(value), step=step)
         if step % int(cfg.train.eval_every) == 0 or step == steps:
-            metrics = _validate(loss, val_rows, env_cfg, 256) if val_rows is not None else {}
+            metrics = _validate(loss, val_rows, env_cfg, 256, policy.recurrent) if val_rows is not None else {}
             for key, value in metrics.items():
                 logger.log_scalar(f"val/{key}", value, step=step)
             value = metrics.get(loss.loss_key, -float(step))  # no validation episodes: keep the latest

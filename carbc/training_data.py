@@ -3,9 +3,14 @@
 The buffer's storage holds raw rows (``pixels`` uint8 + ``action`` + bookkeeping):
 the demonstrations of the chosen episodes plus materialised augmented copies,
 each row tagged with ``augmentation`` (:data:`carbc.augment.AUGMENTATIONS`) and
-``source`` (its row in the demonstration store), and ``history``: the rows of its
+``source`` (its row in the demonstration store), ``history``: the rows of its
 frame stack (oldest first, the episode's first frame repeated at its start, as
-``CatFrames`` does in the env).
+``CatFrames`` does in the env), ``trajectory`` (which episode copy it belongs to)
+and ``is_init`` (the episode's first step, as the env's ``InitTracker`` marks it).
+
+Feed-forward policies train on random rows; recurrent ones on ``[B, T]`` sequences
+that TorchRL's ``SliceSampler`` cuts out of single trajectories (never across an
+episode boundary).
 
 At sample time :class:`StackedObservation` gathers each sample's history and runs
 the env's own observation transforms (:func:`carbc.envs.observation_transforms`)
@@ -19,7 +24,7 @@ from collections.abc import Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, RandomSampler, SliceSampler, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs.transforms import Compose, Transform
 
@@ -27,7 +32,7 @@ from carbc.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift,
 from carbc.envs import observation_transforms, observe_history
 
 __all__ = ["split_episodes", "build_rows", "StackedObservation", "WeightedSampler", "make_buffer",
-           "RANDOM_AUGMENTATIONS"]
+           "trajectories", "RANDOM_AUGMENTATIONS"]
 
 RANDOM_AUGMENTATIONS = {"colour": RandomColour, "shift": RandomShift, "noise": RandomNoise}
 
@@ -79,7 +84,16 @@ def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequenc
     for block in blocks:  # each block is whole episodes in order: histories stay inside it
         block["history"] = _history(block["step"], frame_stack) + offset
         offset += len(block)
-    return torch.cat(blocks, 0)
+    rows = torch.cat(blocks, 0)
+    rows["is_init"] = (rows["step"] == 0)[:, None]
+    rows["trajectory"] = rows["is_init"][:, 0].long().cumsum(0) - 1  # whole episodes: each starts at step 0
+    return rows
+
+
+def trajectories(rows: TensorDictBase) -> list[TensorDictBase]:
+    """The rows of each trajectory (episode copy), in order."""
+    counts = torch.unique_consecutive(rows["trajectory"], return_counts=True)[1]
+    return list(rows.split(counts.tolist(), 0))
 
 
 class StackedObservation(Transform):
@@ -154,18 +168,32 @@ def random_augmentations(names: Sequence[str], options: Mapping | None = None,
 
 def make_buffer(rows: TensorDict, env_cfg: Mapping, batch_size: int, random: Sequence[str] = (),
                 random_options: Mapping | None = None, weights: torch.Tensor | None = None,
-                generator: torch.Generator | None = None) -> TensorDictReplayBuffer:
+                generator: torch.Generator | None = None, sequence_length: int | None = None) -> TensorDictReplayBuffer:
     """A replay buffer over ``rows`` whose samples carry ``observation`` and ``sensors``.
 
     Args:
         rows: from :func:`build_rows` (kept in RAM; pixels are gathered at sample time).
-        batch_size: default sample size.
+        batch_size: default sample size (frames).
         random: sample-time augmentations (``colour``, ``shift``, ``noise``).
         weights: optional per-row sampling weights (a balanced sampler: e.g. inverse
             class frequency); ``None`` samples uniformly.
+        sequence_length: sample ``batch_size / T`` slices of ``T`` consecutive steps of
+            one trajectory each, back to back (for recurrent policies:
+            ``sample().reshape(-1, T)`` gives ``[B, T]`` sequences); ``None``: single rows.
     """
     storage = LazyTensorStorage(len(rows))
-    sampler = RandomSampler() if weights is None else WeightedSampler(weights, generator)
+    if sequence_length is not None:
+        if weights is not None:
+            raise ValueError("weighted sampling (data.balance=sampler) draws single rows; it cannot be combined "
+                             "with sequences for a recurrent network: use data.balance=class_weights or none")
+        if batch_size % sequence_length:
+            raise ValueError(f"train.batch_size={batch_size} must be a multiple of train.sequence_length="
+                             f"{sequence_length} (a batch is whole sequences)")
+        # is_init marks each slice's first step: the recurrent state starts from zero there
+        sampler = SliceSampler(slice_len=sequence_length, traj_key="trajectory", strict_length=True,
+                               cache_values=True, init_key="is_init")
+    else:
+        sampler = RandomSampler() if weights is None else WeightedSampler(weights, generator)
     transforms = [StackedObservation(rows["pixels"], env_cfg),
                   *random_augmentations(random, random_options, generator)]
     buffer = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size,

@@ -1,19 +1,8 @@
 # `make dagger` / `python -m carbc.dagger`: DAgger rounds on top of a training run's
-# config (every group of train.yaml applies: network, head, optimizer, ...).
+# config (every group of train.yaml applies: network, head, optimizer, ...). The
+# rounds' settings are the `dagger` group (conf/dagger/default.yaml), which sits
+# before `experiment` so recipes such as experiment=dagger_headline can set them.
 defaults:
   - train
+  - override dagger: default
   - _self_
-
-task_name: dagger
-dagger:
-  rounds: 4                # DAgger rounds after round 0 (plain cloning)
-  episodes: 8              # mixture episodes per round
-  max_steps: 1000          # steps per mixture episode at most
-  first_seed: 600000       # rollout seeds: disjoint from demos, validation, check, bench, benchmark, course
-  beta:                    # probability that the expert drives a step, per round i = 1..R
-    kind: exponential      # constant (start) | linear (start -> end) | exponential (start * decay^(i-1))
-    start: 0.5
-    end: 0.0
-    decay: 0.5
-  fine_tune: true          # start each round from the previous round's weights (else from scratch)
-  steps_per_round: 1500    # optimizer steps of a fine-tuning round (from scratch: train.steps)

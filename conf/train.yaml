@@ -14,6 +14,7 @@ defaults:
   - protocol: leaderboard
   - paths: default
   - hydra: default
+  - dagger: null           # DAgger's rounds: python -m carbc.dagger picks dagger=default
   - experiment: null
   - hparams_search: null   # hparams_search=optuna: an Optuna search (a multirun)
 

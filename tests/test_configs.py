@@ -6,6 +6,7 @@ import pytest
 import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
+from tensordict import TensorDict
 
 from carbc.config import CONF_DIR, compose_config, group_dict
 from carbc.envs import observation_transforms
@@ -29,8 +30,10 @@ def test_network_and_head_instantiate_for_the_env(network, head):
     cfg = compose_config("train", [f"network={network}", f"head={head}", "env.frame_stack=2", "env.color=rgb"])
     policy = build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
     obs = torch.rand(2, 6, 96, 96)  # rgb x 2 frames: channels follow the env config
-    args = (obs, torch.rand(2, 7)) if policy.network.use_sensors else (obs,)
-    assert policy.network(*args).shape == (2, policy.codec.num_outputs)
+    batch = TensorDict(observation=obs, sensors=torch.rand(2, 7), batch_size=[2])
+    if policy.recurrent:  # a first step: the hidden state starts from zero
+        batch["is_init"] = torch.ones(2, 1, dtype=torch.bool)
+    assert policy.scores_module(batch)["scores"].shape == (2, policy.codec.num_outputs)
 
 
 @pytest.mark.parametrize("optimizer", _options("optimizer"))
@@ -58,6 +61,16 @@ def test_experiment_recipes_compose(experiment):
     cfg = compose_config("train", [f"experiment={experiment}"])
     observation_transforms(group_dict(cfg, "env"))
     build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
+
+
+def test_dagger_headline_recipe_is_the_measured_default():
+    """experiment=dagger_headline pins the defaults of `make dagger` (the run measured in experiments/README.md)."""
+    default, recipe = compose_config("dagger"), compose_config("dagger", ["experiment=dagger_headline"])
+    assert default.task_name == "dagger" and recipe.task_name == "dagger_headline"
+    assert OmegaConf.to_container(default) == {**OmegaConf.to_container(recipe), "task_name": "dagger"}
+    # recipes and command-line overrides win over the dagger group's values
+    assert compose_config("dagger", ["experiment=dagger_headline", "dagger.rounds=2"]).dagger.rounds == 2
+    assert "dagger" not in compose_config("train")
 
 
 @pytest.mark.parametrize("name", ["collect", "evaluate", "train"])

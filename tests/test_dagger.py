@@ -75,8 +75,15 @@ def _state() -> TensorDict:
     return TensorDict(expert_action=EXPERT.clone(), observation=torch.zeros(1, 4, 4), batch_size=[])
 
 
-def _never_called(tensordict):
-    raise AssertionError("the learner was asked to act although β = 1")
+class _CountingLearner:
+    """A learner that counts the states it saw (a recurrent learner must see them all)."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, tensordict):
+        self.calls += 1
+        return tensordict.set("action", LEARNER.clone())
 
 
 def _learner(tensordict):
@@ -94,11 +101,13 @@ def _choices(beta: float, seed: int, calls: int) -> tuple[list[bool], int]:
 
 
 def test_mixture_policy_beta_one_always_the_expert():
-    policy = MixturePolicy(_never_called, 1.0, seed=3)
+    learner = _CountingLearner()
+    policy = MixturePolicy(learner, 1.0, seed=3)
     for _ in range(200):
         state = _state()
         assert torch.equal(policy(state)["action"], EXPERT)
     assert policy.expert_steps == 200
+    assert learner.calls == 200  # the learner still saw every state (its memory follows the episode)
     state["action"].zero_()  # the label is copied, not aliased
     assert torch.equal(state["expert_action"], EXPERT)
 

@@ -1,6 +1,7 @@
 # The optimisation loop.
 steps: 3000             # gradient steps
-batch_size: 64
+batch_size: 64          # frames per batch (recurrent networks: batch_size / sequence_length sequences)
+sequence_length: 16     # recurrent networks only: consecutive steps of one episode per sampled sequence
 eval_every: 500         # validation loss / metrics every this many steps (and at the end)
 log_every: 50
 threads: 2              # torch intra-op threads

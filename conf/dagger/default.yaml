@@ -1,0 +1,17 @@
+# @package _global_
+# DAgger's rounds (`python -m carbc.dagger` selects this; plain training leaves it out).
+# A group in train.yaml's defaults before `experiment`, so experiment recipes can
+# override these values (conf/experiment/dagger_headline.yaml).
+task_name: dagger
+dagger:
+  rounds: 4                # DAgger rounds after round 0 (plain cloning)
+  episodes: 8              # mixture episodes per round
+  max_steps: 1000          # steps per mixture episode at most
+  first_seed: 600000       # rollout seeds: disjoint from demos, validation, check, bench, benchmark, course
+  beta:                    # probability that the expert drives a step, per round i = 1..R
+    kind: exponential      # constant (start) | linear (start -> end) | exponential (start * decay^(i-1))
+    start: 0.5
+    end: 0.0
+    decay: 0.5
+  fine_tune: true          # start each round from the previous round's weights (else from scratch)
+  steps_per_round: 1500    # optimizer steps of a fine-tuning round (from scratch: train.steps)

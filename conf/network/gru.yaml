@@ -1,0 +1,14 @@
+# The small conv stack with memory: per-frame features -> GRU -> scores. The GRU's
+# hidden state is carried across an episode's steps (reset at its start); training
+# samples sequences of train.sequence_length steps (see conf/experiment/recurrent.yaml).
+_target_: carbc.models.RecurrentPolicyNet
+hidden_size: 128
+num_layers: 1
+embedding: 128          # per-frame features fed to the GRU
+channels: [16, 32, 32]
+kernels: [5, 5, 3]
+strides: [2, 2, 2]
+hidden: [256]
+batch_norm: false
+dropout: 0.0
+use_sensors: false

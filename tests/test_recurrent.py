@@ -1,0 +1,153 @@
+"""The recurrent (GRU) policy: sequence sampling, hidden-state resets, training and driving agree."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.modules import set_recurrent_mode
+
+from carbc.data import DemoStore
+from carbc.models import RECURRENT_STATE, RecurrentPolicyNet
+from carbc.policy import load_driver, load_policy
+from carbc.scoring import run_episode
+from carbc.training_data import build_rows, make_buffer, trajectories
+from tests.tiny import tiny_store, train_tiny
+
+GRU = ["network=gru", "train.sequence_length=4"]
+
+
+@pytest.fixture(scope="module")
+def store_path(tmp_path_factory) -> Path:
+    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
+
+
+@pytest.fixture(scope="module")
+def gru_run(store_path, tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("gru")
+    train_tiny(store_path, run_dir, *GRU)
+    return run_dir
+
+
+def test_sequences_stay_inside_one_episode_copy(store_path, env_cfg):
+    """Every sampled sequence is T consecutive steps of one trajectory (never across episodes or copies)."""
+    frames = DemoStore.load(store_path).frames
+    rows = build_rows(frames, [0, 1], ["mirror"], frame_stack=1)  # 4 trajectories: 2 episodes x (plain, mirror)
+    assert rows["trajectory"].unique().tolist() == [0, 1, 2, 3]
+    assert [len(t) for t in trajectories(rows)] == [40, 40, 40, 40]
+    buffer = make_buffer(rows, env_cfg, batch_size=48, sequence_length=8)
+    torch.manual_seed(0)
+    starts = set()
+    for _ in range(30):
+        batch = buffer.sample().reshape(-1, 8)
+        assert batch.shape == (6, 8) and batch["observation"].shape == (6, 8, 1, 96, 96)
+        for sequence in batch:
+            assert (sequence["trajectory"] == sequence["trajectory"][0]).all()
+            assert (sequence["augmentation"] == sequence["augmentation"][0]).all()
+            assert torch.equal(sequence["step"] - sequence["step"][0], torch.arange(8))
+            # SliceSampler marks each slice's first step is_init: the GRU starts it from a zero state
+            assert sequence["is_init"][0].item() and not sequence["is_init"][1:].any()
+            starts.add(int(sequence["step"][0]))
+    assert 0 in starts and max(starts) <= 40 - 8  # episode starts are drawn; no slice runs past an end
+
+
+def test_sequences_need_whole_slices_and_no_weighted_sampler(store_path, env_cfg):
+    rows = build_rows(DemoStore.load(store_path).frames, [0], [], frame_stack=1)
+    with pytest.raises(ValueError, match="multiple of train.sequence_length"):
+        make_buffer(rows, env_cfg, batch_size=10, sequence_length=4)
+    with pytest.raises(ValueError, match="data.balance=sampler"):
+        make_buffer(rows, env_cfg, batch_size=8, sequence_length=4, weights=torch.ones(len(rows)))
+
+
+def _steps(module, observations, is_init, state=None):
+    """Run the module one step at a time, carrying the hidden state; scores [T, K] and the last state."""
+    scores = []
+    for observation, init in zip(observations, is_init, strict=True):
+        step = TensorDict(observation=observation[None], is_init=torch.tensor([[bool(init)]]), batch_size=[1])
+        if state is not None:
+            step[RECURRENT_STATE] = state
+        step = module(step)
+        state = step["next", RECURRENT_STATE]
+        scores.append(step["scores"][0])
+    return torch.stack(scores), state
+
+
+@torch.no_grad()
+def test_hidden_state_resets_at_episode_start():
+    torch.manual_seed(0)
+    network = RecurrentPolicyNet(1, 3, hidden_size=8, embedding=8, channels=[4], kernels=[5], strides=[8], hidden=[8])
+    module = network.tensordict_module(["observation"])
+    observations = torch.rand(6, 1, 96, 96)
+    first = [True, False, False, False, False, False]
+    fresh, _ = _steps(module, observations, first)
+    _, carried = _steps(module, torch.rand(5, 1, 96, 96), first[:5])
+    assert carried.abs().sum() > 0
+    again, _ = _steps(module, observations, first, state=carried)  # is_init wipes the carried state
+    assert torch.allclose(fresh, again)
+    no_reset, _ = _steps(module, observations, [False] * 6, state=carried)
+    assert not torch.allclose(fresh, no_reset)  # the state does carry memory
+    # a [1, T] sequence with an episode start in the middle equals two step-by-step episodes
+    is_init = torch.tensor([True, False, False, True, False, False])
+    sequence = TensorDict(observation=observations[None], is_init=is_init[None, :, None], batch_size=[1, 6])
+    with set_recurrent_mode(True):
+        together = module(sequence)["scores"][0]
+    stepped, _ = _steps(module, observations, is_init.tolist())
+    assert torch.allclose(together, stepped, atol=1e-6)
+
+
+def test_rollout_primes_and_carries_the_state(gru_run, env_cfg):
+    """In the env, the state starts at zero on reset and changes as the episode goes on."""
+    episode = run_episode(({"kind": "run", "run_dir": str(gru_run)}, 1000, 12, ("scores", "action")))
+    policy, cfg = load_policy(gru_run)
+    assert policy.recurrent and cfg["network"]["_target_"].endswith("RecurrentPolicyNet")
+    from carbc.envs import make_env
+
+    env = make_env(cfg["env"], extra_transforms=policy.env_transforms())
+    with torch.no_grad():
+        rollout = env.rollout(12, policy.actor, auto_reset=False, tensordict=env.reset(seed=1000))
+    env.close()
+    assert rollout["is_init"][0].item() and not rollout["is_init"][1:].any()
+    assert rollout[RECURRENT_STATE][0].abs().sum() == 0
+    assert rollout[RECURRENT_STATE][1:].abs().sum(dim=(-2, -1)).gt(0).all()
+    assert torch.equal(rollout["next", RECURRENT_STATE][:-1], rollout[RECURRENT_STATE][1:])
+    assert np.allclose(episode.trace["action"], rollout["action"].numpy())
+    # the same episode as one training sequence gives the same scores as driving step by step
+    with torch.no_grad(), set_recurrent_mode(True):
+        sequence = policy.scores_module(rollout.select("observation", "is_init").unsqueeze(0))
+    assert torch.allclose(sequence["scores"][0], rollout["scores"], atol=1e-5)
+
+
+def test_load_driver_carries_and_resets_the_state(gru_run):
+    """The plain-numpy driver drives exactly as the TorchRL rollout, and reset() forgets the episode."""
+    episode = run_episode(({"kind": "run", "run_dir": str(gru_run)}, 1001, 15, ("action",)))
+    driver = load_driver(gru_run)
+    env = gym.make("CarRacing-v3")
+    actions = []
+    for _ in range(2):  # the second episode repeats the first only if reset() clears the hidden state
+        frame, _ = env.reset(seed=1001)
+        driver.reset()
+        run = []
+        for _ in range(15):
+            action = driver(frame)
+            run.append(action)
+            frame, *_ = env.step(action)
+        actions.append(np.stack(run))
+    env.close()
+    assert driver.state is not None
+    assert np.allclose(actions[0], episode.trace["action"], atol=1e-5)
+    assert np.array_equal(actions[0], actions[1])
+
+
+def test_recurrent_training_resumes_exactly(store_path, tmp_path):
+    """Sequence sampling draws from the saved RNG too: an interrupted run resumed matches a whole one."""
+    common = (*GRU, "train.scheduler=null")
+    train_tiny(store_path, tmp_path / "whole", *common)
+    train_tiny(store_path, tmp_path / "split", *common, "train.steps=3")
+    train_tiny(store_path, tmp_path / "split", *common, "resume=true", "seed=5")
+    whole = torch.load(tmp_path / "whole" / "last.pt", weights_only=True)["network"]
+    split = torch.load(tmp_path / "split" / "last.pt", weights_only=True)["network"]
+    assert all(torch.equal(whole[k], split[k]) for k in whole)
