@@ -8,6 +8,9 @@ One codec per head (``conf/head/``):
   left / right / gas / brake.
 * :class:`RegressionCodec` (``regression``): the action itself; network outputs are
   squashed into the action bounds (steer ``tanh``, gas and brake ``sigmoid``).
+* :class:`MixtureCodec` (``mixture``): a Gaussian mixture over the action (K
+  components, diagonal covariances; ``torch.distributions.MixtureSameFamily``),
+  trained by negative log-likelihood: unlike MSE it can keep several modes apart.
 
 Continuous actions (the expert's) become discrete targets by one documented rule,
 :func:`action_flags`: steer ``<= -steer_threshold`` is *left*, ``>= steer_threshold``
@@ -21,8 +24,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+from torch.distributions import Categorical, Independent, MixtureSameFamily, Normal
 
-__all__ = ["action_flags", "ClassCodec", "MultiLabelCodec", "RegressionCodec", "KEYBOARD_CLASSES"]
+__all__ = ["action_flags", "ClassCodec", "MultiLabelCodec", "RegressionCodec", "MixtureCodec", "KEYBOARD_CLASSES"]
 
 # The course's keyboard: LEFT/RIGHT steer -1/+1, UP gas 0.5, DOWN brake 0.8.
 KEYBOARD_CLASSES = {
@@ -196,3 +200,80 @@ class RegressionCodec:
 def squash(scores: torch.Tensor) -> torch.Tensor:
     """Map unbounded outputs into the action box: steer in (-1, 1), gas and brake in (0, 1)."""
     return torch.cat([scores[..., :1].tanh(), scores[..., 1:].sigmoid()], dim=-1)
+
+
+ACTION_LOW = torch.tensor([-1.0, 0.0, 0.0])
+ACTION_HIGH = torch.tensor([1.0, 1.0, 1.0])
+
+
+class MixtureCodec:
+    """A mixture of ``components`` diagonal Gaussians over ``[steer, gas, brake]``.
+
+    The network's ``7 K`` scores are, per component: a mixing logit, a mean (squashed
+    into the action box like the regression head's), and a standard deviation
+    ``min_std + softplus(raw)``. Training minimises ``-log p(demonstrated action)``.
+    Two measures keep the components apart (without them one component, the first to
+    fit the near-deterministic gas and brake tightly, takes all the weight before the
+    others reach their modes): component k's steering mean is offset before squashing,
+    spreading the K means from left to right at initialisation, and the mixing logits
+    are the raw scores times ``logit_scale``, so the weights learn slower than the
+    components they weigh.
+
+    Args:
+        components: K.
+        min_std: the smallest standard deviation (keeps the likelihood of the
+            expert's deterministic actions finite).
+        decode: ``mode`` (the most likely component's mean: one of the demonstrated
+            behaviours), ``sample`` (draw from the mixture, clipped to the action box)
+            or ``mean`` (the mixture's mean: what MSE regression would give).
+        logit_scale: mixing logit per unit of raw score (see above).
+    """
+
+    kind = "mixture"
+    names = ("steer", "gas", "brake")
+    DECODINGS = ("mode", "sample", "mean")
+
+    def __init__(self, components: int = 5, min_std: float = 0.02, decode: str = "mode", logit_scale: float = 0.1):
+        if not (isinstance(components, int) and components >= 1):
+            raise ValueError(f"head.components={components!r} must be a whole number >= 1")
+        if not min_std > 0:
+            raise ValueError(f"head.min_std={min_std} must be > 0")
+        if decode not in self.DECODINGS:
+            raise ValueError(f"head.decode={decode!r} is not one of {', '.join(self.DECODINGS)}")
+        if not logit_scale > 0:
+            raise ValueError(f"head.logit_scale={logit_scale} must be > 0")
+        self.components, self.min_std, self.decode = components, float(min_std), decode
+        self.logit_scale = float(logit_scale)
+        self._spread = torch.zeros(components, 3)
+        self._spread[:, 0] = torch.linspace(-1.5, 1.5, components) if components > 1 else 0.0  # pre-tanh steer
+
+    @property
+    def num_outputs(self) -> int:
+        return 7 * self.components
+
+    def parameters(self, scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(logits [..., K], means [..., K, 3], stds [..., K, 3])`` of raw scores ``[..., 7K]``."""
+        k = self.components
+        logits, means, stds = scores.split([k, 3 * k, 3 * k], dim=-1)
+        means = squash(means.unflatten(-1, (k, 3)) + self._spread.to(scores))
+        stds = self.min_std + torch.nn.functional.softplus(stds.unflatten(-1, (k, 3)))
+        return logits * self.logit_scale, means, stds
+
+    def distribution(self, scores: torch.Tensor) -> MixtureSameFamily:
+        """The mixture the scores describe (batch shape ``scores.shape[:-1]``, event ``[3]``)."""
+        logits, means, stds = self.parameters(scores)
+        return MixtureSameFamily(Categorical(logits=logits), Independent(Normal(means, stds), 1))
+
+    def targets(self, actions: torch.Tensor) -> torch.Tensor:
+        return actions.float()
+
+    def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
+        """Raw scores ``[..., 7K]`` -> actions ``[..., 3]`` by ``decode``."""
+        logits, means, _ = self.parameters(scores)
+        if self.decode == "mode":
+            best = logits.argmax(-1, keepdim=True)[..., None].expand(*logits.shape[:-1], 1, 3)
+            return means.gather(-2, best).squeeze(-2)
+        if self.decode == "mean":
+            return (logits.softmax(-1)[..., None] * means).sum(-2)
+        sample = self.distribution(scores).sample()
+        return torch.maximum(torch.minimum(sample, ACTION_HIGH.to(sample)), ACTION_LOW.to(sample))

@@ -1,4 +1,4 @@
-"""One TorchRL loss module for the three heads: cross-entropy, BCE and MSE.
+"""One TorchRL loss module for the four heads: cross-entropy, BCE, MSE and mixture NLL.
 
 :class:`CloningLoss` runs the policy network on a batch of demonstrations
 (``observation``, optionally ``sensors``) and compares its scores with the
@@ -10,6 +10,7 @@ head (codec ``kind``)     loss key         metrics
 ``classification``        ``loss_ce``      ``accuracy``
 ``multilabel``            ``loss_bce``     ``accuracy_<label>`` per label, ``accuracy``
 ``regression``            ``loss_mse``     ``error_<dim>`` (mean absolute) per dimension
+``mixture``               ``loss_nll``     ``error_<dim>`` of the decoded action per dimension
 ========================  ===============  =======================================
 
 Class imbalance is handled here by optional ``class_weights`` (CE) or
@@ -38,7 +39,7 @@ from carbc.actions import squash
 
 __all__ = ["CloningLoss"]
 
-LOSS_NAMES = {"classification": "loss_ce", "multilabel": "loss_bce", "regression": "loss_mse"}
+LOSS_NAMES = {"classification": "loss_ce", "multilabel": "loss_bce", "regression": "loss_mse", "mixture": "loss_nll"}
 
 
 class CloningLoss(LossModule):
@@ -121,8 +122,12 @@ class CloningLoss(LossModule):
                 metrics[f"accuracy_{name}"] = correct[..., i].mean()
             metrics["accuracy"] = correct.all(-1).float().mean()
         else:
-            predicted = squash(scores)
-            loss = F.mse_loss(predicted, targets, reduction="none").mean(-1)
+            if self.codec.kind == "mixture":  # negative log-likelihood under the predicted mixture
+                loss = -self.codec.distribution(scores).log_prob(targets)
+                predicted = self.codec.scores_to_action(scores.detach())
+            else:
+                predicted = squash(scores)
+                loss = F.mse_loss(predicted, targets, reduction="none").mean(-1)
             for i, name in enumerate(self.codec.names):
                 metrics[f"error_{name}"] = (predicted[..., i] - targets[..., i]).abs().mean()
         out = {self.loss_key: _reduce(loss, self.reduction)}

@@ -11,6 +11,8 @@
    logger from ``conf/logger/``: CSV by default, TensorBoard by config), validation
    every ``train.eval_every`` steps, the best validation checkpoint kept as
    ``checkpoint.pt`` and the latest state as ``last.pt`` (``resume=true``);
+   Ctrl-C finishes the current step, saves it to ``last.pt`` and stops (exit code
+   130) with the command that continues the run;
 5. **score** — the course leaderboard (``protocol``), printed, saved to
    ``eval/<protocol>.json`` and returned (for Hydra sweepers).
 
@@ -19,7 +21,11 @@ Everything lands in the Hydra run directory, which rebuilds the policy alone.
 
 from __future__ import annotations
 
+import shlex
+import signal
 import subprocess
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -29,6 +35,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torchrl.modules import set_recurrent_mode
+from torchrl.record.loggers import CSVLogger
 from tqdm.auto import tqdm
 
 from carbc.collect import collect_expert
@@ -36,7 +43,7 @@ from carbc.config import user_errors
 from carbc.data import DemoDataError, DemoStore, concat_episodes, package_versions
 from carbc.envs import observation_channels
 from carbc.evaluate import evaluate_protocol, write_report
-from carbc.files import write_json
+from carbc.files import atomic_write_text, write_json
 from carbc.loss import CloningLoss
 from carbc.policy import CHECKPOINT, CheckpointError, build_codec, build_policy, read_checkpoint, save_checkpoint
 from carbc.scoring import print_scores
@@ -44,7 +51,8 @@ from carbc.training_data import StackedObservation, build_rows, make_buffer, spl
 
 LAST = "last.pt"  # the latest state (weights, optimiser, RNG) for resume=true
 
-__all__ = ["obtain_store", "class_balance", "git_state", "check_config", "run_training", "main"]
+__all__ = ["obtain_store", "class_balance", "git_state", "check_config", "run_training", "TrainingInterrupted",
+           "main"]
 
 
 def git_state() -> dict:
@@ -88,9 +96,9 @@ def class_balance(codec, actions: torch.Tensor, mode: str) -> tuple[torch.Tensor
 
     ``class_weights``: inverse-frequency weights in the loss (CE: per class; BCE:
     positive weight per label). ``sampler``: rows drawn with probability inverse to
-    their class frequency. ``none``: neither. Regression has no classes.
+    their class frequency. ``none``: neither. Regression and mixture heads have no classes.
     """
-    if mode == "none" or codec.kind == "regression":
+    if mode == "none" or codec.kind in ("regression", "mixture"):  # continuous heads have no classes
         return None, None
     if mode not in ("class_weights", "sampler"):
         raise ValueError(f"data.balance={mode!r} is not one of none, class_weights, sampler")
@@ -152,6 +160,85 @@ def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int, recurrent: bool
     return {key: value / len(rows) for key, value in totals.items()}
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped training after ``step``, whose whole state is saved in ``run_dir / last.pt``."""
+
+    def __init__(self, run_dir: Path, step: int):
+        super().__init__(f"training stopped after step {step}; {Path(run_dir) / LAST} holds it")
+        self.run_dir, self.step = Path(run_dir), step
+
+
+class _StopAfterStep:
+    """While active, a first Ctrl-C (SIGINT) only sets :attr:`requested`: the loop stops at the end of its step.
+
+    A second Ctrl-C raises ``KeyboardInterrupt`` at once (the last saved ``last.pt``
+    stays intact). Signal handlers can only be set in the main thread; elsewhere
+    (e.g. a launcher's worker thread) Ctrl-C keeps its usual effect.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+        self._installed = False
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\ninterrupt: stopping after this step and saving it (Ctrl-C again to stop at once, unsaved)",
+              file=sys.stderr, flush=True)
+
+    def __enter__(self) -> _StopAfterStep:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._installed:
+            signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.default_int_handler)
+
+
+def _trim_metrics(logger, last_step: int) -> None:
+    """On resume: drop CSV metric rows after ``last_step`` (or half written), logged by the run that stopped.
+
+    The resumed run logs those steps again; without this the CSVs would hold them twice.
+    Other loggers (TensorBoard) keep both; their viewers show the later values.
+    """
+    if not isinstance(logger, CSVLogger):
+        return
+    for file in sorted(Path(logger.experiment.log_dir, "scalars").rglob("*.csv")):
+        lines = file.read_text().splitlines(keepends=True)
+        kept = []
+        for line in lines:
+            step, _, value = line.partition(",")
+            if line.endswith("\n") and step.isdigit() and value.strip() and int(step) <= last_step:
+                kept.append(line)
+        if len(kept) != len(lines):
+            atomic_write_text(file, "".join(kept))
+
+
+def _resume_state(run_dir: Path, policy, optimizer, scheduler, generator) -> tuple[int, float]:
+    """Restore weights, optimiser, scheduler and RNG from ``run_dir / last.pt``; returns (its step, best value)."""
+    file = run_dir / LAST
+    advice = f"delete it to train {run_dir} again from step 1"
+    last = read_checkpoint(file, key="hydra.run.dir", advice=advice)
+    missing = [key for key in ("optimizer", "scheduler", "rng", "step", "best") if key not in last]
+    if missing:
+        raise CheckpointError(f"{file} is not a readable carbc checkpoint: it lacks {', '.join(missing)}; {advice}")
+    try:
+        policy.network.load_state_dict(last["network"])
+        optimizer.load_state_dict(last["optimizer"])
+        if scheduler is not None:
+            scheduler.load_state_dict(last["scheduler"])
+        torch.set_rng_state(last["rng"]["torch"])
+        generator.set_state(last["rng"]["generator"])
+    except (RuntimeError, ValueError, KeyError, TypeError) as error:
+        raise CheckpointError(f"{file} does not fit this config ({' '.join(str(error).split())[:300]}); resume "
+                              f"with the overrides that started the run, or {advice}") from None
+    return int(last["step"]), float(last["best"])
+
+
 def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     """Train one policy into ``run_dir``; returns a summary (scores included)."""
     check_config(cfg)
@@ -206,48 +293,51 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                 "scheduler": scheduler.state_dict() if scheduler is not None else {}, "config": config,
                 "step": step, **info, **more}
 
+    def save_last(step: int, **more) -> None:
+        rng = {"torch": torch.get_rng_state(), "generator": generator.get_state()}
+        save_checkpoint(run_dir / LAST, state(step, best=best, rng=rng, **more))
+
     first_step, best = 1, float("inf")
     if cfg.resume and (run_dir / LAST).is_file():
-        last = torch.load(run_dir / LAST, map_location="cpu", weights_only=True)
-        policy.network.load_state_dict(last["network"])
-        optimizer.load_state_dict(last["optimizer"])
-        if scheduler is not None:
-            scheduler.load_state_dict(last["scheduler"])
-        torch.set_rng_state(last["rng"]["torch"])
-        generator.set_state(last["rng"]["generator"])
-        first_step, best = int(last["step"]) + 1, float(last["best"])
-        print(f"resuming {run_dir} after step {last['step']}")
+        done, best = _resume_state(run_dir, policy, optimizer, scheduler, generator)
+        first_step = done + 1
+        _trim_metrics(logger, done)
+        print(f"resuming {run_dir} after step {done}")
     elif cfg.resume:  # e.g. the first start of a job that a cluster may requeue: nothing to resume yet
         print(f"resume=true: {run_dir} has no {LAST} yet, so training starts at step 1 "
               f"(give hydra.run.dir=<the run directory> to continue a run)")
     steps = int(cfg.train.steps)
-    bar = tqdm(range(first_step, steps + 1), desc="train", unit="step", dynamic_ncols=True, initial=first_step - 1,
-               total=steps)
     sequence = int(cfg.train.sequence_length) if policy.recurrent else None
-    for step in bar:
-        batch = buffer.sample() if sequence is None else buffer.sample().reshape(-1, sequence)
-        with set_recurrent_mode(True):  # a recurrent policy trains on [B, T] sequences
-            out = loss(batch)
-        optimizer.zero_grad()
-        out[loss.loss_key].backward()
-        optimizer.step()
-        if scheduler is not None:
-            scheduler.step()
-        if step % int(cfg.train.log_every) == 0:
-            out = out.detach()
-            bar.set_postfix({k: f"{float(v):.3f}" for k, v in out.items()})
-            for key, value in out.items():
-                logger.log_scalar(f"train/{key}", float(value), step=step)
-        if step % int(cfg.train.eval_every) == 0 or step == steps:
-            metrics = _validate(loss, val_rows, env_cfg, 256, policy.recurrent) if val_rows is not None else {}
-            for key, value in metrics.items():
-                logger.log_scalar(f"val/{key}", value, step=step)
-            value = metrics.get(loss.loss_key, -float(step))  # no validation episodes: keep the latest
-            if value < best:
-                best = value
-                save_checkpoint(run_dir / CHECKPOINT, state(step, val=metrics))
-            rng = {"torch": torch.get_rng_state(), "generator": generator.get_state()}
-            save_checkpoint(run_dir / LAST, state(step, val=metrics, best=best, rng=rng))
+    with _StopAfterStep() as stop, tqdm(range(first_step, steps + 1), desc="train", unit="step", dynamic_ncols=True,
+                                        initial=first_step - 1, total=steps) as bar:
+        for step in bar:
+            batch = buffer.sample() if sequence is None else buffer.sample().reshape(-1, sequence)
+            with set_recurrent_mode(True):  # a recurrent policy trains on [B, T] sequences
+                out = loss(batch)
+            optimizer.zero_grad()
+            out[loss.loss_key].backward()
+            optimizer.step()
+            if scheduler is not None:
+                scheduler.step()
+            if step % int(cfg.train.log_every) == 0:
+                out = out.detach()
+                bar.set_postfix({k: f"{float(v):.3f}" for k, v in out.items()})
+                for key, value in out.items():
+                    logger.log_scalar(f"train/{key}", float(value), step=step)
+            evaluated = step % int(cfg.train.eval_every) == 0 or step == steps
+            if evaluated:
+                metrics = _validate(loss, val_rows, env_cfg, 256, policy.recurrent) if val_rows is not None else {}
+                for key, value in metrics.items():
+                    logger.log_scalar(f"val/{key}", value, step=step)
+                value = metrics.get(loss.loss_key, -float(step))  # no validation episodes: keep the latest
+                if value < best:
+                    best = value
+                    save_checkpoint(run_dir / CHECKPOINT, state(step, val=metrics))
+                save_last(step, val=metrics)
+            if stop.requested:  # Ctrl-C: this step is complete; save it (once) and stop
+                if not evaluated:
+                    save_last(step, val={})
+                raise TrainingInterrupted(run_dir, step)
     train_seconds = time.perf_counter() - started
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
@@ -262,11 +352,31 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     return summary
 
 
+def _resume_command(run_dir: Path) -> str:
+    """This command line with ``resume=true hydra.run.dir=<run_dir>``: what continues the run."""
+    overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith(("resume=", "hydra.run.dir="))]
+    return shlex.join(["python", "-m", "carbc.train", *overrides, "resume=true",
+                       f"hydra.run.dir={run_dir}"])
+
+
+def _interrupted(run_dir: Path, stop: KeyboardInterrupt) -> str:
+    """What a Ctrl-C left behind, and the command that continues (one line)."""
+    if isinstance(stop, TrainingInterrupted):
+        return f"interrupted: {run_dir / LAST} holds step {stop.step}; continue with: {_resume_command(run_dir)}"
+    if (run_dir / LAST).is_file():
+        return f"interrupted: continue from the state in {run_dir / LAST} with: {_resume_command(run_dir)}"
+    return "interrupted before any training state was saved; run the command again to start over"
+
+
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    with user_errors(DemoDataError, CheckpointError, ValueError):
-        summary = run_training(cfg, run_dir)
+    try:
+        with user_errors(DemoDataError, CheckpointError, ValueError):
+            summary = run_training(cfg, run_dir)
+    except KeyboardInterrupt as stop:  # Ctrl-C: no traceback, the way back in
+        print(_interrupted(run_dir, stop), file=sys.stderr)
+        sys.exit(130)
     print(f"run directory: {run_dir}  (train {summary['train_seconds']:.0f} s, total {summary['total_seconds']:.0f} s)")
     return summary["score"]
 

@@ -1,0 +1,7 @@
+# A Gaussian mixture over (steer, gas, brake): K components with diagonal covariances,
+# trained by negative log-likelihood (torch.distributions.MixtureSameFamily).
+_target_: carbc.actions.MixtureCodec
+components: 5
+min_std: 0.02     # smallest standard deviation (the expert's actions are deterministic)
+decode: mode      # mode (most likely component's mean) | sample | mean (the mixture's mean, like MSE)
+logit_scale: 0.1  # mixing weights learn 10x slower than the components (keeps modes apart)

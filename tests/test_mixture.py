@@ -1,0 +1,127 @@
+"""The Gaussian-mixture head: its likelihood, its K=1 case, and that it keeps two modes apart where MSE cannot."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from carbc.actions import MixtureCodec, RegressionCodec
+from carbc.loss import CloningLoss
+from carbc.policy import build_codec, load_driver
+from carbc.scoring import run_episode
+from tests.tiny import tiny_store, train_tiny
+
+
+def _loss(codec, scores: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    network = TensorDictModule(nn.Identity(), in_keys=["observation"], out_keys=["scores"])
+    batch = TensorDict(observation=scores, action=actions, batch_size=scores.shape[:1])
+    return CloningLoss(network, codec, reduction="none")(batch)
+
+
+def test_nll_is_the_mixture_density_written_out():
+    torch.manual_seed(0)
+    codec = MixtureCodec(components=3, min_std=0.05)
+    scores, actions = torch.randn(6, 21), torch.rand(6, 3) * torch.tensor([2.0, 1.0, 1.0]) - torch.tensor([1.0, 0, 0])
+    logits, means, stds = codec.parameters(scores)
+    weights = logits.softmax(-1)
+    density = (weights * torch.exp(-0.5 * (((actions[:, None] - means) / stds) ** 2)).prod(-1)
+               / ((2 * math.pi) ** 1.5 * stds.prod(-1))).sum(-1)
+    out = _loss(codec, scores, actions)
+    assert torch.allclose(out["loss_nll"], -density.log(), atol=1e-4)
+    assert torch.allclose(out["loss_nll"], -codec.distribution(scores).log_prob(actions))
+    assert (stds >= 0.05).all() and (means[..., 0].abs() < 1).all() and ((means[..., 1:] > 0) & (means[..., 1:] < 1)).all()
+
+
+def test_one_component_is_a_diagonal_gaussian():
+    torch.manual_seed(1)
+    codec = MixtureCodec(components=1)
+    scores, actions = torch.randn(5, 7), torch.rand(5, 3)
+    _, means, stds = codec.parameters(scores)
+    gaussian = torch.distributions.Normal(means[:, 0], stds[:, 0]).log_prob(actions).sum(-1)
+    assert torch.allclose(_loss(codec, scores, actions)["loss_nll"], -gaussian, atol=1e-5)
+    for decode in ("mode", "mean"):  # one component: the most likely mean is the mean
+        codec.decode = decode
+        assert torch.allclose(codec.scores_to_action(scores), means[:, 0])
+
+
+def _fit(codec, actions: torch.Tensor, steps: int = 300) -> nn.Module:
+    """Fit a tiny network on a constant input: what it can output is all the data tells it."""
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(1, 32), nn.Tanh(), nn.Linear(32, codec.num_outputs))
+    loss = CloningLoss(TensorDictModule(net, in_keys=["observation"], out_keys=["scores"]), codec)
+    optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
+    batch = TensorDict(observation=torch.ones(len(actions), 1), action=actions, batch_size=[len(actions)])
+    for _ in range(steps):
+        optimizer.zero_grad()
+        loss(batch)[loss.loss_key].backward()
+        optimizer.step()
+    return net
+
+
+def test_the_mixture_keeps_two_modes_where_mse_averages_them():
+    """Half the demonstrations steer -0.6, half +0.6 at the same frame."""
+    generator = torch.Generator().manual_seed(0)
+    steer = torch.where(torch.rand(128, generator=generator) < 0.5, -0.6, 0.6)
+    actions = torch.stack([steer + 0.02 * torch.randn(128, generator=generator), torch.full((128,), 0.3),
+                           torch.zeros(128)], dim=-1).clamp(-1, 1)
+    one, mixture = torch.ones(1, 1), MixtureCodec(components=3)
+    mse_net, mixture_net = _fit(RegressionCodec(), actions), _fit(mixture, actions)
+    with torch.no_grad():
+        mse = RegressionCodec().scores_to_action(mse_net(one))[0]
+        scores = mixture_net(one)
+        logits, means, _ = mixture.parameters(scores)
+        action = mixture.scores_to_action(scores)[0]
+    assert abs(float(mse[0])) < 0.15  # MSE lands between the modes: an action nobody demonstrated
+    assert abs(abs(float(action[0])) - 0.6) < 0.1  # the mixture drives one of the demonstrated modes
+    weights, steers = logits.softmax(-1)[0], means[0, :, 0]
+    for mode in (-0.6, 0.6):  # both modes carry weight
+        assert weights[(steers - mode).abs() < 0.1].sum() > 0.3
+    mixture.decode = "mean"
+    assert abs(float(mixture.scores_to_action(scores)[0, 0])) < 0.15  # its mean is MSE's answer
+
+
+def test_sampled_actions_stay_in_the_action_box():
+    codec = MixtureCodec(components=4, decode="sample")
+    scores = torch.randn(2000, 28) * 3
+    actions = codec.scores_to_action(scores)
+    assert (actions[:, 0].abs() <= 1).all() and (actions[:, 1:] >= 0).all() and (actions[:, 1:] <= 1).all()
+    again = codec.scores_to_action(scores)
+    assert (actions != again).any(-1).float().mean() > 0.9  # it does sample: the same scores, other actions
+
+
+@pytest.mark.parametrize("option, value, match", [("components", 0, "head.components"), ("min_std", 0.0, "min_std"),
+                                                  ("decode", "argmax", "head.decode"),
+                                                  ("logit_scale", 0.0, "head.logit_scale")])
+def test_bad_mixture_options_are_one_sentence(option, value, match):
+    cfg = {"_target_": "carbc.actions.MixtureCodec", option: value}
+    with pytest.raises(ValueError, match=match):
+        build_codec(cfg)
+
+
+@pytest.fixture(scope="module")
+def store_path(tmp_path_factory) -> Path:
+    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
+
+
+def test_a_mixture_run_trains_and_drives_through_load_driver(store_path, tmp_path):
+    summary = train_tiny(store_path, tmp_path, "head=mixture", "head.components=2")
+    assert summary["protocol"] == "tiny" and math.isfinite(summary["score"])
+    episode = run_episode(({"kind": "run", "run_dir": str(tmp_path)}, 1000, 10, ("action", "scores")))
+    assert episode.trace["scores"].shape == (10, 14)
+    driver, env = load_driver(tmp_path), gym.make("CarRacing-v3")
+    frame, _ = env.reset(seed=1000)
+    driver.reset()
+    actions = []
+    for _ in range(10):
+        actions.append(driver(frame))
+        frame, *_ = env.step(actions[-1])
+    env.close()
+    assert np.allclose(np.stack(actions), episode.trace["action"], atol=1e-5)
