@@ -14,6 +14,11 @@ transforms (:func:`carbc.envs.observation_transforms`).
 Stores are written atomically: into a temporary sibling directory renamed into
 place at the end, so a failed write leaves nothing behind and never replaces an
 existing store half-way.
+
+A store collected episode by episode keeps its finished episodes in a
+:class:`PartialStore` beside it (``<parent>/.<store>.partial/``, one file per episode),
+so a crash or ``kill -9`` mid-collection loses only the episodes in progress and the
+same command, run again, collects only the missing ones.
 """
 
 from __future__ import annotations
@@ -32,13 +37,16 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
+from carbc.files import write_json
+
 __all__ = ["DemoStore", "DemoDataError", "FRAME_KEYS", "MANIFEST", "package_versions", "episode_frames", "concat_episodes",
-           "replace_directory"]
+           "replace_directory", "PartialStore", "save_episode", "load_episode"]
 
 FRAME_KEYS = ("pixels", "action", "reward", "episode", "step", "done")
 MANIFEST = "manifest.json"
 BUFFER = "buffer"
 FORMAT_VERSION = 1
+PARTIAL_JOB = "job.json"
 
 
 class DemoDataError(ValueError):
@@ -148,6 +156,15 @@ class DemoStore:
         self.manifest = manifest
 
     # ---------------------------------------------------------------- writing
+    @staticmethod
+    def check_writable(path: str | os.PathLike, overwrite: bool = False) -> None:
+        """Refuse (:class:`DemoDataError`) to write a store over an existing one unless ``overwrite``.
+
+        :meth:`write` checks it; call it first to refuse before spending time collecting.
+        """
+        if Path(path).exists() and not overwrite:
+            raise DemoDataError(f"{path} already exists; pass overwrite=true or choose another name")
+
     @classmethod
     def write(cls, path: str | os.PathLike, episodes: Sequence[TensorDict], info: dict | None = None,
               overwrite: bool = False) -> DemoStore:
@@ -160,8 +177,7 @@ class DemoStore:
             overwrite: replace an existing store (only once the new one is complete).
         """
         path = Path(path)
-        if path.exists() and not overwrite:
-            raise DemoDataError(f"{path} already exists; pass overwrite=true or choose another name")
+        cls.check_writable(path, overwrite)
         if not episodes:
             raise DemoDataError(f"no episodes to write to {path}")
         missing = sorted({k for e in episodes for k in FRAME_KEYS if k not in e.keys()})
@@ -243,3 +259,87 @@ class DemoStore:
 
     def __repr__(self) -> str:
         return f"DemoStore({str(self.path)!r}, episodes={self.manifest['episodes']}, frames={len(self)})"
+
+
+# -------------------------------------------------------------------- collection in progress
+def save_episode(directory: str | os.PathLike, seed: int, frames: TensorDict) -> Path:
+    """Write one finished episode (frames from :func:`episode_frames`) as ``<directory>/seed-<seed>.pt``, atomically.
+
+    Plain tensors only (read back with ``weights_only=True``); a temporary file is
+    renamed into place, so the file is either whole or absent.
+    """
+    file = Path(directory) / f"seed-{seed}.pt"
+    tmp = file.with_name(f".{file.name}.{os.getpid()}.tmp")
+    try:
+        torch.save({key: frames[key].contiguous() for key in FRAME_KEYS}, tmp)
+        os.replace(tmp, file)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return file
+
+
+def load_episode(file: str | os.PathLike) -> TensorDict:
+    """One episode written by :func:`save_episode`, checked; :class:`DemoDataError` if unusable."""
+    file = Path(file)
+    try:
+        data = torch.load(file, map_location="cpu", weights_only=True)
+        frames = TensorDict({key: data[key] for key in FRAME_KEYS}, batch_size=[len(data["pixels"])])
+    except Exception as error:  # noqa: BLE001 - torch raises many kinds for a damaged file
+        raise DemoDataError(f"{file} is not a readable episode ({type(error).__name__}); delete it") from None
+    if not len(frames) or not bool(frames["done"][-1]) or bool(frames["done"][:-1].any()):
+        raise DemoDataError(f"{file} does not hold one whole episode; delete it")
+    return frames
+
+
+class PartialStore:
+    """The finished episodes of a store still being collected, one file each, in ``<parent>/.<store>.partial/``.
+
+    ``job.json`` there records what is being collected (``job``: the settings every
+    episode's frames depend on, e.g. env and expert config, step limit, versions);
+    ``seed-<seed>.pt`` holds each finished episode (:func:`save_episode`). Use::
+
+        partial = PartialStore(store_path, job)
+        done = partial.start()          # {seed: frames} finished by an earlier, interrupted run
+        ... collect the other seeds, save_episode(partial.path, seed, frames) each ...
+        DemoStore.write(store_path, episodes)
+        partial.remove()                # only once the store is in place
+    """
+
+    def __init__(self, store_path: str | os.PathLike, job: dict):
+        store_path = Path(store_path)
+        self.path = store_path.with_name(f".{store_path.name}.partial")
+        self.job = json.loads(json.dumps(job))  # as it reads back from job.json
+        self.discarded: list[str] = []  # what start() threw away of an earlier run, and why
+
+    def start(self) -> dict[int, TensorDict]:
+        """Create the directory, or continue it: the finished episodes by seed.
+
+        Episodes of another job (other settings) are discarded, as are unreadable
+        files (:attr:`discarded` says so); temporary files of interrupted writes are ignored.
+        """
+        if self.path.exists() and self._recorded_job() != self.job:
+            self.discarded.append(f"discarded {self.path}: its episodes were recorded with other settings")
+            shutil.rmtree(self.path)
+        if not self.path.exists():
+            self.path.mkdir(parents=True)
+            write_json(self.path / PARTIAL_JOB, self.job)  # first: a directory without it holds no episodes
+            return {}
+        finished = {}
+        for file in sorted(self.path.glob("seed-*.pt")):
+            try:
+                finished[int(file.stem.removeprefix("seed-"))] = load_episode(file)
+            except ValueError:  # a damaged file (DemoDataError) or a stray name
+                self.discarded.append(f"discarded {file}: unreadable, so its episode is recorded again")
+                file.unlink()
+        return finished
+
+    def _recorded_job(self) -> dict | None:
+        try:
+            return json.loads((self.path / PARTIAL_JOB).read_text())
+        except (OSError, ValueError):
+            return None
+
+    def remove(self) -> None:
+        """Delete the directory (once the store holding its episodes is written)."""
+        shutil.rmtree(self.path, ignore_errors=True)

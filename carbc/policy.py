@@ -15,6 +15,7 @@ network, head), package versions and the demonstration manifest. It is read with
 from __future__ import annotations
 
 import collections
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -87,18 +88,38 @@ def save_checkpoint(path: Path, state: dict) -> None:
     """Write a checkpoint atomically (temporary file, then rename).
 
     ``state`` holds at least ``network`` (state dict) and ``config`` (resolved); training
-    adds the optimiser and scheduler states, versions, git state and data manifest.
+    adds the optimiser and scheduler states, versions, git state and data manifest. A
+    crash (even ``kill -9``) mid-write leaves the previous file intact and at most a
+    stale ``<name>.tmp`` beside it, which the next save replaces.
     """
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
+    try:
+        torch.save(state, tmp)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
-def read_checkpoint(run_dir, key: str = "run_dir") -> dict:
+def _load_failure(file: Path, error: Exception) -> str:
+    """Why ``torch.load(file, weights_only=True)`` failed, in one line."""
+    text = str(error)
+    if "Weights only load failed" in text:  # torch's several-paragraph refusal: keep its one telling clause
+        found = re.search(r"WeightsUnpickler error: ([^\n]*?)(?: was not an allowed global|\.\s|$)", text)
+        reason = found.group(1) if found else "objects other than tensors and plain data"
+        return f"it holds pickled code ({reason}), which torch.load(weights_only=True) refuses to run"
+    size = file.stat().st_size
+    first = " ".join(text.split()).split(". ")[0]
+    return f"it is truncated or damaged ({size} bytes; {type(error).__name__}{': ' + first if first else ''})"
+
+
+def read_checkpoint(run_dir, key: str = "run_dir", advice: str = "re-train or pick another run") -> dict:
     """The checkpoint of a run directory (or a checkpoint file), checked; :class:`CheckpointError` if unusable.
 
-    ``key`` is the setting that named ``run_dir``, for the error message.
+    ``key`` is the setting that named ``run_dir``, for the error message; ``advice``
+    what the user should do with an unreadable file. Only tensors and plain data are
+    ever unpickled (``weights_only=True``): a file holding code is refused, never run.
     """
     run_dir = Path(run_dir)
     file = run_dir / CHECKPOINT if run_dir.is_dir() else run_dir
@@ -106,10 +127,13 @@ def read_checkpoint(run_dir, key: str = "run_dir") -> dict:
         raise CheckpointError(f"{file} does not exist; give {key}=<a training run directory with {CHECKPOINT}>")
     try:
         checkpoint = torch.load(file, map_location="cpu", weights_only=True)
-        checkpoint["network"], checkpoint["config"]["env"]  # noqa: B018 - the parts every load needs
-    except Exception as error:
-        raise CheckpointError(f"{file} is not a readable carbc checkpoint ({type(error).__name__}: {error}); "
-                              f"re-train or pick another run") from None
+    except Exception as error:  # noqa: BLE001 - torch raises many kinds (OSError, RuntimeError, EOFError, ...)
+        raise CheckpointError(f"{file} is not a readable carbc checkpoint: {_load_failure(file, error)}; "
+                              f"{advice}") from None
+    if not (isinstance(checkpoint, dict) and "network" in checkpoint  # the parts every load needs
+            and isinstance(checkpoint.get("config"), dict) and "env" in checkpoint["config"]):
+        raise CheckpointError(f"{file} is not a readable carbc checkpoint: it lacks the network weights or the "
+                              f"resolved config; {advice}")
     return checkpoint
 
 

@@ -38,7 +38,7 @@ from torchrl.modules import set_recurrent_mode
 from torchrl.record.loggers import CSVLogger
 from tqdm.auto import tqdm
 
-from carbc.collect import collect_expert
+from carbc.collect import collect_expert_store
 from carbc.config import user_errors
 from carbc.data import DemoDataError, DemoStore, concat_episodes, package_versions
 from carbc.envs import observation_channels
@@ -85,10 +85,9 @@ def obtain_store(cfg: DictConfig) -> DemoStore:
         print(f"reusing demonstrations {path} ({len(store)} frames)")
         return store
     seeds = [int(data.first_seed) + i for i in range(int(data.episodes))]
-    episodes = collect_expert(OmegaConf.to_container(cfg.env, resolve=True), expert, seeds, int(data.max_steps),
-                              int(cfg.workers))
-    info = {"source": "expert", "seeds": seeds, "max_steps": int(data.max_steps), "expert": expert}
-    return DemoStore.write(path, episodes, info=info)
+    # finished episodes survive a kill; the same command then collects only the missing ones
+    return collect_expert_store(path, OmegaConf.to_container(cfg.env, resolve=True), expert, seeds,
+                                int(data.max_steps), int(cfg.workers))
 
 
 def class_balance(codec, actions: torch.Tensor, mode: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
