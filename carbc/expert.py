@@ -13,6 +13,15 @@ The expert reads the simulator's state, never pixels: track waypoints from
   or brake; gas is cut while steering hard, while cornering uses most of the grip,
   and while the car slides (traction control), so it never floors it mid-curve.
 
+Stochastic variant (``conf/expert/stochastic.yaml``): with ``lane_offset > 0`` the
+expert has two driving styles, the racing line shifted ``lane_offset`` metres to the
+left or to the right (through a curve: the inside or the outside line), each with its
+own speed profile. It picks one at random per episode, or again every ``style_steps``
+steps, and may add Gaussian steering noise. The random stream is seeded by
+``style_seed`` and the track itself, so an episode's demonstration is reproducible
+while different episodes (and segments) mix both styles: at the same frame the
+demonstrations disagree, and each style still drives well.
+
 Two faces, one brain:
 
 * :class:`ScriptedExpert` — a plain function of a gymnasium env
@@ -27,6 +36,7 @@ Two faces, one brain:
 from __future__ import annotations
 
 import math
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 
@@ -89,6 +99,14 @@ class ExpertConfig:
     gas_grip_fraction: float = 0.6  # no gas while lateral acceleration exceeds this share of lateral_accel
     line_margin: float = 2.5  # racing line keeps this far from the road edge (m)
     line_iterations: float = 300  # smoothing passes of the racing line (0 = centre line)
+    lane_offset: float = 0.0  # > 0: two styles, the line shifted this far left or right (m)
+    style_steps: float = 0.0  # steps between style choices (0 = one style per episode)
+    steer_noise: float = 0.0  # standard deviation of Gaussian noise on the steering action
+    style_seed: float = 0.0  # seeds the style choices and noise (with the track)
+
+    @property
+    def stochastic(self) -> bool:
+        return self.lane_offset > 0 or self.steer_noise > 0
 
     @classmethod
     def from_mapping(cls, cfg: Mapping | None) -> ExpertConfig:
@@ -116,11 +134,31 @@ class ScriptedExpert:
         self._track_id = None
         self._index = None
         self._steer = 0.0
+        self._steps = 0
+        self.style = 0  # which line is driven (0 = the racing line, or: 0 left / 1 right)
 
     # ------------------------------------------------------------------ track
     def _load_track(self, track) -> None:
+        c = self.config
         centre = np.asarray([(x, y) for _, _, x, y in track], dtype=np.float64)
-        points = racing_line(centre, ROAD_HALF_WIDTH - self.config.line_margin, int(self.config.line_iterations))
+        offset = c.lane_offset
+        line = racing_line(centre, ROAD_HALF_WIDTH - c.line_margin - offset, int(c.line_iterations))
+        if offset > 0:  # both lanes stay line_margin inside the road edges
+            tangent = np.roll(centre, -1, axis=0) - np.roll(centre, 1, axis=0)
+            tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+            normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)  # to the left
+            lines = [line + offset * normal, line - offset * normal]
+        else:
+            lines = [line]
+        self._lines = [self._line_plan(points) for points in lines]
+        # The style stream: the same track (episode) and style_seed give the same choices.
+        self._rng = np.random.default_rng([int(c.style_seed), zlib.crc32(centre.tobytes())])
+        self._choose_style()
+        self._track_id = id(track)
+        self._index = None
+
+    def _line_plan(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(points, segment lengths, target speeds)`` of a closed line."""
         seg = np.roll(points, -1, axis=0) - points  # segment i: point i -> i+1
         seg_len = np.linalg.norm(seg, axis=1)
         heading = np.arctan2(seg[:, 1], seg[:, 0])
@@ -129,10 +167,11 @@ class ScriptedExpert:
         # Smooth over +-2 segments: the polyline's corners are not the road's curve.
         kernel = np.ones(5) / 5
         curvature = np.convolve(np.concatenate([curvature[-2:], curvature, curvature[:2]]), kernel, "valid")
-        self._points, self._seg_len, self._curvature = points, seg_len, curvature
-        self._speed_profile = self._plan_speeds()
-        self._track_id = id(track)
-        self._index = None
+        return points, seg_len, self._plan_speeds(seg_len, curvature)
+
+    def _choose_style(self) -> None:
+        self.style = int(self._rng.integers(len(self._lines))) if len(self._lines) > 1 else 0
+        self._points, self._seg_len, self._speed_profile = self._lines[self.style]
 
     def _nearest(self, position: np.ndarray) -> int:
         n = len(self._points)
@@ -153,19 +192,19 @@ class ScriptedExpert:
             i = (i + 1) % n
         return self._points[i] + (self._points[(i + 1) % n] - self._points[i]) * (distance / self._seg_len[i])
 
-    def _plan_speeds(self) -> np.ndarray:
+    def _plan_speeds(self, seg_len: np.ndarray, curvature: np.ndarray) -> np.ndarray:
         """Target speed at every waypoint: the curve limit ahead, reachable by braking.
 
         ``v(i) = min_j sqrt(a_lat / kappa_j + 2 a_brake d(i, j))`` over the waypoints j
         within ``horizon`` metres ahead of i (and at most ``max_speed``).
         """
         c = self.config
-        n = len(self._points)
-        v_curve_sq = c.lateral_accel / np.maximum(self._curvature, 1e-6)
-        ahead = int(np.ceil(c.horizon / max(self._seg_len.min(), 1e-6))) + 1
+        n = len(seg_len)
+        v_curve_sq = c.lateral_accel / np.maximum(curvature, 1e-6)
+        ahead = int(np.ceil(c.horizon / max(seg_len.min(), 1e-6))) + 1
         offsets = np.arange(min(ahead, n))
         window = (np.arange(n)[:, None] + offsets[None, :]) % n  # [n, ahead]
-        distance = np.concatenate([[0.0], np.cumsum(np.concatenate([self._seg_len, self._seg_len]))])
+        distance = np.concatenate([[0.0], np.cumsum(np.concatenate([seg_len, seg_len]))])
         travelled = distance[np.arange(n)[:, None] + offsets[None, :]] - distance[np.arange(n)][:, None]
         reachable = np.sqrt(v_curve_sq[window] + 2.0 * c.brake_decel * travelled)
         reachable[travelled >= c.horizon] = np.inf
@@ -180,6 +219,9 @@ class ScriptedExpert:
         if self._track_id != id(env.track):
             self._load_track(env.track)
         c = self.config
+        self._steps += 1
+        if c.style_steps > 0 and self._steps % int(c.style_steps) == 0:
+            self._choose_style()
         hull = env.car.hull
         angle = hull.angle
         forward = np.array([-math.sin(angle), math.cos(angle)])
@@ -211,7 +253,10 @@ class ScriptedExpert:
             gas = c.gas
         elif speed > target + c.speed_band:
             brake = c.brake
-        return np.array([self._steer, gas, brake], dtype=np.float32)
+        steer = self._steer
+        if c.steer_noise > 0:
+            steer = max(-1.0, min(1.0, steer + float(self._rng.normal(0.0, c.steer_noise))))
+        return np.array([steer, gas, brake], dtype=np.float32)
 
 
 class ExpertAction(Transform):
