@@ -103,6 +103,7 @@ class ExpertConfig:
     style_steps: float = 0.0  # steps between style choices (0 = one style per episode)
     steer_noise: float = 0.0  # standard deviation of Gaussian noise on the steering action
     style_seed: float = 0.0  # seeds the style choices and noise (with the track)
+    style: float = -1  # -1: styles drawn at random; 0 / 1: always the left / right line
 
     @property
     def stochastic(self) -> bool:
@@ -116,7 +117,10 @@ class ExpertConfig:
         unknown = sorted(set(cfg) - known)
         if unknown:
             raise ValueError(f"unknown expert option(s) {unknown}; known options are {sorted(known)}")
-        return cls(**{k: float(v) for k, v in cfg.items()})
+        config = cls(**{k: float(v) for k, v in cfg.items()})
+        if config.style not in (-1, 0, 1):
+            raise ValueError(f"expert.style={cfg['style']} must be -1 (random), 0 (left line) or 1 (right line)")
+        return config
 
 
 class ScriptedExpert:
@@ -170,7 +174,12 @@ class ScriptedExpert:
         return points, seg_len, self._plan_speeds(seg_len, curvature)
 
     def _choose_style(self) -> None:
-        self.style = int(self._rng.integers(len(self._lines))) if len(self._lines) > 1 else 0
+        if len(self._lines) == 1:
+            self.style = 0
+        elif self.config.style >= 0:
+            self.style = int(self.config.style)
+        else:
+            self.style = int(self._rng.integers(len(self._lines)))
         self._points, self._seg_len, self._speed_profile = self._lines[self.style]
 
     def _nearest(self, position: np.ndarray) -> int:

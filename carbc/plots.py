@@ -45,6 +45,7 @@ __all__ = [
     "read_scalars",
     "score_bars",
     "score_comparison",
+    "style_disagreement",
 ]
 
 SPLITS = ("train", "val", "eval")
@@ -524,3 +525,47 @@ def dagger_curve(record: Mapping[str, Any], out: str | os.PathLike) -> Path:
         fig.suptitle("DAgger: score per round")
     return Path(out)
 
+
+
+def style_disagreement(frames: Sequence[Mapping[str, Any]], out: str | os.PathLike) -> Path:
+    """Frames where the demonstrators' styles disagree: what they did, what regression and the mixture do.
+
+    Args:
+        frames: one mapping per frame: ``pixels`` uint8 ``[96, 96, 3]``, ``step``,
+            ``styles`` ``{name: steer}`` (each style's demonstrated steering for that
+            state), optionally ``regression`` (steer) and ``mixture``
+            (``weights [K]``, ``means [K]``, ``stds [K]``: the steering components).
+        out: the PNG to write.
+    """
+    if not frames:
+        raise ValueError("no frames to draw")
+    steer = np.linspace(-1.0, 1.0, 401)
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
+    with _drawing(9.0, 2.3 * len(frames), out) as fig:
+        axes = fig.subplots(len(frames), 2, squeeze=False, width_ratios=[1, 3])
+        for (image_ax, ax), frame in zip(axes, frames, strict=True):
+            image_ax.imshow(_array(frame["pixels"], np.uint8))
+            image_ax.set_title(f"step {frame['step']}", fontsize="small")
+            image_ax.axis("off")
+            mixture = frame.get("mixture")
+            if mixture is not None:
+                weights, means, stds = (_array(mixture[k], float) for k in ("weights", "means", "stds"))
+                density = (weights[:, None] * np.exp(-0.5 * ((steer[None] - means[:, None]) / stds[:, None]) ** 2)
+                           / (stds[:, None] * math.sqrt(2 * math.pi))).sum(0)
+                ax.fill_between(steer, density / density.max(), color="tab:red", alpha=0.15,
+                                label="mixture density (scaled)")
+                ax.errorbar(means, 0.5 * np.ones_like(means), xerr=stds, fmt="none", ecolor="tab:red", alpha=0.6)
+                ax.scatter(means, 0.5 * np.ones_like(means), s=20 + 300 * weights, color="tab:red",
+                           label="mixture components (size = weight)", zorder=3)
+            for colour, (name, value) in zip(colours, frame["styles"].items()):
+                ax.axvline(float(value), color=colour, linewidth=2, label=f"demonstrated: {name}")
+            if frame.get("regression") is not None:
+                ax.axvline(float(frame["regression"]), color="black", linestyle="--", label="regression (MSE)")
+            ax.set_xlim(-1, 1)
+            ax.set_ylim(0, 1.05)
+            ax.set_yticks([])
+            ax.set_xlabel("steer (left < 0 < right)")
+        handles, labels = axes[0, 1].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize="small")
+        fig.suptitle("Where the demonstrators' styles disagree")
+    return Path(out)
