@@ -57,5 +57,5 @@ lock: $(STAMP) ## Rewrite constraints.txt from the installed environment
 clean: ## Remove the virtual environment and caches (keeps experiments/)
 	rm -rf $(VENV) .pytest_cache carbc.egg-info
 
-bench: $(STAMP) ## Throughput side by side in one run: raw gymnasium vs carbc collection; evaluation on 1 vs 2 workers
+bench: $(STAMP) ## Speed and size ratios side by side in one run (env, 2 vs 1 workers, training, bytes, inference) -> experiments/bench/bench.json
 	$(PY) -m carbc.bench $(ARGS)

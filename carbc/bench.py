@@ -1,43 +1,265 @@
-"""``make bench`` / ``python -m carbc.bench``: throughput measured side by side in one run.
+"""``make bench`` / ``python -m carbc.bench``: throughput ratios measured side by side in one run.
 
-These machines are noisy, so every figure is printed next to a baseline measured
-in the same run, and the ratios are what to compare across machines.
+These machines are noisy (2 cores shared with other jobs), so no absolute time is a
+target: every figure is the ratio of two measurements taken in the same run, in
+alternating short blocks (the order rotating), so that the machine's noise falls
+on both sides alike. One table, also written as JSON (``--out``):
 
-Sections:
+======================  ===============================================  ===============================  =========
+row                     measured                                         baseline                         bound
+======================  ===============================================  ===============================  =========
+``env``                 ``make_env`` pipeline, ``env.step`` loop, fixed   plain ``gym.make`` CarRacing-v3,  >= 0.90
+                        action, steps/s                                  same action, seeds, steps
+``collect``             carbc expert collection (one process), steps/s   expert on plain gymnasium        (info)
+``evaluate``            :func:`carbc.scoring.score` on 2 workers         the same on 1 worker             >= 1.8
+``training``            samples/s through the real path (``build_rows``  plain PyTorch loop, same net,    >= 0.85
+                        + ``make_buffer`` + ``CloningLoss`` + optimiser)  pre-built tensors in RAM
+``storage``             bytes on disk per stored step (``DemoStore``)    one RGB frame, 27,648 B          <= 1.1
+``inference``           ``Driver.act`` per step (batch 1, one thread)    one plain gymnasium step         <= 0.10
+``network``             the network's forward alone, same conditions     one plain gymnasium step         (info)
+======================  ===============================================  ===============================  =========
 
-* ``collect``: the scripted expert driving plain gymnasium in this process (the
-  baseline), then carbc's collection (TorchRL env pipeline + expert transform +
-  store layout) on 1 and on 2 worker processes, over the same seeds and steps.
-  Worker start-up is included: it is what a user waits for.
-* ``evaluate``: a policy (the default network and head, untrained: its speed does
-  not depend on its weights) scored by :func:`carbc.scoring.score` on the same
-  seeds with 1 and with 2 worker processes; the ratio is the parallel speed-up.
+For ``storage``, ``inference`` and ``network`` the ratio is a cost: lower is better. Everything
+runs with one config (``conf/train.yaml`` with ``env.color=gray env.frame_stack=4``:
+the default network, head and augmentation); the untrained policies' speed does
+not depend on their weights. Seeds are ``400000+i``.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import platform
+import sys
 import tempfile
 import time
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import gymnasium as gym
-from omegaconf import OmegaConf
+import numpy as np
+import torch
+import torch.nn.functional as F
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
 from carbc.collect import collect_expert
 from carbc.config import compose_config, group_dict
+from carbc.data import DemoStore, concat_episodes, package_versions
+from carbc.envs import make_env, observation_channels, torch_threads
 from carbc.expert import ScriptedExpert
-from carbc.policy import CHECKPOINT, build_policy, save_checkpoint
+from carbc.files import write_json
+from carbc.loss import CloningLoss
+from carbc.policy import CHECKPOINT, build_policy, load_driver, save_checkpoint
 from carbc.scoring import score
+from carbc.training_data import StackedObservation, build_rows, make_buffer
+from carbc.transforms import SENSOR_NAMES
 
-__all__ = ["raw_gymnasium_steps", "bench_collect", "bench_evaluate", "main"]
+__all__ = ["Sizes", "Row", "Stopwatch", "bench_env", "bench_collect", "bench_evaluate", "bench_training",
+           "bench_storage", "bench_inference", "run_bench", "main", "BENCH_OVERRIDES"]
 
 BENCH_SEEDS_START = 400000  # disjoint from course, demo, validation and check seeds
+BENCH_OVERRIDES = ["env.color=gray", "env.frame_stack=4", "paths.root_dir=."]
+RGB_FRAME_BYTES = 96 * 96 * 3
+FIXED_ACTION = (0.0, 0.3, 0.0)  # straight on, gentle gas: the env rows' policy
 
 
-def raw_gymnasium_steps(expert_cfg: dict, seeds: list[int], max_steps: int) -> int:
+@dataclass(frozen=True)
+class Sizes:
+    """How much each row measures: ``rounds`` alternations of blocks of ``block`` steps."""
+
+    rounds: int = 3  # env, inference, training: alternations; collect, evaluate: episodes per side
+    env_steps: int = 300  # env row: steps per round (one seed per round)
+    block: int = 50  # env and inference rows: steps per block
+    episode_steps: int = 300  # collect and evaluate rows: steps per episode at most
+    train_block: int = 10  # training row: gradient steps per block
+    evaluate_rounds: int = 2  # evaluate row: alternations of the 1- and 2-worker measurement
+    evaluate_episodes: int = 4  # evaluate row: episodes per measurement (even: 2 workers get equal shares)
+
+
+DEFAULT = Sizes()
+QUICK = Sizes(rounds=2, env_steps=10, block=5, episode_steps=12, train_block=2, evaluate_rounds=1,
+              evaluate_episodes=2)
+
+
+@dataclass
+class Row:
+    """One line of the table: ``ratio = measured / baseline``, checked against ``bound``.
+
+    ``better`` says which way is good: ``"higher"`` rows pass when ``ratio >= bound``
+    (throughput), ``"lower"`` rows when ``ratio <= bound`` (costs). ``bound`` is
+    ``None`` for rows that are only reported.
+    """
+
+    name: str
+    measured: str  # what was measured, in words
+    measured_value: float
+    baseline: str
+    baseline_value: float
+    unit: str
+    bound: float | None
+    better: str = "higher"
+
+    @property
+    def ratio(self) -> float:
+        return self.measured_value / self.baseline_value
+
+    @property
+    def passed(self) -> bool | None:
+        if self.bound is None:
+            return None
+        return self.ratio >= self.bound if self.better == "higher" else self.ratio <= self.bound
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "ratio": self.ratio, "passed": self.passed}
+
+
+class Stopwatch:
+    """Seconds and items (steps, samples) accumulated per contender."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.items: dict[str, int] = defaultdict(int)
+
+    def run(self, name: str, work: Callable[[], int]) -> None:
+        """Time ``work()``, which returns how many items it processed."""
+        start = time.perf_counter()
+        items = work()
+        self.seconds[name] += time.perf_counter() - start
+        self.items[name] += items
+
+    def alternate(self, contenders: dict[str, Callable[[], int]], turn: int) -> None:
+        """Run every contender once, the order rotated by ``turn`` so none is always first."""
+        names = list(contenders)
+        for name in names[turn % len(names):] + names[: turn % len(names)]:
+            self.run(name, contenders[name])
+
+    def rate(self, name: str) -> float:
+        """Items per second."""
+        return self.items[name] / self.seconds[name]
+
+
+# ----------------------------------------------------------------------- env steps
+class RawCarRacing:
+    """Plain gymnasium ``CarRacing-v3`` (no TorchRL) driven by a fixed action; re-seeded at an episode's end."""
+
+    def __init__(self, env_id: str):
+        self.env = gym.make(env_id)
+        self.action = np.array(FIXED_ACTION, dtype=np.float32)
+        self.seed = None
+        self.frames: list[np.ndarray] = []  # the last block's frames
+
+    def reset(self, seed: int) -> None:
+        self.seed = seed
+        self.env.reset(seed=seed)
+
+    def steps(self, n: int) -> int:
+        self.frames = []
+        for _ in range(n):
+            frame, _, terminated, truncated, _ = self.env.step(self.action)
+            self.frames.append(frame)
+            if terminated or truncated:
+                self.env.reset(seed=self.seed)
+        return n
+
+
+class _FixedAction(TensorDictModuleBase):
+    """A TorchRL policy writing the same ``action`` at every step."""
+
+    def __init__(self, action):
+        super().__init__()
+        self.in_keys, self.out_keys = [], ["action"]
+        self.action = torch.tensor(action)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict.set("action", self.action.clone())
+
+
+class PipelineCarRacing:
+    """carbc's env (:func:`carbc.envs.make_env`) driven by a fixed action, one ``env.step`` at a time.
+
+    The step loop (``step_and_maybe_reset``) measures the pipeline itself; a
+    rollout's trajectory assembly (stacking every step's tensors) is part of the
+    ``collect`` row instead.
+    """
+
+    def __init__(self, env_cfg: dict):
+        self.env = make_env(env_cfg)
+        self.policy = _FixedAction(FIXED_ACTION)
+        self.state = None
+
+    def reset(self, seed: int) -> None:
+        self.state = self.env.reset(seed=seed)
+
+    def steps(self, n: int) -> int:
+        for _ in range(n):  # an episode's end resets (unseeded): the raw side re-seeds, same cost
+            _, self.state = self.env.step_and_maybe_reset(self.policy(self.state))
+        return n
+
+
+def bench_env(env_cfg: dict, sizes: Sizes) -> Row:
+    """Row ``env``: the TorchRL pipeline's steps/s over plain gymnasium's, same action, seeds and steps."""
+    raw, pipeline = RawCarRacing(env_cfg["id"]), PipelineCarRacing(env_cfg)
+    watch, turn = Stopwatch(), 0
+    for i in range(sizes.rounds):
+        for side in (raw, pipeline):
+            side.reset(BENCH_SEEDS_START + i)
+        for _ in range(max(1, sizes.env_steps // sizes.block)):
+            watch.alternate({"raw": lambda: raw.steps(sizes.block),
+                             "pipeline": lambda: pipeline.steps(sizes.block)}, turn)
+            turn += 1
+    return Row("env", "make_env pipeline (gray, 4-frame stack, sensors), env.step loop", watch.rate("pipeline"),
+               "plain gymnasium CarRacing-v3", watch.rate("raw"), "steps/s", 0.90)
+
+
+def bench_inference(run_dir: Path, env_cfg: dict, sizes: Sizes) -> tuple[Row, Row]:
+    """Rows ``inference``: ``Driver.act`` (batch 1, one thread, as in evaluation workers) per plain env step,
+    and ``network``: the network's forward alone on the same observations (what ``act`` cannot go below).
+
+    Blocks of plain gymnasium steps alternate with the driver acting on the frames
+    the last block produced (an episode's frames, in order), then with the network
+    run on one stacked observation per frame.
+    """
+    raw, driver = RawCarRacing(env_cfg["id"]), load_driver(run_dir)
+    step = TensorDict(observation=torch.zeros(1, observation_channels(env_cfg), 96, 96),
+                      sensors=torch.zeros(1, len(SENSOR_NAMES)), batch_size=[1])
+    if driver.policy.recurrent:
+        step["is_init"] = torch.ones(1, 1, dtype=torch.bool)
+    watch = Stopwatch()
+
+    def act() -> int:
+        for frame in raw.frames:
+            driver.act(frame)
+        return len(raw.frames)
+
+    @torch.no_grad()
+    def forward() -> int:
+        for _ in raw.frames:
+            driver.policy.scores_module(step.copy())
+        return len(raw.frames)
+
+    with torch_threads(1):
+        for i in range(sizes.rounds):
+            raw.reset(BENCH_SEEDS_START + i)
+            driver.reset()
+            for turn in range(max(1, sizes.env_steps // sizes.block)):
+                watch.run("env", lambda: raw.steps(sizes.block))
+                watch.alternate({"act": act, "forward": forward}, turn)
+    env_step = 1 / watch.rate("env")
+    return (Row("inference", "Driver.act time per step (batch 1, 1 thread)", 1 / watch.rate("act"),
+                "plain gymnasium step time", env_step, "s/step", 0.10, better="lower"),
+            Row("network", "network forward alone (batch 1, 1 thread)", 1 / watch.rate("forward"),
+                "plain gymnasium step time", env_step, "s/step", None, better="lower"))
+
+
+# --------------------------------------------------------------- collect / evaluate
+def raw_gymnasium_steps(expert_cfg: dict, seeds: list[int], max_steps: int, env_id: str = "CarRacing-v3") -> int:
     """Drive plain gymnasium with the expert (no TorchRL); returns the steps taken."""
-    env = gym.make("CarRacing-v3")
+    env = gym.make(env_id)
     steps = 0
     for seed in seeds:
         env.reset(seed=seed)
@@ -51,59 +273,199 @@ def raw_gymnasium_steps(expert_cfg: dict, seeds: list[int], max_steps: int) -> i
     return steps
 
 
-def _timed(fn, *args):
-    start = time.perf_counter()
-    result = fn(*args)
-    return result, time.perf_counter() - start
+def bench_collect(env_cfg: dict, expert_cfg: dict, sizes: Sizes) -> tuple[Row, list]:
+    """Row ``collect``: carbc's expert collection (env pipeline + expert transform + store layout) in
+    this process, over the expert on plain gymnasium; alternating by episode, same seeds.
+
+    Also returns the collected episodes (for the ``storage`` and ``training`` rows).
+    """
+    watch, episodes = Stopwatch(), []
+
+    def collect(seed: int) -> int:
+        frames = collect_expert(env_cfg, expert_cfg, [seed], sizes.episode_steps, workers=1)[0]
+        frames["episode"] = torch.full_like(frames["episode"], len(episodes))
+        episodes.append(frames)
+        return len(frames)
+
+    for i in range(sizes.rounds):
+        seed = BENCH_SEEDS_START + i
+        watch.alternate({"raw": lambda: raw_gymnasium_steps(expert_cfg, [seed], sizes.episode_steps, env_cfg["id"]),
+                         "carbc": lambda: collect(seed)}, i)
+    row = Row("collect", "carbc expert collection, 1 process", watch.rate("carbc"),
+              "expert on plain gymnasium", watch.rate("raw"), "steps/s", None)
+    return row, episodes
 
 
-def bench_collect(episodes: int, max_steps: int, env_cfg: dict, expert_cfg: dict) -> list[tuple[str, int, float]]:
-    """Rows ``(name, steps, seconds)``: raw gymnasium, then carbc collection on 1 and 2 workers."""
-    seeds = [BENCH_SEEDS_START + i for i in range(episodes)]
-    rows = []
-    steps, seconds = _timed(raw_gymnasium_steps, expert_cfg, seeds, max_steps)
-    rows.append(("raw gymnasium + expert, 1 process", steps, seconds))
-    for workers in (1, 2):
-        frames, seconds = _timed(collect_expert, env_cfg, expert_cfg, seeds, max_steps, workers)
-        rows.append((f"carbc collect, {workers} worker{'s' if workers > 1 else ''}", sum(map(len, frames)), seconds))
-    return rows
-
-
-def bench_evaluate(episodes: int, max_steps: int) -> list[tuple[str, int, float]]:
-    """Rows ``(name, steps, seconds)``: an untrained default policy scored on 1, then 2 workers."""
-    cfg = compose_config("train", ["paths.root_dir=."])
+def untrained_run(run_dir: Path, cfg: DictConfig) -> Path:
+    """A run directory holding an untrained policy of ``cfg`` (its speed does not depend on its weights)."""
     policy = build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
-    seeds = [BENCH_SEEDS_START + i for i in range(episodes)]
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="carbc-bench-") as run_dir:
-        save_checkpoint(Path(run_dir) / CHECKPOINT, {"network": policy.network.state_dict(),
-                                                     "config": OmegaConf.to_container(cfg, resolve=True)})
-        driver = {"kind": "run", "run_dir": run_dir}
-        for workers in (1, 2):
-            scores, seconds = _timed(score, driver, seeds, max_steps, workers)
-            rows.append((f"carbc evaluate, {workers} worker{'s' if workers > 1 else ''}",
-                         sum(s.steps for s in scores), seconds))
-    return rows
+    save_checkpoint(run_dir / CHECKPOINT, {"network": policy.network.state_dict(),
+                                           "config": OmegaConf.to_container(cfg, resolve=True)})
+    return run_dir
 
 
-def _print_table(rows: list[tuple[str, int, float]], baseline: str = "x raw") -> None:
-    base = rows[0][1] / rows[0][2]
-    print(f"{'':38s} {'steps':>7s} {'s':>7s} {'steps/s':>8s} {baseline:>6s}")
-    for name, steps, seconds in rows:
-        rate = steps / seconds
-        print(f"{name:38s} {steps:7d} {seconds:7.1f} {rate:8.1f} {rate / base:6.2f}")
+def bench_evaluate(run_dir: Path, sizes: Sizes) -> Row:
+    """Row ``evaluate``: a policy scored by :func:`carbc.scoring.score` on 2 worker processes over 1.
+
+    The same seeds on both sides, the two alternating. Worker start-up is included
+    (it is what a user waits for), except the forkserver's one-time start, done first.
+    """
+    driver = {"kind": "run", "run_dir": str(run_dir)}
+    seeds = [BENCH_SEEDS_START + i for i in range(sizes.evaluate_episodes)]
+    score(driver, seeds[:2], 1, workers=2)  # start the forkserver (imports carbc once per session)
+    watch = Stopwatch()
+
+    def scored(workers: int) -> int:
+        return sum(s.steps for s in score(driver, seeds, sizes.episode_steps, workers))
+
+    for turn in range(sizes.evaluate_rounds):
+        watch.alternate({"1 worker": lambda: scored(1), "2 workers": lambda: scored(2)}, turn)
+    return Row("evaluate", "carbc.scoring.score, 2 workers", watch.rate("2 workers"),
+               "the same, 1 worker", watch.rate("1 worker"), "steps/s", 1.8)
 
 
-def main(argv=None) -> None:
+# ------------------------------------------------------------------------- training
+def _real_training(cfg: DictConfig, frames) -> tuple[Callable[[int], int], TensorDictBase]:
+    """``carbc.train.run_training``'s loop as ``steps(n) -> samples``, and the training rows it samples.
+
+    Rows with the configured materialised augmentation and frame stack, the
+    sample-time buffer transforms, ``CloningLoss``, the optimiser and LR schedule.
+    """
+    env_cfg, aug = group_dict(cfg, "env"), cfg.augmentation
+    episodes = sorted(int(e) for e in frames["episode"].unique())
+    rows = build_rows(frames, episodes, list(aug.materialise), int(cfg.env.frame_stack))
+    policy = build_policy(env_cfg, cfg.network, cfg.head)
+    loss = CloningLoss(policy.scores_module, policy.codec)
+    buffer = make_buffer(rows, env_cfg, int(cfg.train.batch_size), random=list(aug.random),
+                         random_options=OmegaConf.to_container(aug.options, resolve=True),
+                         generator=torch.Generator().manual_seed(0))
+    optimizer = instantiate(cfg.optimizer)(policy.network.parameters())
+    scheduler = instantiate(cfg.train.scheduler)(optimizer) if cfg.train.scheduler else None
+
+    def steps(n: int) -> int:
+        for _ in range(n):
+            out = loss(buffer.sample())
+            optimizer.zero_grad()
+            out[loss.loss_key].backward()
+            optimizer.step()
+            if scheduler is not None:
+                scheduler.step()
+        return n * int(cfg.train.batch_size)
+
+    return steps, rows
+
+
+def _plain_training(cfg: DictConfig, rows) -> Callable[[int], int]:
+    """The same network in a plain PyTorch loop over pre-built observation and target tensors in RAM."""
+    env_cfg = group_dict(cfg, "env")
+    stack = StackedObservation(rows["pixels"], env_cfg)
+    observations = torch.cat([stack(chunk)["observation"] for chunk in rows.exclude("pixels").split(256)])
+    policy = build_policy(env_cfg, cfg.network, cfg.head)
+    targets = policy.codec.targets(rows["action"])
+    network, batch = policy.network, int(cfg.train.batch_size)
+    optimizer = torch.optim.Adam(network.parameters(), lr=float(cfg.optimizer.lr))
+
+    def steps(n: int) -> int:
+        for _ in range(n):
+            index = torch.randint(len(observations), (batch,))
+            loss = F.mse_loss(network(observations[index]), targets[index])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        return n * batch
+
+    return steps
+
+
+def bench_training(cfg: DictConfig, frames, sizes: Sizes) -> Row:
+    """Row ``training``: samples/s of the real training path over a plain PyTorch loop (same network, threads)."""
+    with torch_threads(int(cfg.train.threads)):
+        torch.manual_seed(0)
+        real, rows = _real_training(cfg, frames)
+        plain = _plain_training(cfg, rows)
+        contenders = {"real": lambda: real(sizes.train_block), "plain": lambda: plain(sizes.train_block)}
+        Stopwatch().alternate(contenders, 0)  # warm-up: first calls allocate and pick kernels
+        watch = Stopwatch()
+        for turn in range(sizes.rounds):
+            watch.alternate(contenders, turn)
+    return Row("training", "build_rows + make_buffer + CloningLoss + optimizer", watch.rate("real"),
+               "plain PyTorch loop, pre-built tensors", watch.rate("plain"), "samples/s", 0.85)
+
+
+def bench_storage(store: DemoStore) -> Row:
+    """Row ``storage``: bytes of all the store's files per stored step, over one RGB frame."""
+    stored = sum(f.stat().st_size for f in store.path.rglob("*") if f.is_file())
+    return Row("storage", "DemoStore bytes on disk per step", stored / len(store),
+               "one RGB frame 96x96x3", RGB_FRAME_BYTES, "B/step", 1.1, better="lower")
+
+
+# ---------------------------------------------------------------------- the table
+ROW_ORDER = ("env", "collect", "evaluate", "training", "storage", "inference", "network")
+
+
+def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
+    """Measure every row (in :data:`ROW_ORDER`); returns the rows and the settings used."""
+    cfg = compose_config("train", [*BENCH_OVERRIDES, *overrides])
+    env_cfg, expert_cfg = group_dict(cfg, "env"), group_dict(cfg, "expert")
+    rows = {}
+    with tempfile.TemporaryDirectory(prefix="carbc-bench-") as tmp:
+        tmp = Path(tmp)
+        rows["env"] = bench_env(env_cfg, sizes)
+        rows["collect"], episodes = bench_collect(env_cfg, expert_cfg, sizes)
+        store = DemoStore.write(tmp / "store", episodes, info={"source": "bench"})
+        rows["storage"] = bench_storage(store)
+        rows["training"] = bench_training(cfg, concat_episodes([store.frames]), sizes)
+        run_dir = untrained_run(tmp, cfg)
+        rows["inference"], rows["network"] = bench_inference(run_dir, env_cfg, sizes)
+        rows["evaluate"] = bench_evaluate(run_dir, sizes)
+    settings = {"sizes": asdict(sizes), "overrides": [*BENCH_OVERRIDES, *overrides],
+                "env": env_cfg, "network": OmegaConf.to_container(cfg.network), "head": cfg.head._target_,
+                "augmentation": OmegaConf.to_container(cfg.augmentation, resolve=True),
+                "batch_size": int(cfg.train.batch_size), "train_threads": int(cfg.train.threads),
+                "machine": {"cpus": torch.get_num_threads(), "platform": platform.platform(),
+                            "python": sys.version.split()[0]}, "versions": package_versions()}
+    return [rows[name] for name in ROW_ORDER], settings
+
+
+def _number(value: float) -> str:
+    return f"{value:,.0f}" if value >= 1000 else f"{value:.3g}" if value < 1 else f"{value:.1f}"
+
+
+def format_table(rows: list[Row]) -> str:
+    """The rows as a fixed-width table; the bound column shows which way is good."""
+    header = ("row", "measured", "baseline", "ratio", "bound", "")
+    lines = []
+    for row in rows:
+        bound = "(info)" if row.bound is None else f"{'>=' if row.better == 'higher' else '<='} {row.bound:.2f}"
+        verdict = {None: "", True: "pass", False: "FAIL"}[row.passed]
+        lines.append((row.name, f"{_number(row.measured_value)} {row.unit}  {row.measured}",
+                      f"{_number(row.baseline_value)} {row.unit}  {row.baseline}", f"{row.ratio:.3f}", bound, verdict))
+    widths = [max(len(line[i]) for line in [header, *lines]) for i in range(len(header))]
+    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip()
+                     for line in [header, *lines])
+
+
+def main(argv=None) -> list[Row]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--episodes", type=int, default=6, help="episodes per measurement (default 6)")
-    parser.add_argument("--max-steps", type=int, default=500, help="steps per episode at most (default 500)")
+    parser.add_argument("--quick", action="store_true", help="a few steps per row (a smoke test, ratios are noisy)")
+    parser.add_argument("--rounds", type=int, help="alternations per row (default 3)")
+    parser.add_argument("--out", type=Path, default=Path("experiments/bench/bench.json"),
+                        help="JSON output (default experiments/bench/bench.json)")
+    parser.add_argument("overrides", nargs="*", help="config overrides on top of conf/train.yaml, e.g. network=strong")
     args = parser.parse_args(argv)
-    cfg = compose_config("collect")
-    print(f"== collect: {args.episodes} expert episodes x <= {args.max_steps} steps ==")
-    _print_table(bench_collect(args.episodes, args.max_steps, group_dict(cfg, "env"), group_dict(cfg, "expert")))
-    print(f"== evaluate: {args.episodes} policy episodes x <= {args.max_steps} steps ==")
-    _print_table(bench_evaluate(args.episodes, args.max_steps), baseline="x 1 wk")
+    sizes = QUICK if args.quick else DEFAULT
+    if args.rounds:
+        sizes = replace(sizes, rounds=args.rounds)
+    rows, settings = run_bench(sizes, args.overrides)
+    print(format_table(rows))
+    print("ratio = measured / baseline, both measured in this run in alternating blocks; "
+          "for storage and inference (costs) lower is better")
+    failed = [row.name for row in rows if row.passed is False]
+    write_json(args.out, {"rows": [row.as_dict() for row in rows], "failed": failed, "settings": settings})
+    print(f"wrote {args.out}")
+    if any(not math.isfinite(row.ratio) for row in rows):
+        raise SystemExit("a ratio is not finite: a measurement took no time")
+    return rows
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ An episode "with seed s" is ``env.reset(seed=s)`` (gymnasium's ``reset(seed=s)``
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 
 import torch
 from tensordict import TensorDict
@@ -30,7 +31,8 @@ from torchrl.envs import (
 
 from carbc.transforms import ScoreMask, SensorStrip
 
-__all__ = ["make_env", "observation_transforms", "observation_channels", "observe_history", "COLORS"]
+__all__ = ["make_env", "CarRacingEnv", "torch_threads", "observation_transforms", "observation_channels",
+           "observe_history", "COLORS"]
 
 COLORS = ("rgb", "gray")
 
@@ -81,7 +83,47 @@ def observe_history(observe: Compose, pixels: torch.Tensor) -> tuple[torch.Tenso
     return frames["observation"].flatten(-4, -3), frames["sensors"][..., -1, :]
 
 
-def make_env(cfg: Mapping, extra_transforms=()) -> TransformedEnv:
+@contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Run the block with ``threads`` torch intra-op threads, then restore the previous count."""
+    previous = torch.get_num_threads()
+    if previous == threads:
+        yield
+        return
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+class CarRacingEnv(TransformedEnv):
+    """A ``TransformedEnv`` whose steps, resets and rollouts do their tensor work on one torch thread.
+
+    A step's tensors are one frame (a ``[4, 96, 96]`` stack is 37k floats): waking a
+    second OpenMP thread for each copy costs far more than the copy, and on cores
+    shared with other jobs the second thread may not even be scheduled. Measured
+    on 2 busy cores: a clone of a 4-frame stack 0.9 ms on 2 threads vs 0.025 ms on
+    1, ``CatFrames`` 14 ms per step vs 0.14 ms (about a simulator step), stacking a
+    50-step rollout 20 ms per step vs 0.5 ms. A rollout's policy then runs on one
+    thread too, which is also the fastest for batch-1 inference. The caller's
+    thread count (e.g. for training) is restored after every call.
+    """
+
+    def _step(self, tensordict):
+        with torch_threads(1):
+            return super()._step(tensordict)
+
+    def _reset(self, tensordict=None, **kwargs):
+        with torch_threads(1):
+            return super()._reset(tensordict, **kwargs)
+
+    def rollout(self, *args, **kwargs):
+        with torch_threads(1):
+            return super().rollout(*args, **kwargs)
+
+
+def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
     """Build ``GymEnv(cfg.id)`` with the carbc observation pipeline.
 
     Args:
@@ -89,7 +131,7 @@ def make_env(cfg: Mapping, extra_transforms=()) -> TransformedEnv:
         extra_transforms: transforms appended after the pipeline (e.g. the expert's
             :class:`~carbc.expert.ExpertAction`, which labels every state).
     """
-    env = TransformedEnv(GymEnv(cfg["id"]), observation_transforms(cfg))
+    env = CarRacingEnv(GymEnv(cfg["id"]), observation_transforms(cfg))
     env.append_transform(StepCounter(max_steps=int(cfg["max_steps"])))
     env.append_transform(RewardSum())
     for transform in extra_transforms:

@@ -28,7 +28,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs.transforms import Transform
 
-from carbc.envs import observation_channels, observation_transforms, observe_history
+from carbc.envs import observation_channels, observation_transforms
 from carbc.models import RECURRENT_STATE
 
 __all__ = ["Policy", "build_policy", "save_checkpoint", "load_policy", "load_driver", "CheckpointError",
@@ -162,6 +162,7 @@ class Driver:
         self.policy = policy
         self.frame_stack = int(env_cfg["frame_stack"])
         self.observe = observation_transforms(env_cfg, stack=False)
+        # The last frame_stack frames' images: each frame goes through the transforms once.
         self.history: collections.deque = collections.deque(maxlen=self.frame_stack)
         self.state: torch.Tensor | None = None  # a recurrent policy's hidden state
 
@@ -172,14 +173,12 @@ class Driver:
     @torch.no_grad()
     def act(self, frame: np.ndarray) -> np.ndarray:
         """The action for one raw gymnasium frame (uint8 96x96x3)."""
-        frame = torch.as_tensor(np.asarray(frame, dtype=np.uint8))
+        pixels = torch.as_tensor(np.asarray(frame, dtype=np.uint8))[None]
+        observed = self.observe(TensorDict(pixels=pixels, batch_size=[1]))
         first = not self.history
-        if first:
-            self.history.extend([frame] * self.frame_stack)
-        else:
-            self.history.append(frame)
-        observation, sensors = observe_history(self.observe, torch.stack(list(self.history))[None])
-        step = TensorDict(observation=observation, sensors=sensors, batch_size=[1])
+        self.history.extend([observed["observation"]] * (self.frame_stack if first else 1))
+        observation = self.history[0] if self.frame_stack == 1 else torch.cat(list(self.history), dim=-3)
+        step = TensorDict(observation=observation, sensors=observed["sensors"], batch_size=[1])
         if self.policy.recurrent:
             step["is_init"] = torch.tensor([[first]])
             if self.state is not None:

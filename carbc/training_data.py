@@ -12,10 +12,10 @@ Feed-forward policies train on random rows; recurrent ones on ``[B, T]`` sequenc
 that TorchRL's ``SliceSampler`` cuts out of single trajectories (never across an
 episode boundary).
 
-At sample time :class:`StackedObservation` gathers each sample's history and runs
-the env's own observation transforms (:func:`carbc.envs.observation_transforms`)
-on it, so training sees exactly what the driving policy will see; then the
-random augmentations run. Validation is split by episode, never by frame.
+:class:`StackedObservation` runs the env's own observation transforms
+(:func:`carbc.envs.observation_transforms`) over every row once; at sample time it
+gathers each sample's history of images, so training sees exactly what the driving
+policy will see; then the random augmentations run. Validation is split by episode, never by frame.
 """
 
 from __future__ import annotations
@@ -99,19 +99,45 @@ def trajectories(rows: TensorDictBase) -> list[TensorDictBase]:
 class StackedObservation(Transform):
     """Rebuild ``observation`` and ``sensors`` of sampled rows from their raw history.
 
-    Gathers ``pixels`` of each sample's ``history`` rows from ``pixels_table``, runs the
-    env's observation transforms on the ``[B, N]`` frames, and concatenates the N
-    images on the channel axis (oldest first) — what ``CatFrames`` gives in the env.
-    ``sensors`` are the newest frame's.
+    The env's observation transforms run once per row of ``pixels_table`` when this
+    is built (every frame in the table is seen by some sample, most by N of them);
+    a sample then gathers its ``history`` rows' images and concatenates them on the
+    channel axis (oldest first) — what ``CatFrames`` gives in the env. ``sensors``
+    are the newest frame's. The images take 4 bytes per value (gray: 36,864 B a
+    row, 1.33x the raw frame; rgb: 4x); ``cache=False`` keeps only the raw table
+    and runs the transforms on every sample instead (about a quarter of a default
+    training step: see ``make bench``). Either way the values are the env's, bit for bit.
     """
 
-    def __init__(self, pixels_table: torch.Tensor, env_cfg: Mapping):
+    CHUNK = 1024  # rows per transform call while building the cache
+
+    def __init__(self, pixels_table: torch.Tensor, env_cfg: Mapping, cache: bool = True):
         super().__init__(in_keys=["history"], out_keys=["observation", "sensors"])
-        self.pixels_table = pixels_table
         self.observe = observation_transforms(env_cfg, stack=False)
+        self.pixels_table, self.images, self.sensors = pixels_table, None, None
+        if cache and len(pixels_table):
+            self.images, self.sensors = self._observe_table(pixels_table)
+            self.pixels_table = None
+
+    def _observe_table(self, pixels_table: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every row's image ``[R, C, 96, 96]`` and sensors ``[R, 7]``, filled chunk by chunk."""
+        images = sensors = None
+        for start in range(0, len(pixels_table), self.CHUNK):
+            chunk = pixels_table[start : start + self.CHUNK]
+            frames = self.observe(TensorDict(pixels=chunk, batch_size=chunk.shape[:1]))
+            if images is None:
+                images = torch.empty((len(pixels_table), *frames["observation"].shape[1:]))
+                sensors = torch.empty((len(pixels_table), *frames["sensors"].shape[1:]))
+            images[start : start + len(chunk)] = frames["observation"]
+            sensors[start : start + len(chunk)] = frames["sensors"]
+        return images, sensors
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        observation, sensors = observe_history(self.observe, self.pixels_table[tensordict["history"]])
+        history = tensordict["history"]
+        if self.images is None:
+            observation, sensors = observe_history(self.observe, self.pixels_table[history])
+        else:
+            observation, sensors = self.images[history].flatten(-4, -3), self.sensors[history[..., -1]]
         tensordict["observation"], tensordict["sensors"] = observation, sensors
         return tensordict
 

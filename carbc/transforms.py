@@ -25,6 +25,7 @@ measured against the renderer's geometry), which is removed.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
@@ -58,21 +59,23 @@ STEERING_SCALE = 0.4  # front-wheel joint angle limit (rad)
 GYRO_SCALE = 5.0  # hull angular velocity (rad/s)
 
 
-def _vertical_bar(column: torch.Tensor) -> torch.Tensor:
-    """Signed length (rows) of a bar drawn up from the baseline; negative when down."""
-    baseline = int(VERTICAL_BASELINE_ROW) - STRIP_TOP  # row 93 straddles the baseline
-    up = column[..., : baseline + 1].sum(-1)
-    down = column[..., baseline + 1 :].sum(-1)
-    length = torch.where(down > up, -(up + down), up + down)
-    return torch.sign(length) * (length.abs() - VERTICAL_EDGE_BLUR).clamp_min(0.0)
-
-
-def _horizontal_bar(row: torch.Tensor, origin: int, window: slice) -> torch.Tensor:
-    """Signed length (columns) of a bar drawn from ``origin``: positive to the right.
-
-    Each side's edge spill into the other side cancels in the difference.
-    """
-    return row[..., origin : window.stop].sum(-1) - row[..., window.start : origin].sum(-1)
+# The five vertical bars are read together: their columns, the colour channel each
+# is drawn in (the white speed bar read on green, the blue ABS bars on blue), and
+# the factor from bar length (rows) to the scaled reading.
+VERTICAL_COLUMNS = np.array((SPEED_COLUMN, *ABS_COLUMNS))
+VERTICAL_CHANNELS = np.array((1, 2, 2, 2, 2))
+VERTICAL_FACTORS = (1.0 / np.array((0.02 * UNIT * SPEED_SCALE, *(0.01 * UNIT * OMEGA_SCALE,) * 4))).astype(np.float32)
+# The two horizontal bars as +-1 weights over the columns of HORIZONTAL_ROW, per
+# channel (red: gyroscope, green: steering): a bar's signed length is the weighted
+# sum, right of its origin minus left of it (each side's edge spill into the other
+# cancels). The renderer draws -0.8 * angular velocity and -10 * angle, so right is
+# negative: hence the negative factors.
+HORIZONTAL_WEIGHTS = np.zeros((96, 2), dtype=np.int32)
+HORIZONTAL_WEIGHTS[GYRO_WINDOW.start : GYRO_ORIGIN, 0] = -1
+HORIZONTAL_WEIGHTS[GYRO_ORIGIN : GYRO_WINDOW.stop, 0] = 1
+HORIZONTAL_WEIGHTS[STEERING_WINDOW.start : STEERING_ORIGIN, 1] = -1
+HORIZONTAL_WEIGHTS[STEERING_ORIGIN : STEERING_WINDOW.stop, 1] = 1
+HORIZONTAL_FACTORS = (-1.0 / np.array((0.8 * UNIT * GYRO_SCALE, 10 * UNIT * STEERING_SCALE))).astype(np.float32)
 
 
 def read_sensors(pixels: torch.Tensor) -> torch.Tensor:
@@ -81,22 +84,34 @@ def read_sensors(pixels: torch.Tensor) -> torch.Tensor:
     Speed and ABS are scaled to about [0, 1]; steering (front-wheel angle, positive
     = left) and gyroscope (hull angular velocity, positive = counter-clockwise) to
     about [-1, 1]. Signs follow Box2D's: they agree with the simulator's state.
+
+    This runs in every env step on 12 rows of one frame, so it is written for few
+    operations: coverage is summed in integers (exact, so a frame reads the same
+    alone or in any batch), all bars at once, and in numpy, whose per-operation
+    cost on tiny arrays is a fraction of torch's (measured right after a simulator
+    step: 0.39 ms per frame in numpy, 0.71 ms in torch, 1.3 ms for the former
+    per-bar torch code).
     """
     if pixels.shape[-3:] != (96, 96, 3):
         raise ValueError(
             f"SensorStrip expects CarRacing frames of shape [..., 96, 96, 3], got {tuple(pixels.shape)}"
         )
-    strip = pixels[..., STRIP_TOP:, :, :].float() / FULL_INTENSITY  # [..., 12, 96, 3]
-    white, blue = strip[..., 1], strip[..., 2]
-    red, green = strip[..., 0], strip[..., 1]
-    row = HORIZONTAL_ROW - STRIP_TOP
+    strip = pixels[..., STRIP_TOP:, :, :].cpu().numpy()  # uint8 [..., 12, 96, 3]: all that is read
 
-    speed = _vertical_bar(white[..., SPEED_COLUMN]) / (0.02 * UNIT) / SPEED_SCALE
-    omegas = [_vertical_bar(blue[..., c]) / (0.01 * UNIT) / OMEGA_SCALE for c in ABS_COLUMNS]
-    # The renderer draws -10 * angle and -0.8 * angular velocity: right = negative.
-    steering = -_horizontal_bar(green[..., row, :], STEERING_ORIGIN, STEERING_WINDOW) / (10 * UNIT) / STEERING_SCALE
-    gyro = -_horizontal_bar(red[..., row, :], GYRO_ORIGIN, GYRO_WINDOW) / (0.8 * UNIT) / GYRO_SCALE
-    return torch.stack([speed, *omegas, steering, gyro], dim=-1)
+    # Vertical bars: the coverage above and below the baseline (row 93 straddles it);
+    # a bar is drawn down (negative) where more of it lies below.
+    columns = strip[..., VERTICAL_COLUMNS, VERTICAL_CHANNELS].astype(np.int32)  # [..., 12 rows, 5 bars]
+    baseline = int(VERTICAL_BASELINE_ROW) - STRIP_TOP
+    up, down = columns[..., : baseline + 1, :].sum(-2), columns[..., baseline + 1 :, :].sum(-2)
+    length = (up + down).astype(np.float32) / np.float32(FULL_INTENSITY) - np.float32(VERTICAL_EDGE_BLUR)
+    length = np.maximum(length, np.float32(0.0))
+    vertical = np.where(down > up, -length, length) * VERTICAL_FACTORS
+
+    row = strip[..., HORIZONTAL_ROW - STRIP_TOP, :, :2].astype(np.int32)  # [..., 96, (red, green)]
+    horizontal = (row * HORIZONTAL_WEIGHTS).sum(-2).astype(np.float32) / np.float32(FULL_INTENSITY)
+    horizontal = horizontal * HORIZONTAL_FACTORS  # (gyroscope, steering)
+    readings = np.concatenate([vertical, horizontal[..., ::-1]], axis=-1)
+    return torch.from_numpy(readings).to(pixels.device)
 
 
 class SensorStrip(Transform):

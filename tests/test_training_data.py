@@ -10,7 +10,7 @@ from carbc.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift,
 from carbc.data import episode_frames
 from carbc.envs import make_env
 from carbc.transforms import read_sensors
-from carbc.training_data import build_rows, make_buffer, split_episodes
+from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
 from tests.conftest import VALIDATION_SEED
 
 
@@ -38,6 +38,16 @@ def test_buffer_observations_equal_the_envs(env_rollout):
     assert torch.equal(sample["observation"], td["observation"][index])  # the stack CatFrames built
     assert torch.equal(sample["sensors"], td["sensors"][index])
     assert torch.equal(sample["action"], td["action"][index])
+
+
+def test_cached_images_equal_transforms_run_per_sample(env_rollout):
+    cfg, td = env_rollout
+    rows = build_rows(_frames_of(td), [0], ["mirror"], frame_stack=3)
+    cached, per_sample = StackedObservation(rows["pixels"], cfg), StackedObservation(rows["pixels"], cfg, cache=False)
+    assert cached.images is not None and per_sample.images is None
+    batch = rows.exclude("pixels")[torch.tensor([0, 1, 5, 29, 30, 31, 59])]
+    a, b = cached(batch.clone()), per_sample(batch.clone())
+    assert torch.equal(a["observation"], b["observation"]) and torch.equal(a["sensors"], b["sensors"])
 
 
 def test_stacks_never_cross_episodes(env_rollout):
