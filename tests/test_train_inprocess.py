@@ -10,6 +10,7 @@ import torch
 from carbc.train import LAST
 from tests.tiny import TINY, tiny_store, train_tiny
 
+
 @pytest.fixture(scope="module")
 def store_path(tmp_path_factory) -> Path:
     return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")

@@ -9,8 +9,8 @@ import torch
 from carbc.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
 from carbc.data import episode_frames
 from carbc.envs import make_env
-from carbc.transforms import read_sensors
 from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
+from carbc.transforms import read_sensors
 from tests.conftest import VALIDATION_SEED
 
 
