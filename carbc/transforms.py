@@ -59,59 +59,64 @@ STEERING_SCALE = 0.4  # front-wheel joint angle limit (rad)
 GYRO_SCALE = 5.0  # hull angular velocity (rad/s)
 
 
-# The five vertical bars are read together: their columns, the colour channel each
-# is drawn in (the white speed bar read on green, the blue ABS bars on blue), and
-# the factor from bar length (rows) to the scaled reading.
-VERTICAL_COLUMNS = np.array((SPEED_COLUMN, *ABS_COLUMNS))
-VERTICAL_CHANNELS = np.array((1, 2, 2, 2, 2))
+# Every reading is a few exact integer sums over the strip's pixels (a bar's
+# coverage), followed by a little arithmetic. The sums are one small matrix product
+# over the pixels they read, SENSOR_PIXELS (flat indices into the uint8 strip
+# [12, 96, 3]), with +-1 weights, SENSOR_SUMS:
+#   columns 0-4: a vertical bar's coverage (speed, abs x4), its whole column;
+#   columns 5-9: its coverage below the baseline minus above it (> 0: drawn down);
+#   column 10, 11: steering, gyroscope: right of the origin minus left of it (each
+#   side's edge spill into the other cancels).
+# The white speed bar is read on green, the blue ABS bars on blue; steering is
+# green and the gyroscope red on HORIZONTAL_ROW.
+def _sensor_sums() -> tuple[np.ndarray, np.ndarray]:
+    weights = np.zeros((96 - STRIP_TOP, 96, 3, 12), dtype=np.float32)
+    below = int(VERTICAL_BASELINE_ROW) - STRIP_TOP + 1  # row 93 straddles the baseline: counted above
+    for k, (column, channel) in enumerate(zip((SPEED_COLUMN, *ABS_COLUMNS), (1, 2, 2, 2, 2), strict=True)):
+        weights[:, column, channel, k] = 1
+        weights[:below, column, channel, 5 + k] = -1
+        weights[below:, column, channel, 5 + k] = 1
+    row = HORIZONTAL_ROW - STRIP_TOP
+    for k, (origin, window, channel) in enumerate(((STEERING_ORIGIN, STEERING_WINDOW, 1),
+                                                    (GYRO_ORIGIN, GYRO_WINDOW, 0))):
+        weights[row, window.start : origin, channel, 10 + k] = -1
+        weights[row, origin : window.stop, channel, 10 + k] = 1
+    weights = weights.reshape(-1, 12)
+    pixels = np.flatnonzero(weights.any(-1))
+    return pixels, weights[pixels]
+
+
+SENSOR_PIXELS, SENSOR_SUMS = _sensor_sums()
+# Bar length (rows or columns) -> scaled reading. The renderer draws -10 * steering
+# angle and -0.8 * angular velocity: right is negative, hence the negative factors.
 VERTICAL_FACTORS = (1.0 / np.array((0.02 * UNIT * SPEED_SCALE, *(0.01 * UNIT * OMEGA_SCALE,) * 4))).astype(np.float32)
-# The two horizontal bars as +-1 weights over the columns of HORIZONTAL_ROW, per
-# channel (red: gyroscope, green: steering): a bar's signed length is the weighted
-# sum, right of its origin minus left of it (each side's edge spill into the other
-# cancels). The renderer draws -0.8 * angular velocity and -10 * angle, so right is
-# negative: hence the negative factors.
-HORIZONTAL_WEIGHTS = np.zeros((96, 2), dtype=np.int32)
-HORIZONTAL_WEIGHTS[GYRO_WINDOW.start : GYRO_ORIGIN, 0] = -1
-HORIZONTAL_WEIGHTS[GYRO_ORIGIN : GYRO_WINDOW.stop, 0] = 1
-HORIZONTAL_WEIGHTS[STEERING_WINDOW.start : STEERING_ORIGIN, 1] = -1
-HORIZONTAL_WEIGHTS[STEERING_ORIGIN : STEERING_WINDOW.stop, 1] = 1
-HORIZONTAL_FACTORS = (-1.0 / np.array((0.8 * UNIT * GYRO_SCALE, 10 * UNIT * STEERING_SCALE))).astype(np.float32)
+HORIZONTAL_FACTORS = (-1.0 / np.array((10 * UNIT * STEERING_SCALE, 0.8 * UNIT * GYRO_SCALE))).astype(np.float32)
 
 
 def read_sensors(pixels: torch.Tensor) -> torch.Tensor:
-    """Read ``[speed, abs x4, steering, gyroscope]`` from uint8 frames ``[..., 96, 96, 3]``.
+    """``[..., 96, 96, 3]`` uint8 frames -> ``[..., 7]`` float32 readings (see :data:`SENSOR_NAMES`).
 
     Speed and ABS are scaled to about [0, 1]; steering (front-wheel angle, positive
     = left) and gyroscope (hull angular velocity, positive = counter-clockwise) to
     about [-1, 1]. Signs follow Box2D's: they agree with the simulator's state.
 
-    This runs in every env step on 12 rows of one frame, so it is written for few
-    operations: coverage is summed in integers (exact, so a frame reads the same
-    alone or in any batch), all bars at once, and in numpy, whose per-operation
-    cost on tiny arrays is a fraction of torch's (measured right after a simulator
-    step: 0.39 ms per frame in numpy, 0.71 ms in torch, 1.3 ms for the former
-    per-bar torch code).
+    This runs in every env step, right after the simulator has filled the caches
+    with its own work, so it is written for few operations (each costs several
+    microseconds there): one gather of the pixels read, one matrix product giving
+    every coverage sum (exact: integers), a little arithmetic. A frame reads the
+    same alone or in any batch.
     """
     if pixels.shape[-3:] != (96, 96, 3):
         raise ValueError(
             f"SensorStrip expects CarRacing frames of shape [..., 96, 96, 3], got {tuple(pixels.shape)}"
         )
     strip = pixels[..., STRIP_TOP:, :, :].cpu().numpy()  # uint8 [..., 12, 96, 3]: all that is read
-
-    # Vertical bars: the coverage above and below the baseline (row 93 straddles it);
-    # a bar is drawn down (negative) where more of it lies below.
-    columns = strip[..., VERTICAL_COLUMNS, VERTICAL_CHANNELS].astype(np.int32)  # [..., 12 rows, 5 bars]
-    baseline = int(VERTICAL_BASELINE_ROW) - STRIP_TOP
-    up, down = columns[..., : baseline + 1, :].sum(-2), columns[..., baseline + 1 :, :].sum(-2)
-    length = (up + down).astype(np.float32) / np.float32(FULL_INTENSITY) - np.float32(VERTICAL_EDGE_BLUR)
-    length = np.maximum(length, np.float32(0.0))
-    vertical = np.where(down > up, -length, length) * VERTICAL_FACTORS
-
-    row = strip[..., HORIZONTAL_ROW - STRIP_TOP, :, :2].astype(np.int32)  # [..., 96, (red, green)]
-    horizontal = (row * HORIZONTAL_WEIGHTS).sum(-2).astype(np.float32) / np.float32(FULL_INTENSITY)
-    horizontal = horizontal * HORIZONTAL_FACTORS  # (gyroscope, steering)
-    readings = np.concatenate([vertical, horizontal[..., ::-1]], axis=-1)
-    return torch.from_numpy(readings).to(pixels.device)
+    values = strip.reshape(*strip.shape[:-3], -1)[..., SENSOR_PIXELS].astype(np.float32)
+    sums = np.einsum("...i,ij->...j", values, SENSOR_SUMS)  # numpy's own loop: no BLAS threads woken per step
+    length = np.maximum(sums[..., :5] / np.float32(FULL_INTENSITY) - np.float32(VERTICAL_EDGE_BLUR), np.float32(0))
+    vertical = np.where(sums[..., 5:10] > 0, -length, length) * VERTICAL_FACTORS
+    horizontal = sums[..., 10:] / np.float32(FULL_INTENSITY) * HORIZONTAL_FACTORS
+    return torch.from_numpy(np.concatenate([vertical, horizontal], axis=-1)).to(pixels.device)
 
 
 class SensorStrip(Transform):
