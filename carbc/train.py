@@ -11,8 +11,8 @@
    logger from ``conf/logger/``: CSV by default, TensorBoard by config), validation
    every ``train.eval_every`` steps, the best validation checkpoint kept as
    ``checkpoint.pt`` and the latest state as ``last.pt`` (``resume=true``);
-   Ctrl-C finishes the current step, saves it to ``last.pt`` and stops (exit code
-   130) with the command that continues the run;
+   Ctrl-C (or SIGTERM) finishes the current step, saves it to ``last.pt`` and stops
+   (exit code 130; 143 for SIGTERM) with the command that continues the run;
 5. **score** — the course leaderboard (``protocol``), printed, saved to
    ``eval/<protocol>.json`` and returned (for Hydra sweepers).
 
@@ -160,42 +160,44 @@ def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int, recurrent: bool
 
 
 class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C stopped training after ``step``, whose whole state is saved in ``run_dir / last.pt``."""
+    """Ctrl-C (or SIGTERM: ``signum``) stopped training after ``step``, whose whole state is in ``run_dir / last.pt``."""
 
-    def __init__(self, run_dir: Path, step: int):
+    def __init__(self, run_dir: Path, step: int, signum: int = signal.SIGINT):
         super().__init__(f"training stopped after step {step}; {Path(run_dir) / LAST} holds it")
-        self.run_dir, self.step = Path(run_dir), step
+        self.run_dir, self.step, self.signum = Path(run_dir), step, int(signum)
 
 
 class _StopAfterStep:
-    """While active, a first Ctrl-C (SIGINT) only sets :attr:`requested`: the loop stops at the end of its step.
+    """While active, a first Ctrl-C (SIGINT) or SIGTERM only sets :attr:`requested`: the loop stops at the end
+    of its step. SIGTERM is what ``kill``, ``docker stop`` and cluster schedulers (before a time limit or
+    preemption) send.
 
-    A second Ctrl-C raises ``KeyboardInterrupt`` at once (the last saved ``last.pt``
+    A second signal raises ``KeyboardInterrupt`` at once (the last saved ``last.pt``
     stays intact). Signal handlers can only be set in the main thread; elsewhere
-    (e.g. a launcher's worker thread) Ctrl-C keeps its usual effect.
+    (e.g. a launcher's worker thread) the signals keep their usual effect.
     """
 
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
     def __init__(self) -> None:
-        self.requested = False
-        self._previous = None
-        self._installed = False
+        self.requested: int | None = None  # the signal that asked to stop
+        self._previous: dict[int, object] = {}
 
     def _handle(self, signum, frame) -> None:
         if self.requested:
             raise KeyboardInterrupt
-        self.requested = True
-        print("\ninterrupt: stopping after this step and saving it (Ctrl-C again to stop at once, unsaved)",
-              file=sys.stderr, flush=True)
+        self.requested = signum
+        print(f"\ninterrupt ({signal.Signals(signum).name}): stopping after this step and saving it "
+              "(Ctrl-C again to stop at once, unsaved)", file=sys.stderr, flush=True)
 
     def __enter__(self) -> _StopAfterStep:
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-            self._installed = True
+            self._previous = {signum: signal.signal(signum, self._handle) for signum in self.SIGNALS}
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._installed:
-            signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.default_int_handler)
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
 
 
 def _trim_metrics(logger, last_step: int) -> None:
@@ -336,7 +338,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
             if stop.requested:  # Ctrl-C: this step is complete; save it (once) and stop
                 if not evaluated:
                     save_last(step, val={})
-                raise TrainingInterrupted(run_dir, step)
+                raise TrainingInterrupted(run_dir, step, stop.requested)
     train_seconds = time.perf_counter() - started
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
@@ -373,9 +375,9 @@ def main(cfg: DictConfig) -> float:
     try:
         with user_errors(DemoDataError, CheckpointError, ValueError):
             summary = run_training(cfg, run_dir)
-    except KeyboardInterrupt as stop:  # Ctrl-C: no traceback, the way back in
+    except KeyboardInterrupt as stop:  # Ctrl-C or SIGTERM: no traceback, the way back in
         print(_interrupted(run_dir, stop), file=sys.stderr)
-        sys.exit(130)
+        sys.exit(128 + getattr(stop, "signum", signal.SIGINT))  # the shell's code for the signal: 130, 143
     print(f"run directory: {run_dir}  (train {summary['train_seconds']:.0f} s, total {summary['total_seconds']:.0f} s)")
     return summary["score"]
 

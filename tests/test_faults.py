@@ -2,7 +2,7 @@
 
 * training killed with SIGKILL, then the same command with ``resume=true``: the final
   weights and metric CSVs are those of an uninterrupted run, bit for bit;
-* training interrupted with SIGINT: it saves the current step, exits 130 with the command
+* training interrupted with SIGINT or SIGTERM: it saves the current step, exits 130 / 143 with the command
   that continues, and that command finishes the run bit-identically;
 * collection killed with SIGKILL mid-episode: the finished episodes are intact, the one
   in progress leaves nothing, and the same command collects only the missing episodes
@@ -191,14 +191,16 @@ def test_kill_9_mid_training_then_resume_is_bit_identical(store, whole, tmp_path
     _assert_same_run(run_dir, whole)
 
 
-def test_ctrl_c_saves_the_current_step_and_the_printed_command_resumes_it(store, whole, tmp_path):
-    run_dir, marker, release, log = tmp_path / "run", tmp_path / "paused", tmp_path / "go", tmp_path / "ctrl-c.log"
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_or_sigterm_saves_the_current_step_and_the_printed_command_resumes_it(store, whole, tmp_path, signum):
+    run_dir, marker, release, log = tmp_path / "run", tmp_path / "paused", tmp_path / "go", tmp_path / "signal.log"
     training = _start("carbc.train", _train_args(store, tmp_path, run_dir, *_pausing(12, marker, release))[3:], log)
     _wait_until(marker.exists, training, log)
-    training.send_signal(signal.SIGINT)  # during step 12 (not a validation step)
-    _wait_until(lambda: "interrupt: stopping after this step" in log.read_text(), training, log)
+    training.send_signal(signum)  # during step 12 (not a validation step)
+    name = signal.Signals(signum).name
+    _wait_until(lambda: f"interrupt ({name}): stopping after this step" in log.read_text(), training, log)
     release.touch()
-    assert training.wait(timeout=WAIT_S) == 130
+    assert training.wait(timeout=WAIT_S) == 128 + signum  # 130, 143: what a shell reports for the signal
     out = log.read_text()
     assert "Traceback" not in out, out[-3000:]
     assert torch.load(run_dir / LAST, weights_only=True)["step"] == 12
