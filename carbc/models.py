@@ -90,7 +90,7 @@ class RecurrentPolicyNet(nn.Module):
         hidden_size: the GRU's state size.
         num_layers: stacked GRU layers.
         embedding: size of the per-frame features fed to the GRU (the conv stack's
-            output, a :class:`ConvPolicyNet` with ``num_outputs=embedding``).
+            output, a :class:`ConvPolicyNet` with ``num_outputs=embedding``, layer-normalised).
         **encoder: the conv stack's options (channels, kernels, strides, hidden,
             batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`.
 
@@ -103,6 +103,10 @@ class RecurrentPolicyNet(nn.Module):
                  embedding: int = 128, **encoder):
         super().__init__()
         self.encoder = ConvPolicyNet(in_channels, embedding, **encoder)
+        # The GRU's gates saturate on large inputs: unnormalised, the conv features grew
+        # to ~18 in magnitude and every output became the same constant (measured:
+        # leaderboard -3.1). A layer norm keeps each frame's features at scale 1.
+        self.encoder.head.append(nn.LayerNorm(embedding))
         self.use_sensors = self.encoder.use_sensors
         self.gru = GRUModule(input_size=embedding, hidden_size=hidden_size, num_layers=num_layers,
                              in_keys=["embedding", RECURRENT_STATE, "is_init"],

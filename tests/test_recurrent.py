@@ -99,6 +99,19 @@ def test_hidden_state_resets_at_episode_start():
     assert torch.allclose(together, stepped, atol=1e-6)
 
 
+def test_gru_input_is_normalised_whatever_the_features_scale():
+    """Large conv features would saturate the GRU's gates (every output one constant): they are layer-normalised."""
+    torch.manual_seed(0)
+    network = RecurrentPolicyNet(1, 3, hidden_size=8, embedding=16, channels=[4], kernels=[5], strides=[8], hidden=[8])
+    module = network.tensordict_module(["observation"])
+    for scale in (1.0, 1000.0):
+        step = TensorDict(observation=scale * torch.rand(5, 1, 96, 96), is_init=torch.ones(5, 1, dtype=torch.bool),
+                          batch_size=[5])
+        embedding = module(step)["embedding"]
+        assert torch.allclose(embedding.mean(-1), torch.zeros(5), atol=1e-4)
+        assert torch.allclose(embedding.std(-1, unbiased=False), torch.ones(5), atol=1e-2)
+
+
 def test_rollout_primes_and_carries_the_state(gru_run, env_cfg):
     """In the env, the state starts at zero on reset and changes as the episode goes on."""
     episode = run_episode(({"kind": "run", "run_dir": str(gru_run)}, 1000, 12, ("scores", "action")))
