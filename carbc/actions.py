@@ -223,8 +223,8 @@ class MixtureCodec:
         components: K.
         min_std: the smallest standard deviation (keeps the likelihood of the
             expert's deterministic actions finite).
-        decode: ``mode`` (the most likely component's mean: one of the demonstrated
-            behaviours), ``sample`` (draw from the mixture, clipped to the action box)
+        decode: ``mode`` (of the components' means, the one where the mixture's density
+            is highest: one of the demonstrated behaviours), ``sample`` (draw from the mixture, clipped to the action box)
             or ``mean`` (the mixture's mean: what MSE regression would give).
         logit_scale: mixing logit per unit of raw score (see above).
     """
@@ -271,7 +271,11 @@ class MixtureCodec:
         """Raw scores ``[..., 7K]`` -> actions ``[..., 3]`` by ``decode``."""
         logits, means, _ = self.parameters(scores)
         if self.decode == "mode":
-            best = logits.argmax(-1, keepdim=True)[..., None].expand(*logits.shape[:-1], 1, 3)
+            # Of the K means, the one where the mixture's density is highest. Not the heaviest
+            # component's mean: measured, one wide in steering but tight on gas and brake took
+            # the most weight, and its mean (full lock) drove off the road at once.
+            density = self.distribution(scores).log_prob(means.movedim(-2, 0)).movedim(0, -1)  # [..., K]
+            best = density.argmax(-1, keepdim=True)[..., None].expand(*logits.shape[:-1], 1, 3)
             return means.gather(-2, best).squeeze(-2)
         if self.decode == "mean":
             return (logits.softmax(-1)[..., None] * means).sum(-2)

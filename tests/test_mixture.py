@@ -88,6 +88,18 @@ def test_the_mixture_keeps_two_modes_where_mse_averages_them():
     assert abs(float(mixture.scores_to_action(scores)[0, 0])) < 0.15  # its mean is MSE's answer
 
 
+def test_mode_is_the_densest_mean_not_the_heaviest_components():
+    """A heavy component wide in steering loses to a lighter, sharp one: the mode is where the density peaks."""
+    codec = MixtureCodec(components=2, logit_scale=1.0)
+    raw_means = torch.tensor([[-2.0, 1.0, -3.0], [1.0, 1.0, -3.0]])
+    raw_stds = torch.tensor([[3.0, -5.0, -5.0], [-5.0, -5.0, -5.0]])  # component 0: steering std ~3
+    scores = torch.cat([torch.tensor([2.0, 0.0]), raw_means.flatten(), raw_stds.flatten()])
+    logits, means, stds = codec.parameters(scores)
+    assert logits.softmax(-1)[0] > 0.85 and stds[0, 0] > 2.5 and stds[1, 0] < 0.05
+    assert not torch.allclose(means[0], means[1])
+    assert torch.equal(codec.scores_to_action(scores), means[1])  # the sharp component's mean
+
+
 def test_sampled_actions_stay_in_the_action_box():
     codec = MixtureCodec(components=4, decode="sample")
     scores = torch.randn(2000, 28) * 3
