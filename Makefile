@@ -28,7 +28,7 @@ dagger: $(STAMP) ## DAgger with the scripted expert: rounds of mixture rollouts,
 teach: $(STAMP) ## Drive CarRacing yourself (arrows; TAB save, SPACE new track, ESC quit) into experiments/demos/<name>/ (ARGS=overrides)
 	$(PY) -m carbc.teach $(ARGS)
 
-sweep: $(STAMP) ## The default sweep: heads x {none, mirror} augmentation, then report.md/png in its sweep dir (ARGS=overrides)
+sweep: $(STAMP) ## The default sweep: the 4 heads x {none, mirror} augmentation, then report.md/png in its sweep dir (ARGS=overrides)
 	$(PY) -m carbc.train -m experiment=heads_sweep $(ARGS)
 
 evaluate: $(STAMP) ## Leaderboard + 100-seed benchmark of a run, vs the expert, with plots and videos: make evaluate RUN=<run dir> [ARGS=...]

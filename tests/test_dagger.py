@@ -241,8 +241,10 @@ def test_run_dagger_rounds_fine_tune_and_the_run_drives(dagger_run):
     assert action.shape == (3,) and action.dtype == np.float32 and np.isfinite(action).all()
 
 
-def test_cli_runs_the_rounds(store_path, tmp_path):
-    done = _cli(*_tiny_dagger(store_path, tmp_path), cwd=tmp_path)
+@pytest.mark.parametrize("policy", [[], ["head=mixture", "head.components=2"], ["network=gru", "train.sequence_length=4"]],
+                         ids=["regression", "mixture", "gru"])
+def test_cli_runs_the_rounds(store_path, tmp_path, policy):
+    done = _cli(*_tiny_dagger(store_path, tmp_path), *policy, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "round 2" in done.stdout
     runs = list((tmp_path / "experiments" / "dagger").iterdir())

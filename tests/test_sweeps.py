@@ -280,9 +280,10 @@ def test_heads_sweep_experiment_sweeps_heads_times_augmentations():
     params = cfg.hydra.sweeper.params
     assert set(params) == {"head", "augmentation"}
     heads, augmentations = params.head.split(","), params.augmentation.split(",")
-    assert heads == ["classification", "multilabel_fine", "regression"] and augmentations == ["none", "mirror"]
+    assert heads == ["classification", "multilabel_fine", "regression", "mixture"]
+    assert augmentations == ["none", "mirror"]
     for head in heads:
-        for augmentation in augmentations:  # each of the 6 jobs composes
+        for augmentation in augmentations:  # each of the 8 jobs composes
             job = compose_hydra(["experiment=heads_sweep", f"head={head}", f"augmentation={augmentation}"])
             choices = job.hydra.runtime.choices
             assert (choices.head, choices.augmentation, choices.experiment) == (head, augmentation, "heads_sweep")

@@ -1,5 +1,5 @@
 # @package _global_
-# The default sweep (`make sweep`): every head x {no augmentation, mirror}, each job a
+# The default sweep (`make sweep`): the four heads x {no augmentation, mirror}, each job a
 # complete default training run scored on the course leaderboard; the sweep directory
 # ends with report.md / report.png comparing them.
 #   python -m carbc.train -m experiment=heads_sweep
@@ -8,5 +8,5 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      head: classification,multilabel_fine,regression
+      head: classification,multilabel_fine,regression,mixture
       augmentation: none,mirror
