@@ -35,9 +35,16 @@ def job_dir_name(num: int | str, override_dirname: str) -> str:
 
 
 def register_resolvers() -> None:
-    """Register ``carbc_job_dir`` with OmegaConf (idempotent)."""
+    """Register ``carbc_job_dir`` and ``carbc_cwd`` with OmegaConf (idempotent).
+
+    ``carbc_cwd`` (the working directory, absolute) is the default ``paths.root_dir``:
+    unlike ``hydra:runtime.cwd`` it also resolves where Hydra's own config is not set
+    yet — the multirun sweep directory — and outside Hydra.
+    """
     if not OmegaConf.has_resolver("carbc_job_dir"):
         OmegaConf.register_new_resolver("carbc_job_dir", job_dir_name)
+    if not OmegaConf.has_resolver("carbc_cwd"):
+        OmegaConf.register_new_resolver("carbc_cwd", lambda: str(Path.cwd()))
 
 
 class SweepReport(Callback):

@@ -40,11 +40,15 @@ def store(tmp_path_factory) -> Path:
     return tiny_store(tmp_path_factory.mktemp("store") / "tiny")
 
 
-def _train(store: Path, root: Path, *overrides: str, multirun: bool = True) -> subprocess.CompletedProcess:
-    """``python -m carbc.train [-m] ...`` in ``root`` (its experiments/ go there), tiny and on ``store``."""
+def _train(store: Path, root: Path, *overrides: str, multirun: bool = True,
+           name_root: bool = True) -> subprocess.CompletedProcess:
+    """``python -m carbc.train [-m] ...`` in ``root`` (its experiments/ go there), tiny and on ``store``.
+
+    ``name_root=False`` leaves ``paths.root_dir`` to its default (the working directory).
+    """
     root.mkdir(parents=True, exist_ok=True)
     args = [sys.executable, "-m", "carbc.train", *(["-m"] if multirun else []),
-            f"paths.root_dir='{root}'", f"data.store='{store}'", *TINY, *overrides]
+            *([f"paths.root_dir='{root}'"] if name_root else []), f"data.store='{store}'", *TINY, *overrides]
     done = subprocess.run(args, check=False, capture_output=True, text=True, timeout=600, cwd=root)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     return done
@@ -116,7 +120,7 @@ def test_job_dir_name_is_safe_short_and_deterministic():
 
 
 def test_two_job_multirun_has_one_complete_directory_per_job_and_a_report(store, tmp_path):
-    done = _train(store, tmp_path, "head=classification,regression")
+    done = _train(store, tmp_path, "head=classification,regression", name_root=False)  # as `make sweep` runs
     sweep = _sweep_dir(tmp_path, "train")
     assert (sweep / "multirun.yaml").is_file()
     jobs = _jobs(sweep)

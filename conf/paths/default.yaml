@@ -1,5 +1,5 @@
 # Where things go. Everything under experiments/ except its README is git-ignored.
-root_dir: ${oc.env:CARBC_ROOT,${hydra:runtime.cwd}}
+root_dir: ${oc.env:CARBC_ROOT,${carbc_cwd:}}   # CARBC_ROOT, else the working directory
 experiments_dir: ${paths.root_dir}/experiments
 demos_dir: ${paths.experiments_dir}/demos
 expert_cache: ${paths.experiments_dir}/expert_scores   # expert scores per protocol (carbc.evaluate)
