@@ -1,8 +1,9 @@
-"""Shared fixtures: the default env config and one expert-driven episode with its true state."""
+"""Shared fixtures: the default env config, one expert-driven episode with its true state, a tiny store."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 
 from carbc.config import compose_config, group_dict
 from carbc.expert import ScriptedExpert
+from tests.tiny import tiny_store
 
 VALIDATION_SEED = 1002  # a validation seed with turns both ways; tests never use the course seeds
 
@@ -22,6 +24,12 @@ def env_cfg() -> dict:
 @pytest.fixture(scope="session")
 def expert_cfg() -> dict:
     return group_dict(compose_config("collect"), "expert")
+
+
+@pytest.fixture(scope="session")
+def store_path(tmp_path_factory) -> Path:
+    """The tiny demonstration store (read only: tests that write stores make their own)."""
+    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
 
 
 @pytest.fixture(scope="session")

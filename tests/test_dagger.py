@@ -20,16 +20,11 @@ from carbc.data import FRAME_KEYS, DemoStore
 from carbc.expert import ScriptedExpert
 from carbc.policy import CHECKPOINT, load_driver
 from carbc.scoring import protocol_seeds
-from tests.tiny import TINY, tiny_store, train_tiny
+from tests.tiny import TINY, train_tiny
 
 COURSE_SEEDS = {22597174, 68545857, 75568192, 91140053, 86018367, 49636746, 66759182, 91294619, 84274995, 31531469}
 EXPERT = torch.tensor([0.25, 1.0, 0.0])
 LEARNER = torch.tensor([-0.5, 0.0, 0.75])
-
-
-@pytest.fixture(scope="module")
-def store_path(tmp_path_factory) -> Path:
-    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
 
 
 @pytest.fixture(scope="module")

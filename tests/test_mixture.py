@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -17,7 +16,7 @@ from carbc.actions import MixtureCodec, RegressionCodec
 from carbc.loss import CloningLoss
 from carbc.policy import build_codec, load_driver
 from carbc.scoring import run_episode
-from tests.tiny import tiny_store, train_tiny
+from tests.tiny import train_tiny
 
 
 def _loss(codec, scores: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -116,11 +115,6 @@ def test_bad_mixture_options_are_one_sentence(option, value, match):
     cfg = {"_target_": "carbc.actions.MixtureCodec", option: value}
     with pytest.raises(ValueError, match=match):
         build_codec(cfg)
-
-
-@pytest.fixture(scope="module")
-def store_path(tmp_path_factory) -> Path:
-    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
 
 
 def test_a_mixture_run_trains_and_drives_through_load_driver(store_path, tmp_path):

@@ -16,14 +16,9 @@ from carbc.models import RECURRENT_STATE, RecurrentPolicyNet
 from carbc.policy import load_driver, load_policy
 from carbc.scoring import run_episode
 from carbc.training_data import build_rows, make_buffer, trajectories
-from tests.tiny import tiny_store, train_tiny
+from tests.tiny import train_tiny
 
 GRU = ["network=gru", "train.sequence_length=4"]
-
-
-@pytest.fixture(scope="module")
-def store_path(tmp_path_factory) -> Path:
-    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
 
 
 @pytest.fixture(scope="module")

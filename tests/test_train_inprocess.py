@@ -8,13 +8,7 @@ import pytest
 import torch
 
 from carbc.train import LAST
-from tests.tiny import TINY, tiny_store, train_tiny
-
-
-@pytest.fixture(scope="module")
-def store_path(tmp_path_factory) -> Path:
-    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
-
+from tests.tiny import TINY, train_tiny
 
 _train = train_tiny
 
