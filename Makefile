@@ -33,7 +33,7 @@ sweep: $(STAMP) ## The default sweep: the 4 heads x {none, mirror} augmentation,
 
 evaluate: $(STAMP) ## Leaderboard + 100-seed benchmark of a run, vs the expert, with plots and videos: make evaluate RUN=<run dir> [ARGS=...]
 	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make evaluate RUN=experiments/train/<date>_<time>" >&2; exit 2; }
-	$(PY) -m carbc.evaluate policy=run run_dir=$(RUN) $(ARGS)
+	$(PY) -m carbc.evaluate policy=run "run_dir='$(RUN)'" $(ARGS)
 
 report: $(STAMP) ## Markdown table + bar plot over run directories: make report RUNS="<dirs or globs>"
 	@test -n "$(RUNS)" || { echo "error: give RUNS=<run or sweep directories, or globs>, e.g. make report RUNS=experiments/train" >&2; exit 2; }
