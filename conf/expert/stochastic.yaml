@@ -9,3 +9,4 @@ lane_offset: 1.5        # each style's line, left or right of the racing line (m
 style_steps: 100        # a new style choice every this many steps (0 = one per episode)
 steer_noise: 0.05       # standard deviation of Gaussian steering noise
 style_seed: 0
+style: -1               # -1: drawn at random (as above); 0 / 1: always the left / right line
