@@ -137,13 +137,14 @@ def check_config(cfg: DictConfig) -> None:
 
 
 @torch.no_grad()
-def _validate(loss: CloningLoss, rows, env_cfg, batch_size: int, recurrent: bool = False) -> dict[str, float]:
+def _validate(loss: CloningLoss, rows, stack: StackedObservation, batch_size: int,
+              recurrent: bool = False) -> dict[str, float]:
     """Mean loss and metrics over all validation rows (no augmentation).
 
-    A recurrent policy runs each validation episode as one sequence from its first step.
+    ``rows`` are the validation rows without ``pixels``; ``stack`` is built once from
+    their pixels (what the training buffer's samples go through). A recurrent policy
+    runs each validation episode as one sequence from its first step.
     """
-    stack = StackedObservation(rows["pixels"], env_cfg)  # what the training buffer's samples go through
-    rows = rows.exclude("pixels")
     if recurrent:
         chunks = trajectories(rows)
     else:
@@ -256,7 +257,11 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     train_eps, val_eps = split_episodes(range(episodes), int(cfg.data.val_episodes))
     aug = cfg.augmentation
     train_rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
-    val_rows = build_rows(frames, val_eps, [], int(cfg.env.frame_stack)) if val_eps else None
+    val_rows = val_stack = None
+    if val_eps:  # the validation images are built once a run; every validation reuses them
+        val_rows = build_rows(frames, val_eps, [], int(cfg.env.frame_stack))
+        val_stack = StackedObservation(val_rows["pixels"], env_cfg)
+        val_rows = val_rows.exclude("pixels")
 
     policy = build_policy(env_cfg, cfg.network, cfg.head)
     if init is not None:  # fine-tuning: start from another run's weights
@@ -327,7 +332,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                     logger.log_scalar(f"train/{key}", float(value), step=step)
             evaluated = step % int(cfg.train.eval_every) == 0 or step == steps
             if evaluated:
-                metrics = _validate(loss, val_rows, env_cfg, 256, policy.recurrent) if val_rows is not None else {}
+                metrics = _validate(loss, val_rows, val_stack, 256, policy.recurrent) if val_rows is not None else {}
                 for key, value in metrics.items():
                     logger.log_scalar(f"val/{key}", value, step=step)
                 value = metrics.get(loss.loss_key, -float(step))  # no validation episodes: keep the latest
