@@ -3,8 +3,13 @@
 ``make_env(cfg)`` is the one place the observation pipeline is defined:
 
 ``pixels`` uint8 [96,96,3] -> :class:`~carbc.transforms.SensorStrip` -> ``sensors`` [7]
-``pixels`` -> ``ToTensorImage`` -> (``GrayScale``) -> (:class:`~carbc.transforms.ScoreMask`)
--> (``CatFrames``) -> ``observation`` float [C*N, 96, 96]; then ``StepCounter``, ``RewardSum``.
+``pixels`` -> :class:`~carbc.transforms.FrameImage` (``ToTensorImage``, gray, score mask)
+-> (``CatFrames``) -> ``observation`` float [C*N, 96, 96].
+
+An episode is truncated after ``max_steps`` by gymnasium's own ``TimeLimit``
+(``max_episode_steps``), which every CarRacing env has anyway. The env step does
+nothing else: each transform costs TorchRL's per-step machinery on top of its own
+work, so the pipeline has as few as the observation needs (``make bench``, env row).
 
 The raw ``pixels`` stay in the output so demonstrations can be stored raw and the
 same pixel transforms (:func:`observation_transforms`) rebuilt at sample time.
@@ -18,18 +23,9 @@ from contextlib import contextmanager
 
 import torch
 from tensordict import TensorDict
-from torchrl.envs import (
-    CatFrames,
-    Compose,
-    GrayScale,
-    GymEnv,
-    RewardSum,
-    StepCounter,
-    ToTensorImage,
-    TransformedEnv,
-)
+from torchrl.envs import CatFrames, Compose, GymEnv, Transform, TransformedEnv
 
-from carbc.transforms import ScoreMask, SensorStrip
+from carbc.transforms import FrameImage, SensorStrip
 
 __all__ = ["make_env", "CarRacingEnv", "torch_threads", "observation_transforms", "observation_channels",
            "observe_history", "COLORS"]
@@ -42,6 +38,8 @@ def _check(cfg: Mapping) -> None:
         raise ValueError(f"env.color={cfg['color']!r} is not one of {COLORS}; pick env.color=rgb or env.color=gray")
     if int(cfg["frame_stack"]) < 1:
         raise ValueError(f"env.frame_stack={cfg['frame_stack']} must be >= 1 (1 = no stacking)")
+    if int(cfg.get("max_steps", 1)) < 1:
+        raise ValueError(f"env.max_steps={cfg['max_steps']} must be >= 1 (steps before an episode is truncated)")
 
 
 def observation_channels(cfg: Mapping) -> int:
@@ -61,12 +59,9 @@ def observation_transforms(cfg: Mapping, stack: bool = True) -> Compose:
     _check(cfg)
     transforms = [
         SensorStrip(in_keys=["pixels"], out_keys=["sensors"]),
-        ToTensorImage(in_keys=["pixels"], out_keys=["observation"], from_int=True),
+        FrameImage(gray=cfg["color"] == "gray", mask_score=cfg["mask_score"], in_keys=["pixels"],
+                   out_keys=["observation"]),
     ]
-    if cfg["color"] == "gray":
-        transforms.append(GrayScale(in_keys=["observation"]))
-    if cfg["mask_score"]:
-        transforms.append(ScoreMask(in_keys=["observation"]))
     if stack and int(cfg["frame_stack"]) > 1:
         transforms.append(CatFrames(N=int(cfg["frame_stack"]), dim=-3, in_keys=["observation"]))
     return Compose(*transforms)
@@ -97,12 +92,25 @@ def torch_threads(threads: int) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-class CarRacingEnv(TransformedEnv):
-    """A ``TransformedEnv`` whose steps, resets and rollouts do their tensor work on one torch thread.
+def _acts_on_outputs_only(transform: Transform) -> bool:
+    """Whether ``transform`` leaves a step's input alone (TorchRL's inverse pass is a no-op for it)."""
+    if isinstance(transform, CatFrames):
+        return not transform.as_inverse
+    return not transform.in_keys_inv and type(transform)._inv_call is Transform._inv_call
 
-    A step's tensors are one frame (a ``[4, 96, 96]`` stack is 37k floats): waking a
-    second OpenMP thread for each copy costs far more than the copy, and on cores
-    shared with other jobs the second thread may not even be scheduled. Measured
+
+class CarRacingEnv(TransformedEnv):
+    """A ``TransformedEnv`` with a lean step, whose steps, resets and rollouts run on one torch thread.
+
+    Lean step: while no transform acts on the step's input (carbc's never do), the
+    step skips TorchRL's inverse pass and its second completion of the done keys;
+    the result is the same to the bit (``tests/test_envs.py``). A transform with an
+    inverse (e.g. an action rescaling) brings back TorchRL's full step.
+
+    One thread: a step's tensors are one frame (a ``[4, 96, 96]`` stack is 37k
+    floats): waking a second OpenMP thread for each copy costs far more than the
+    copy, and on cores shared with other jobs the second thread may not even be
+    scheduled. Measured
     on 2 busy cores: a clone of a 4-frame stack 0.9 ms on 2 threads vs 0.025 ms on
     1, ``CatFrames`` 14 ms per step vs 0.14 ms (about a simulator step), stacking a
     50-step rollout 20 ms per step vs 0.5 ms. A rollout's policy then runs on one
@@ -112,7 +120,17 @@ class CarRacingEnv(TransformedEnv):
 
     def _step(self, tensordict):
         with torch_threads(1):
-            return super()._step(tensordict)
+            if not all(map(_acts_on_outputs_only, self.transform)):
+                return super()._step(tensordict)
+            # TorchRL's step (above) first runs every transform's inverse on a shallow
+            # copy of the input, and completes the base env's done keys. Here no
+            # transform has an inverse, and GymEnv writes done, terminated and truncated
+            # itself (the env's step completes them once more afterwards); what is left:
+            next_tensordict = self.base_env._step(tensordict)
+            preset = tensordict.get("next", None)  # e.g. a GRU's next hidden state
+            if preset is not None:
+                next_tensordict.update(preset.exclude(*next_tensordict.keys(True, True)))
+            return self.transform._step(tensordict, next_tensordict)
 
     def _reset(self, tensordict=None, **kwargs):
         with torch_threads(1):
@@ -131,9 +149,10 @@ def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
         extra_transforms: transforms appended after the pipeline (e.g. the expert's
             :class:`~carbc.expert.ExpertAction`, which labels every state).
     """
-    env = CarRacingEnv(GymEnv(cfg["id"]), observation_transforms(cfg))
-    env.append_transform(StepCounter(max_steps=int(cfg["max_steps"])))
-    env.append_transform(RewardSum())
+    _check(cfg)
+    base = GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"]))
+
+    env = CarRacingEnv(base, observation_transforms(cfg))
     for transform in extra_transforms:
         env.append_transform(transform)
     return env

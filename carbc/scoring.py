@@ -112,9 +112,10 @@ class _Guarded:
 
     def __init__(self, policy, seed: int):
         self.policy, self.seed = policy, seed
+        self.steps = 0  # actions asked for so far in this episode
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
-        step = int(tensordict["step_count"].reshape(-1)[0]) if "step_count" in tensordict.keys() else -1
+        step, self.steps = self.steps, self.steps + 1
         try:
             tensordict = self.policy(tensordict)
         except Exception as error:

@@ -1,7 +1,7 @@
 """Pixel-side TorchRL transforms for CarRacing frames.
 
-Both transforms work on a single frame and on any batch of frames, so the same
-instance serves inside the environment and on replay-buffer samples.
+Both transforms (:class:`SensorStrip`, :class:`FrameImage`) work on a single frame
+and on any batch of frames, so the same instance serves inside the environment and on replay-buffer samples.
 
 Dashboard geometry (CarRacing-v3, 96x96 ``state_pixels``). The renderer draws the
 indicators on a 1000x800 surface in units of ``s = W/40`` (2.4 columns) and
@@ -29,9 +29,10 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
-from torchrl.envs.transforms import Transform
+from torchrl.envs.transforms import GrayScale, ToTensorImage, Transform
+from torchrl.envs.transforms.functional import rgb_to_grayscale
 
-__all__ = ["SensorStrip", "ScoreMask", "SENSOR_NAMES"]
+__all__ = ["SensorStrip", "FrameImage", "SENSOR_NAMES"]
 
 SENSOR_NAMES = ("speed", "abs_0", "abs_1", "abs_2", "abs_3", "steering", "gyroscope")
 
@@ -149,26 +150,38 @@ class SensorStrip(Transform):
         return observation_spec
 
 
-class ScoreMask(Transform):
-    """Zero the score digits (rows 84-95, cols 0-11) of CHW images so a network cannot read them.
+class FrameImage(ToTensorImage):
+    """``pixels`` uint8 HWC -> ``observation`` float CHW in [0, 1], then optionally gray and score-masked.
 
-    Works on float or uint8 ``[..., C, 96, 96]`` images (after ``ToTensorImage``).
+    TorchRL's ``ToTensorImage`` (this class) followed by TorchRL's ``GrayScale``
+    arithmetic and the score mask (rows 84-95, cols 0-11 zeroed, so a network cannot
+    read the digits), done in one transform: the values are bit-identical to the
+    three transforms chained, but the env pays TorchRL's per-transform step machinery
+    (key lookups, ``_call``, the inverse pass, specs) once instead of three times.
+
+    Args:
+        gray: average the colour channels with TorchRL's ``rgb_to_grayscale`` (1 channel).
+        mask_score: zero the score digits.
+        in_keys, out_keys: the raw frame key and where the image goes.
     """
 
-    ROWS = slice(84, 96)
-    COLS = slice(0, 12)
+    SCORE_ROWS = slice(84, 96)
+    SCORE_COLS = slice(0, 12)
 
-    def __init__(self, in_keys=("observation",), out_keys=None):
-        in_keys = list(in_keys)
-        super().__init__(in_keys=in_keys, out_keys=list(out_keys) if out_keys else in_keys)
+    def __init__(self, gray: bool, mask_score: bool, in_keys=("pixels",), out_keys=("observation",)):
+        super().__init__(in_keys=list(in_keys), out_keys=list(out_keys), from_int=True)
+        self.gray, self.mask_score = bool(gray), bool(mask_score)
 
-    def _apply_transform(self, image: torch.Tensor) -> torch.Tensor:
-        masked = image.clone()
-        masked[..., self.ROWS, self.COLS] = 0
-        return masked
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        return self._call(tensordict_reset)
+    def _apply_transform(self, pixels: torch.Tensor) -> torch.Tensor:
+        image = super()._apply_transform(pixels)  # a new tensor (the division), safe to change in place
+        if self.gray:
+            image = rgb_to_grayscale(image)
+        if self.mask_score:
+            image[..., self.SCORE_ROWS, self.SCORE_COLS] = 0
+        return image
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        return observation_spec  # shape, dtype and bounds are unchanged
+        observation_spec = super().transform_observation_spec(observation_spec)
+        if self.gray:  # TorchRL's own spec arithmetic for the channel reduction
+            observation_spec = GrayScale(in_keys=self.out_keys).transform_observation_spec(observation_spec)
+        return observation_spec  # masking changes neither shape, dtype nor bounds

@@ -1,4 +1,4 @@
-"""The TorchRL env pipeline: seeding, specs for every option, observation layout."""
+"""The TorchRL env pipeline: seeding, specs for every option, observation layout, the lean step."""
 
 from __future__ import annotations
 
@@ -8,9 +8,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
+from torchrl.envs import Compose, GrayScale, GymEnv, RenameTransform, ToTensorImage, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from carbc.envs import make_env, observation_channels
+from carbc.envs import make_env, observation_channels, observation_transforms
+from carbc.transforms import FrameImage
 
 SEEDS = (0, 7, 123456)
 
@@ -64,13 +67,54 @@ def test_frame_stack_holds_the_previous_frames(env_cfg):
     assert torch.equal(stacked[3, 0], stacked[1, 2])
 
 
-def test_step_counter_truncates_at_max_steps(env_cfg):
+def test_max_steps_truncates(env_cfg):
     env = make_env(_cfg(env_cfg, max_steps=5))
     td = env.rollout(50, auto_reset=False, tensordict=env.reset(seed=SEEDS[0]))
     assert td.shape[0] == 5 and bool(td["next", "truncated"][-1])
 
 
-@pytest.mark.parametrize("change", [{"color": "sepia"}, {"frame_stack": 0}])
+@pytest.mark.parametrize("change", [{"color": "sepia"}, {"frame_stack": 0}, {"max_steps": 0}])
 def test_bad_option_is_one_clear_error(env_cfg, change):
     with pytest.raises(ValueError, match=next(iter(change))):
         make_env(_cfg(env_cfg, **change))
+
+
+@pytest.mark.parametrize("color,mask_score", list(itertools.product(["rgb", "gray"], [True, False])))
+def test_frame_image_equals_torchrls_transforms_chained(env_cfg, color, mask_score):
+    """FrameImage = ToTensorImage -> GrayScale -> score mask, to the bit, on one frame and on a batch."""
+    env = make_env(env_cfg)
+    frames = env.rollout(5, auto_reset=False, tensordict=env.reset(seed=SEEDS[1]))["next", "pixels"]
+    chain = [ToTensorImage(in_keys=["pixels"], out_keys=["observation"], from_int=True)]
+    if color == "gray":
+        chain.append(GrayScale(in_keys=["observation"]))
+    fused = FrameImage(gray=color == "gray", mask_score=mask_score)
+    for pixels in (frames, frames[0]):
+        expected = Compose(*chain)(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))["observation"].clone()
+        if mask_score:
+            expected[..., 84:96, 0:12] = 0
+        assert torch.equal(fused(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))["observation"], expected)
+    spec = GymEnv(env_cfg["id"]).observation_spec
+    assert fused.transform_observation_spec(spec.clone()) == Compose(*chain).transform_observation_spec(spec.clone())
+
+
+@pytest.mark.parametrize("frame_stack", [1, 4])
+def test_lean_step_equals_torchrls_transformed_env(env_cfg, frame_stack):
+    """carbc's step (no inverse pass) gives exactly what TorchRL's own TransformedEnv gives."""
+    cfg = _cfg(env_cfg, frame_stack=frame_stack, max_steps=40)
+    plain = TransformedEnv(GymEnv(cfg["id"], max_episode_steps=40), observation_transforms(cfg))
+    ours = make_env(cfg)
+    policy = lambda td: td.set("action", torch.tensor([0.3, 0.6, 0.0]))  # noqa: E731
+    expected = plain.rollout(60, policy, auto_reset=False, tensordict=plain.reset(seed=SEEDS[2]))
+    got = ours.rollout(60, policy, auto_reset=False, tensordict=ours.reset(seed=SEEDS[2]))
+    assert got.shape == expected.shape == (40,)  # truncated at max_steps
+    assert set(got.keys(True)) == set(expected.keys(True))
+    assert (got == expected).all()
+
+
+def test_a_transform_with_an_inverse_still_gets_its_inverse_pass(env_cfg):
+    """An appended action-side transform makes the step take TorchRL's full path again."""
+    renamed = RenameTransform(in_keys=[], out_keys=[], in_keys_inv=["action"], out_keys_inv=["steer_gas_brake"])
+    env = make_env(env_cfg, extra_transforms=[renamed])
+    td = env.reset(seed=SEEDS[0]).set("steer_gas_brake", torch.tensor([0.0, 1.0, 0.0]))
+    stepped = env.step(td)  # without the inverse pass the base env would find no "action"
+    assert stepped["next", "observation"].shape == (1, 96, 96)
