@@ -10,6 +10,7 @@ row                     measured                                         baselin
 ======================  ===============================================  ===============================  =========
 ``env``                 ``make_env`` pipeline, ``env.step`` loop, fixed   plain ``gym.make`` CarRacing-v3,  >= 0.90
                         action, steps/s                                  same action, seeds, steps
+``gymenv``              TorchRL ``GymEnv`` with no transform, same loop   the same plain gymnasium         (info)
 ``collect``             carbc expert collection (one process), steps/s   expert on plain gymnasium        (info)
 ``evaluate``            :func:`carbc.scoring.score` on 2 workers         the same on 1 worker             >= 1.8
 ``training``            samples/s through the real path (``build_rows``  plain PyTorch loop, same net,    >= 0.85
@@ -46,6 +47,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import GymEnv
 
 from carbc.collect import collect_expert
 from carbc.config import compose_config, group_dict
@@ -187,8 +189,8 @@ class PipelineCarRacing:
     ``collect`` row instead.
     """
 
-    def __init__(self, env_cfg: dict):
-        self.env = make_env(env_cfg)
+    def __init__(self, env_cfg: dict, env=None):
+        self.env = make_env(env_cfg) if env is None else env
         self.policy = _FixedAction(FIXED_ACTION)
         self.state = None
 
@@ -201,19 +203,26 @@ class PipelineCarRacing:
         return n
 
 
-def bench_env(env_cfg: dict, sizes: Sizes) -> Row:
-    """Row ``env``: the TorchRL pipeline's steps/s over plain gymnasium's, same action, seeds and steps."""
+def bench_env(env_cfg: dict, sizes: Sizes) -> tuple[Row, Row]:
+    """Rows ``env``: the TorchRL pipeline's steps/s over plain gymnasium's, same action, seeds and steps;
+    and ``gymenv``: TorchRL's ``GymEnv`` with no transform at all, the same loop (what any pipeline
+    built on it cannot beat), measured in the same alternation.
+    """
     raw, pipeline = RawCarRacing(env_cfg["id"]), PipelineCarRacing(env_cfg)
+    bare = PipelineCarRacing(env_cfg, env=GymEnv(env_cfg["id"], max_episode_steps=int(env_cfg["max_steps"])))
     watch, turn = Stopwatch(), 0
     for i in range(sizes.rounds):
-        for side in (raw, pipeline):
+        for side in (raw, pipeline, bare):
             side.reset(BENCH_SEEDS_START + i)
         for _ in range(max(1, sizes.env_steps // sizes.block)):
             watch.alternate({"raw": lambda: raw.steps(sizes.block),
-                             "pipeline": lambda: pipeline.steps(sizes.block)}, turn)
+                             "pipeline": lambda: pipeline.steps(sizes.block),
+                             "bare": lambda: bare.steps(sizes.block)}, turn)
             turn += 1
-    return Row("env", "make_env pipeline (gray, 4-frame stack, sensors), env.step loop", watch.rate("pipeline"),
-               "plain gymnasium CarRacing-v3", watch.rate("raw"), "steps/s", 0.90)
+    return (Row("env", "make_env pipeline (gray, 4-frame stack, sensors), env.step loop", watch.rate("pipeline"),
+                "plain gymnasium CarRacing-v3", watch.rate("raw"), "steps/s", 0.90),
+            Row("gymenv", "TorchRL GymEnv, no transform, same loop", watch.rate("bare"),
+                "plain gymnasium CarRacing-v3", watch.rate("raw"), "steps/s", None))
 
 
 def bench_inference(run_dir: Path, env_cfg: dict, sizes: Sizes) -> tuple[Row, Row]:
@@ -400,7 +409,7 @@ def bench_storage(store: DemoStore) -> Row:
 
 
 # ---------------------------------------------------------------------- the table
-ROW_ORDER = ("env", "collect", "evaluate", "training", "storage", "inference", "network")
+ROW_ORDER = ("env", "gymenv", "collect", "evaluate", "training", "storage", "inference", "network")
 
 
 def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
@@ -410,7 +419,7 @@ def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
     rows = {}
     with tempfile.TemporaryDirectory(prefix="carbc-bench-") as tmp:
         tmp = Path(tmp)
-        rows["env"] = bench_env(env_cfg, sizes)
+        rows["env"], rows["gymenv"] = bench_env(env_cfg, sizes)
         rows["collect"], episodes = bench_collect(env_cfg, expert_cfg, sizes)
         store = DemoStore.write(tmp / "store", episodes, info={"source": "bench"})
         rows["storage"] = bench_storage(store)
