@@ -110,10 +110,9 @@ class CarRacingEnv(TransformedEnv):
     One thread: a step's tensors are one frame (a ``[4, 96, 96]`` stack is 37k
     floats): waking a second OpenMP thread for each copy costs far more than the
     copy, and on cores shared with other jobs the second thread may not even be
-    scheduled. Measured
-    on 2 busy cores: a clone of a 4-frame stack 0.9 ms on 2 threads vs 0.025 ms on
-    1, ``CatFrames`` 14 ms per step vs 0.14 ms (about a simulator step), stacking a
-    50-step rollout 20 ms per step vs 0.5 ms. A rollout's policy then runs on one
+    scheduled. Measured on 2 busy cores: a clone of a 4-frame stack 0.9 ms on 2
+    threads vs 0.025 ms on 1, ``CatFrames`` 14 ms per step vs 0.14 ms (about a
+    simulator step), stacking a 50-step rollout 20 ms per step vs 0.5 ms. A rollout's policy then runs on one
     thread too, which is also the fastest for batch-1 inference. The caller's
     thread count (e.g. for training) is restored after every call.
     """
@@ -149,10 +148,8 @@ def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
         extra_transforms: transforms appended after the pipeline (e.g. the expert's
             :class:`~carbc.expert.ExpertAction`, which labels every state).
     """
-    _check(cfg)
-    base = GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"]))
-
-    env = CarRacingEnv(base, observation_transforms(cfg))
+    transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
+    env = CarRacingEnv(GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"])), transforms)
     for transform in extra_transforms:
         env.append_transform(transform)
     return env

@@ -1,7 +1,8 @@
 """Pixel-side TorchRL transforms for CarRacing frames.
 
 Both transforms (:class:`SensorStrip`, :class:`FrameImage`) work on a single frame
-and on any batch of frames, so the same instance serves inside the environment and on replay-buffer samples.
+and on any batch of frames, so the same instance serves inside the environment and
+on replay-buffer samples.
 
 Dashboard geometry (CarRacing-v3, 96x96 ``state_pixels``). The renderer draws the
 indicators on a 1000x800 surface in units of ``s = W/40`` (2.4 columns) and
