@@ -1,6 +1,6 @@
 """carbc: behavioural cloning for Gymnasium CarRacing-v3 with TorchRL, tensordict and Hydra."""
 
-from carbc.sweep import register_resolvers
+from carbc.reports.sweep import register_resolvers
 
 __version__ = "0.1.0"
 

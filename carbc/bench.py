@@ -12,7 +12,7 @@ row                     measured                                         baselin
                         action, steps/s                                  same action, seeds, steps
 ``gymenv``              TorchRL ``GymEnv`` with no transform, same loop   the same plain gymnasium         (info)
 ``collect``             carbc expert collection (one process), steps/s   expert on plain gymnasium        (info)
-``evaluate``            :func:`carbc.scoring.score` on 2 workers         the same on 1 worker             >= 1.8
+``evaluate``            :func:`carbc.reports.scoring.score` on 2 workers         the same on 1 worker             >= 1.8
 ``training``            samples/s through the real path (``build_rows``  plain PyTorch loop, same net,    >= 0.85
                         + ``make_buffer`` + ``CloningLoss`` + optimiser)  pre-built tensors in RAM
 ``storage``             bytes on disk per stored step (``DemoStore``)    one RGB frame, 27,648 B          <= 1.1
@@ -51,15 +51,15 @@ from torchrl.envs import GymEnv
 
 from carbc.collect import collect_expert
 from carbc.config import compose_config, group_dict
-from carbc.data import DemoStore, concat_episodes, package_versions
-from carbc.envs import make_env, observation_channels, torch_threads
-from carbc.expert import ScriptedExpert
+from carbc.demos.store import DemoStore, concat_episodes, package_versions
+from carbc.sim.env import make_env, observation_channels, torch_threads
+from carbc.sim.expert import ScriptedExpert
 from carbc.files import write_json
-from carbc.loss import CloningLoss
-from carbc.policy import CHECKPOINT, build_policy, load_driver, save_checkpoint
-from carbc.scoring import score
-from carbc.training_data import StackedObservation, build_rows, make_buffer
-from carbc.transforms import SENSOR_NAMES
+from carbc.learning.loss import CloningLoss
+from carbc.learning.policy import CHECKPOINT, build_policy, load_driver, save_checkpoint
+from carbc.reports.scoring import score
+from carbc.learning.training_data import StackedObservation, build_rows, make_buffer
+from carbc.sim.transforms import SENSOR_NAMES
 
 __all__ = ["Sizes", "Row", "Stopwatch", "bench_env", "bench_collect", "bench_evaluate", "bench_training",
            "bench_storage", "bench_inference", "run_bench", "main", "BENCH_OVERRIDES"]
@@ -182,7 +182,7 @@ class _FixedAction(TensorDictModuleBase):
 
 
 class PipelineCarRacing:
-    """carbc's env (:func:`carbc.envs.make_env`) driven by a fixed action, one ``env.step`` at a time.
+    """carbc's env (:func:`carbc.sim.env.make_env`) driven by a fixed action, one ``env.step`` at a time.
 
     The step loop (``step_and_maybe_reset``) measures the pipeline itself; a
     rollout's trajectory assembly (stacking every step's tensors) is part of the
@@ -314,7 +314,7 @@ def untrained_run(run_dir: Path, cfg: DictConfig) -> Path:
 
 
 def bench_evaluate(run_dir: Path, sizes: Sizes) -> Row:
-    """Row ``evaluate``: a policy scored by :func:`carbc.scoring.score` on 2 worker processes over 1.
+    """Row ``evaluate``: a policy scored by :func:`carbc.reports.scoring.score` on 2 worker processes over 1.
 
     The same seeds on both sides, the two alternating. Worker start-up is included
     (it is what a user waits for), except the forkserver's one-time start, done first.
@@ -329,7 +329,7 @@ def bench_evaluate(run_dir: Path, sizes: Sizes) -> Row:
 
     for turn in range(sizes.evaluate_rounds):
         watch.alternate({"1 worker": lambda: scored(1), "2 workers": lambda: scored(2)}, turn)
-    return Row("evaluate", "carbc.scoring.score, 2 workers", watch.rate("2 workers"),
+    return Row("evaluate", "carbc.reports.scoring.score, 2 workers", watch.rate("2 workers"),
                "the same, 1 worker", watch.rate("1 worker"), "steps/s", 1.8)
 
 

@@ -2,7 +2,7 @@
 
 * ``source=expert`` (default): the scripted expert drives ``episodes`` episodes with
   seeds ``first_seed + i``, spread over ``workers`` processes. Each finished episode
-  is saved at once beside the store (:class:`~carbc.data.PartialStore`), so an
+  is saved at once beside the store (:class:`~carbc.demos.store.PartialStore`), so an
   interrupted collection (Ctrl-C, ``kill -9``, a crash) loses only the episodes in
   progress: the same command, run again, collects only the missing ones. The store
   itself is written at the end, atomically.
@@ -21,10 +21,10 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from carbc.course_format import read_folder, write_folder
-from carbc.data import DemoDataError, DemoStore, PartialStore, episode_frames, package_versions, save_episode
-from carbc.expert import expert_rollout
-from carbc.rollouts import map_episodes
+from carbc.demos.course_format import read_folder, write_folder
+from carbc.demos.store import DemoDataError, DemoStore, PartialStore, episode_frames, package_versions, save_episode
+from carbc.sim.expert import expert_rollout
+from carbc.sim.workers import map_episodes
 
 __all__ = ["record_expert_episode", "collect_expert", "collect_expert_store", "main"]
 
@@ -32,7 +32,7 @@ __all__ = ["record_expert_episode", "collect_expert", "collect_expert_store", "m
 def record_expert_episode(job: tuple[dict, dict, int, int, int, str | None]):
     """One expert episode as store frames: ``job = (env_cfg, expert_cfg, seed, max_steps, index, save_to)``.
 
-    With ``save_to`` (a :class:`~carbc.data.PartialStore` directory) the finished
+    With ``save_to`` (a :class:`~carbc.demos.store.PartialStore` directory) the finished
     episode is also saved there, atomically, as soon as it ends.
     """
     env_cfg, expert_cfg, seed, max_steps, index, save_to = job
@@ -71,7 +71,7 @@ def collect_expert_store(path: str | Path, env_cfg: dict, expert_cfg: dict, seed
                          workers: int, overwrite: bool = False) -> DemoStore:
     """An expert store at ``path``, collected so that an interruption loses only the episodes in progress.
 
-    Finished episodes wait in a :class:`~carbc.data.PartialStore` beside ``path``
+    Finished episodes wait in a :class:`~carbc.demos.store.PartialStore` beside ``path``
     (kept if this call fails or is killed); the same call made again collects only
     the missing seeds, and the store it writes equals an uninterrupted one.
     """

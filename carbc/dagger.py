@@ -9,7 +9,7 @@ visited state, aggregates those labelled frames and retrains:
 * round i = 1..R: drive ``dagger.episodes`` episodes with the mixture policy (each
   step the expert's action with probability β_i, the learner's otherwise; seeds
   ``dagger.first_seed + ...``, disjoint from every evaluation list), label every
-  frame with :class:`~carbc.expert.ExpertAction`, add the episodes to the data
+  frame with :class:`~carbc.sim.expert.ExpertAction`, add the episodes to the data
   (tagged with their round in the store's manifest), train again (fine-tuning the
   previous round's weights when ``dagger.fine_tune``) and score on ``protocol``.
 
@@ -34,13 +34,13 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from carbc.config import user_errors
-from carbc.data import DemoDataError, DemoStore, episode_frames
-from carbc.envs import make_env
+from carbc.demos.store import DemoDataError, DemoStore, episode_frames
+from carbc.sim.env import make_env
 from carbc.evaluate import expert_reference
-from carbc.expert import ExpertAction
+from carbc.sim.expert import ExpertAction
 from carbc.files import write_json
-from carbc.policy import CHECKPOINT, CheckpointError, load_policy
-from carbc.rollouts import map_episodes
+from carbc.learning.policy import CHECKPOINT, CheckpointError, load_policy
+from carbc.sim.workers import map_episodes
 from carbc.train import obtain_store, run_training
 
 __all__ = ["beta_schedule", "MixturePolicy", "dagger_episode", "run_dagger", "main"]
@@ -165,7 +165,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
         write_json(run_dir / "dagger.json", record)
     last = run_dir / f"round_{len(betas)}"
     shutil.copyfile(last / CHECKPOINT, run_dir / CHECKPOINT)
-    from carbc.plots import dagger_curve
+    from carbc.reports.plots import dagger_curve
 
     dagger_curve(record, run_dir / "plots" / "dagger.png")
     return record

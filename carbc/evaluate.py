@@ -35,8 +35,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from carbc.config import user_errors
 from carbc.files import atomic_write_text, write_json
-from carbc.policy import CheckpointError, load_policy
-from carbc.scoring import Episode, EpisodeScore, EvaluationError, print_scores, protocol_seeds, run_episodes, summarise
+from carbc.learning.policy import CheckpointError, load_policy
+from carbc.reports.scoring import Episode, EpisodeScore, EvaluationError, print_scores, protocol_seeds, run_episodes, summarise
 
 __all__ = ["expert_reference", "evaluate_protocol", "write_report", "main"]
 
@@ -128,7 +128,7 @@ def _video_seeds(report: dict, choices) -> list[tuple[str, int]]:
 
 def write_videos(out_dir: Path, driver: dict, report: dict, video_cfg: dict) -> list[Path]:
     """Re-drive the chosen episodes with pixels kept and write them with an action overlay."""
-    from carbc.video import record_episode  # imageio only when videos are asked for
+    from carbc.reports.video import record_episode  # imageio only when videos are asked for
 
     paths = []
     for label, seed in _video_seeds(report, video_cfg["episodes"]):
@@ -144,7 +144,7 @@ def write_videos(out_dir: Path, driver: dict, report: dict, video_cfg: dict) -> 
 
 def write_plots(out_dir: Path, reports: list[dict], traces: list[dict], codec) -> list[Path]:
     """Learning curves (runs), per-seed bars, and action plots from the first protocol's traces."""
-    from carbc import plots
+    from carbc.reports import plots
 
     out_dir = Path(out_dir)
     paths = []

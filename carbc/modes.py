@@ -2,9 +2,9 @@
 
 The stochastic expert (``conf/expert/stochastic.yaml``) drives one episode with its
 styles drawn at random; every visited state is also labelled by each style on its
-own (the left and the right line, :class:`~carbc.expert.ExpertAction` with
+own (the left and the right line, :class:`~carbc.sim.expert.ExpertAction` with
 ``style=0`` / ``style=1``), as DAgger labels states. The frames where the two labels'
-steering differ most are drawn (:func:`carbc.plots.style_disagreement`) with what a
+steering differ most are drawn (:func:`carbc.reports.plots.style_disagreement`) with what a
 regression run and a mixture run output there: the regression head's one answer,
 and the mixture's steering components (weight, mean, standard deviation).
 
@@ -21,10 +21,10 @@ import torch
 from tensordict import TensorDict
 
 from carbc.config import user_errors
-from carbc.envs import make_env, observation_transforms, observe_history
-from carbc.expert import ExpertAction, expert_policy
-from carbc.plots import style_disagreement
-from carbc.policy import CheckpointError, Policy, load_policy
+from carbc.sim.env import make_env, observation_transforms, observe_history
+from carbc.sim.expert import ExpertAction, expert_policy
+from carbc.reports.plots import style_disagreement
+from carbc.learning.policy import CheckpointError, Policy, load_policy
 
 __all__ = ["label_styles", "pick_frames", "policy_outputs", "main"]
 

@@ -385,7 +385,7 @@ def write_report(runs: Sequence[os.PathLike | str], out: os.PathLike | str | Non
 
 def _write(rows: Sequence[dict], out: Path, name: str) -> tuple[Path, Path]:
     """Write the table and the plot of ``rows`` (both atomically)."""
-    from carbc.plots import score_comparison  # matplotlib only when a plot is drawn
+    from carbc.reports.plots import score_comparison  # matplotlib only when a plot is drawn
 
     try:
         import matplotlib  # noqa: F401 - fail before anything is written

@@ -14,7 +14,7 @@ ESC       quit; an unsaved run is discarded
 ========  =====================================================
 
 Every frame recorded is the one shown *before* the step, with the action taken in
-it and the reward received for it (the store's convention, :mod:`carbc.data`). A run
+it and the reward received for it (the store's convention, :mod:`carbc.demos.store`). A run
 starts at ``env.reset(seed=s)``, so each saved episode is reproducible from its seed
 and its actions. A run that ends by itself (lap finished, car off the playfield,
 gymnasium's time limit or ``max_steps``) is not saved on its own: it stays pending,
@@ -52,8 +52,8 @@ import pygame
 from omegaconf import DictConfig, OmegaConf
 
 from carbc.config import CONF_DIR
-from carbc.course_format import write_folder
-from carbc.data import MANIFEST, DemoDataError, DemoStore, episode_frames, replace_directory
+from carbc.demos.course_format import write_folder
+from carbc.demos.store import MANIFEST, DemoDataError, DemoStore, episode_frames, replace_directory
 
 __all__ = ["BRAKE", "CONTROLS", "GAS", "STEER", "Teacher", "course_seeds", "main", "make_teach_env"]
 

@@ -5,7 +5,7 @@
    when it exists with the same expert config);
 2. **buffer** — training rows (train episodes + materialised augmentation) and
    validation rows (held-out episodes), observations rebuilt at sample time;
-3. **loss / optimiser** — :class:`~carbc.loss.CloningLoss` for the head, the
+3. **loss / optimiser** — :class:`~carbc.learning.loss.CloningLoss` for the head, the
    optimiser and optional LR schedule from their config groups;
 4. **train** — ``train.steps`` gradient steps, metrics to ``metrics/`` (a TorchRL
    logger from ``conf/logger/``: CSV by default, TensorBoard by config), validation
@@ -40,14 +40,14 @@ from tqdm.auto import tqdm
 
 from carbc.collect import collect_expert_store
 from carbc.config import user_errors
-from carbc.data import DemoDataError, DemoStore, concat_episodes, package_versions
-from carbc.envs import observation_channels
+from carbc.demos.store import DemoDataError, DemoStore, concat_episodes, package_versions
+from carbc.sim.env import observation_channels
 from carbc.evaluate import evaluate_protocol, write_report
 from carbc.files import atomic_write_text, write_json
-from carbc.loss import CloningLoss
-from carbc.policy import CHECKPOINT, CheckpointError, build_codec, build_policy, read_checkpoint, save_checkpoint
-from carbc.scoring import print_scores
-from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes, trajectories
+from carbc.learning.loss import CloningLoss
+from carbc.learning.policy import CHECKPOINT, CheckpointError, build_codec, build_policy, read_checkpoint, save_checkpoint
+from carbc.reports.scoring import print_scores
+from carbc.learning.training_data import StackedObservation, build_rows, make_buffer, split_episodes, trajectories
 
 LAST = "last.pt"  # the latest state (weights, optimiser, RNG) for resume=true
 

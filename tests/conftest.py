@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from carbc.config import compose_config, group_dict
-from carbc.expert import ScriptedExpert
+from carbc.sim.expert import ScriptedExpert
 from tests.tiny import tiny_store
 
 VALIDATION_SEED = 1002  # a validation seed with turns both ways; tests never use the course seeds

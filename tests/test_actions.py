@@ -1,4 +1,4 @@
-"""Action codecs (carbc.actions): round trips, the flag rule, decoding and shapes."""
+"""Action codecs (carbc.learning.codecs): round trips, the flag rule, decoding and shapes."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import itertools
 import pytest
 import torch
 
-from carbc.actions import KEYBOARD_CLASSES, ClassCodec, MultiLabelCodec, RegressionCodec, action_flags
+from carbc.learning.codecs import KEYBOARD_CLASSES, ClassCodec, MultiLabelCodec, RegressionCodec, action_flags
 
 # A class set without the keyboard's combinations: used to exercise the nearest-class rule.
 CUSTOM_CLASSES = {

@@ -28,7 +28,7 @@ from hydra.errors import MissingConfigException
 
 from carbc.config import compose_config
 from carbc.evaluate import run as run_evaluation
-from carbc.policy import CheckpointError
+from carbc.learning.policy import CheckpointError
 from carbc.train import LAST, run_training
 from tests.tiny import TINY, tiny_store
 

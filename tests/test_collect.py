@@ -9,7 +9,7 @@ import sys
 import torch
 
 from carbc.collect import collect_expert
-from carbc.data import DemoStore
+from carbc.demos.store import DemoStore
 
 SEEDS = [100000, 100001]
 

@@ -9,8 +9,8 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from carbc.config import CONF_DIR, compose_config, group_dict
-from carbc.envs import observation_transforms
-from carbc.policy import build_policy
+from carbc.sim.env import observation_transforms
+from carbc.learning.policy import build_policy
 
 
 def _options(group: str) -> list[str]:
@@ -48,7 +48,7 @@ def test_optimizers_are_partials(optimizer):
 
 @pytest.mark.parametrize("augmentation", _options("augmentation"))
 def test_augmentations_compose(augmentation):
-    from carbc.training_data import RANDOM_AUGMENTATIONS, random_augmentations
+    from carbc.learning.training_data import RANDOM_AUGMENTATIONS, random_augmentations
 
     cfg = compose_config("train", [f"augmentation={augmentation}"])
     assert set(cfg.augmentation.materialise) <= {"mirror"}

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.course_format import read_folder, write_folder
-from carbc.data import DemoDataError, DemoStore, episode_frames
+from carbc.demos.course_format import read_folder, write_folder
+from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 4

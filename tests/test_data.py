@@ -1,4 +1,4 @@
-"""The demonstration store (:class:`carbc.data.DemoStore`): write, reload in a new
+"""The demonstration store (:class:`carbc.demos.store.DemoStore`): write, reload in a new
 process, manifest, verification, size on disk, atomic writes, damaged stores, sampling."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.data import FRAME_KEYS, DemoDataError, DemoStore, concat_episodes, episode_frames
+from carbc.demos.store import FRAME_KEYS, DemoDataError, DemoStore, concat_episodes, episode_frames
 
 LENGTHS = (5, 7)
 FRAME_BYTES = 96 * 96 * 3  # 27648: one raw uint8 observation
@@ -88,7 +88,7 @@ def test_load_in_a_new_process_gives_identical_frames(store, episodes, tmp_path)
     script = textwrap.dedent(
         """
         import sys, torch
-        from carbc.data import DemoStore
+        from carbc.demos.store import DemoStore
         store = DemoStore.load(sys.argv[1])
         frames = store.frames.to_dict()
         torch.save({k: v.as_subclass(torch.Tensor).clone() for k, v in frames.items()}, sys.argv[2])

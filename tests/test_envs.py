@@ -12,8 +12,8 @@ from tensordict import TensorDict
 from torchrl.envs import Compose, GrayScale, GymEnv, RenameTransform, ToTensorImage, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from carbc.envs import make_env, observation_channels, observation_transforms
-from carbc.transforms import FrameImage
+from carbc.sim.env import make_env, observation_channels, observation_transforms
+from carbc.sim.transforms import FrameImage
 
 SEEDS = (0, 7, 123456)
 

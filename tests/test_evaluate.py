@@ -13,7 +13,7 @@ import pytest
 
 from carbc.config import compose_config, group_dict
 from carbc.evaluate import expert_reference, run
-from carbc.scoring import protocol_seeds
+from carbc.reports.scoring import protocol_seeds
 from tests.tiny import tiny_store, train_tiny
 
 SUMMARY_KEYS = {"mean", "std", "min", "median", "max", "lap_share", "grass_share", "episodes", "steps"}

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.envs import make_env
-from carbc.expert import ExpertAction, ExpertConfig, expert_policy, expert_rollout
+from carbc.sim.env import make_env
+from carbc.sim.expert import ExpertAction, ExpertConfig, expert_policy, expert_rollout
 from tests.conftest import VALIDATION_SEED
 
 
@@ -50,7 +50,7 @@ def test_config_file_and_dataclass_defaults_agree(expert_cfg):
 def test_racing_line_stays_on_the_road_and_is_smoother():
     import gymnasium as gym
 
-    from carbc.expert import ROAD_HALF_WIDTH, racing_line
+    from carbc.sim.expert import ROAD_HALF_WIDTH, racing_line
 
     env = gym.make("CarRacing-v3")
     env.reset(seed=VALIDATION_SEED)

@@ -36,9 +36,9 @@ from torchrl.record.loggers import CSVLogger
 
 from carbc.collect import collect_expert_store
 from carbc.config import compose_config, group_dict
-from carbc.data import FRAME_KEYS, DemoStore, load_episode
-from carbc.expert import ScriptedExpert
-from carbc.policy import CHECKPOINT, CheckpointError, read_checkpoint
+from carbc.demos.store import FRAME_KEYS, DemoStore, load_episode
+from carbc.sim.expert import ScriptedExpert
+from carbc.learning.policy import CHECKPOINT, CheckpointError, read_checkpoint
 from carbc.train import LAST
 from tests.test_bad_config import _one_sentence
 from tests.tiny import TINY, tiny_store, train_tiny

@@ -1,4 +1,4 @@
-"""CloningLoss (carbc.loss) on a tiny real network, one parametrized set per head."""
+"""CloningLoss (carbc.learning.loss) on a tiny real network, one parametrized set per head."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
-from carbc.actions import squash
-from carbc.loss import CloningLoss
-from carbc.policy import build_policy
+from carbc.learning.codecs import squash
+from carbc.learning.loss import CloningLoss
+from carbc.learning.policy import build_policy
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 ENV_CFG = {"id": "CarRacing-v3", "color": "gray", "mask_score": True, "frame_stack": 2, "max_steps": 1000}

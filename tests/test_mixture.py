@@ -12,10 +12,10 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from carbc.actions import MixtureCodec, RegressionCodec
-from carbc.loss import CloningLoss
-from carbc.policy import build_codec, load_driver
-from carbc.scoring import run_episode
+from carbc.learning.codecs import MixtureCodec, RegressionCodec
+from carbc.learning.loss import CloningLoss
+from carbc.learning.policy import build_codec, load_driver
+from carbc.reports.scoring import run_episode
 from tests.tiny import train_tiny
 
 
@@ -112,7 +112,7 @@ def test_sampled_actions_stay_in_the_action_box():
                                                   ("decode", "argmax", "head.decode"),
                                                   ("logit_scale", 0.0, "head.logit_scale")])
 def test_bad_mixture_options_are_one_sentence(option, value, match):
-    cfg = {"_target_": "carbc.actions.MixtureCodec", option: value}
+    cfg = {"_target_": "carbc.learning.codecs.MixtureCodec", option: value}
     with pytest.raises(ValueError, match=match):
         build_codec(cfg)
 

@@ -1,4 +1,4 @@
-"""carbc.plots on real files: a hand-written CSVLogger metrics tree, eval reports, PNGs read back."""
+"""carbc.reports.plots on real files: a hand-written CSVLogger metrics tree, eval reports, PNGs read back."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.plots import (
+from carbc.reports.plots import (
     _metric_names,
     action_histograms,
     confusion_counts,
@@ -172,9 +172,9 @@ def test_bad_figure_inputs_raise_before_writing(tmp_path):
 @pytest.fixture
 def plots():
     pytest.importorskip("matplotlib")
-    import carbc.plots
+    import carbc.reports.plots
 
-    yield carbc.plots
+    yield carbc.reports.plots
     assert no_open_figures()  # nothing went through pyplot's registry
 
 

@@ -11,11 +11,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.modules import set_recurrent_mode
 
-from carbc.data import DemoStore
-from carbc.models import RECURRENT_STATE, RecurrentPolicyNet
-from carbc.policy import load_driver, load_policy
-from carbc.scoring import run_episode
-from carbc.training_data import build_rows, make_buffer, trajectories
+from carbc.demos.store import DemoStore
+from carbc.learning.networks import RECURRENT_STATE, RecurrentPolicyNet
+from carbc.learning.policy import load_driver, load_policy
+from carbc.reports.scoring import run_episode
+from carbc.learning.training_data import build_rows, make_buffer, trajectories
 from tests.tiny import train_tiny
 
 GRU = ["network=gru", "train.sequence_length=4"]
@@ -112,7 +112,7 @@ def test_rollout_primes_and_carries_the_state(gru_run, env_cfg):
     episode = run_episode(({"kind": "run", "run_dir": str(gru_run)}, 1000, 12, ("scores", "action")))
     policy, cfg = load_policy(gru_run)
     assert policy.recurrent and cfg["network"]["_target_"].endswith("RecurrentPolicyNet")
-    from carbc.envs import make_env
+    from carbc.sim.env import make_env
 
     env = make_env(cfg["env"], extra_transforms=policy.env_transforms())
     with torch.no_grad():

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.envs import make_env
-from carbc.scoring import (
+from carbc.sim.env import make_env
+from carbc.reports.scoring import (
     EpisodeScore,
     EvaluationError,
     WheelsOnGrass,
@@ -155,7 +155,7 @@ def test_nan_scores_fail_even_when_the_decoded_action_is_finite(nan_run, tmp_pat
     """argmax over NaN class scores still picks a class: the scores themselves are checked."""
     copy = Path(shutil.copytree(nan_run, tmp_path / "run"))
     checkpoint = torch.load(copy / "checkpoint.pt", weights_only=True)
-    checkpoint["config"]["head"] = {"_target_": "carbc.actions.ClassCodec"}
+    checkpoint["config"]["head"] = {"_target_": "carbc.learning.codecs.ClassCodec"}
     head_width = len(checkpoint["network"][next(reversed(checkpoint["network"]))])
     checkpoint["config"]["head"]["classes"] = {f"c{i}": [0.0, 0.5, 0.0] for i in range(head_width)}
     torch.save(checkpoint, copy / "checkpoint.pt")

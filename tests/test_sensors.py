@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.envs import make_env
-from carbc.transforms import SENSOR_NAMES, SensorStrip, read_sensors
+from carbc.sim.env import make_env
+from carbc.sim.transforms import SENSOR_NAMES, SensorStrip, read_sensors
 
 ZOOM_FRAMES = 50  # the camera zooms in over the first ~50 frames; the strip does not move
 

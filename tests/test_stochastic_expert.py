@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from carbc.config import compose_config, group_dict
-from carbc.expert import ScriptedExpert
+from carbc.sim.expert import ScriptedExpert
 from tests.conftest import VALIDATION_SEED
 
 

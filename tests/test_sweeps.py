@@ -22,7 +22,7 @@ from hydra.utils import get_class
 from omegaconf import OmegaConf
 
 from carbc.config import CONF_DIR
-from carbc.sweep import MAX_NAME, job_dir_name
+from carbc.reports.sweep import MAX_NAME, job_dir_name
 from tests.tiny import TINY, tiny_store
 
 STAMP = re.compile(r"\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2}")
@@ -32,7 +32,7 @@ LAUNCHERS = {  # conf/hydra/launcher/<name>.yaml -> the Hydra launcher class it 
     "cluster_local": "hydra_plugins.hydra_submitit_launcher.submitit_launcher.LocalLauncher",
 }
 SWEEPERS = {"optuna": "hydra_plugins.hydra_optuna_sweeper.optuna_sweeper.OptunaSweeper"}  # conf/hparams_search/
-CODECS = {"classification": "carbc.actions.ClassCodec", "regression": "carbc.actions.RegressionCodec"}
+CODECS = {"classification": "carbc.learning.codecs.ClassCodec", "regression": "carbc.learning.codecs.RegressionCodec"}
 
 
 @pytest.fixture(scope="module")
@@ -291,4 +291,4 @@ def test_heads_sweep_experiment_sweeps_heads_times_augmentations():
             job = compose_hydra(["experiment=heads_sweep", f"head={head}", f"augmentation={augmentation}"])
             choices = job.hydra.runtime.choices
             assert (choices.head, choices.augmentation, choices.experiment) == (head, augmentation, "heads_sweep")
-            assert job.head._target_.startswith("carbc.actions.")
+            assert job.head._target_.startswith("carbc.learning.codecs.")

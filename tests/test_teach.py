@@ -14,8 +14,8 @@ import pygame
 import pytest
 import torch
 
-from carbc.course_format import read_folder
-from carbc.data import DemoDataError, DemoStore, episode_frames
+from carbc.demos.course_format import read_folder
+from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.teach import EXPORT_MARKER, Teacher, course_seeds, make_teach_env
 
 SEED = 700000  # test seeds are 700000+, disjoint from the course and every carbc seed list

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
-from carbc.data import episode_frames
-from carbc.envs import make_env
-from carbc.training_data import StackedObservation, build_rows, make_buffer, split_episodes
-from carbc.transforms import read_sensors
+from carbc.learning.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
+from carbc.demos.store import episode_frames
+from carbc.sim.env import make_env
+from carbc.learning.training_data import StackedObservation, build_rows, make_buffer, split_episodes
+from carbc.sim.transforms import read_sensors
 from tests.conftest import VALIDATION_SEED
 
 

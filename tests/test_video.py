@@ -1,4 +1,4 @@
-"""carbc.video: the action overlay and the atomic .mp4/.gif writer, on real CarRacing frames."""
+"""carbc.reports.video: the action overlay and the atomic .mp4/.gif writer, on real CarRacing frames."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from carbc.video import EXPERT_COLOUR, POLICY_COLOUR, overlay, write_video
+from carbc.reports.video import EXPERT_COLOUR, POLICY_COLOUR, overlay, write_video
 
 SEED = 1000  # not a course seed
 SCALE = 4

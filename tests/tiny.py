@@ -6,7 +6,7 @@ from pathlib import Path
 
 from carbc.collect import collect_expert
 from carbc.config import compose_config, group_dict
-from carbc.data import DemoStore
+from carbc.demos.store import DemoStore
 from carbc.train import run_training
 
 __all__ = ["TINY", "tiny_store", "train_tiny"]

@@ -1,5 +1,5 @@
 # CarRacing-v3 through TorchRL: SensorStrip -> FrameImage (ToTensorImage, gray?, score
-# mask?) -> CatFrames?. Built by carbc.envs.make_env.
+# mask?) -> CatFrames?. Built by carbc.sim.env.make_env.
 id: CarRacing-v3
 color: gray          # rgb | gray
 mask_score: true     # zero the score digits (rows 84-95, cols 0-11)

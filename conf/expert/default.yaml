@@ -1,4 +1,4 @@
-# Scripted expert knobs (carbc.expert.ExpertConfig); units are the simulator's (m, m/s).
+# Scripted expert knobs (carbc.sim.expert.ExpertConfig); units are the simulator's (m, m/s).
 # Tuned on validation seeds 1000-1079, never on the course seeds.
 lookahead_min: 6.0      # pure-pursuit look-ahead at standstill (m)
 lookahead_gain: 0.18    # extra look-ahead per m/s of speed (s)

@@ -1,5 +1,5 @@
 # Cross-entropy over action classes (default: the course's keyboard set).
-_target_: carbc.actions.ClassCodec
+_target_: carbc.learning.codecs.ClassCodec
 classes:
   left: [-1.0, 0.0, 0.0]
   left_gas: [-1.0, 0.5, 0.0]

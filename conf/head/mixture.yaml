@@ -1,6 +1,6 @@
 # A Gaussian mixture over (steer, gas, brake): K components with diagonal covariances,
 # trained by negative log-likelihood (torch.distributions.MixtureSameFamily).
-_target_: carbc.actions.MixtureCodec
+_target_: carbc.learning.codecs.MixtureCodec
 components: 5
 min_std: 0.02     # smallest standard deviation (the expert's actions are deterministic)
 decode: mode      # mode (most likely component's mean) | sample | mean (the mixture's mean, like MSE)

@@ -1,5 +1,5 @@
 # Four sigmoid outputs left / right / gas / brake with BCE.
-_target_: carbc.actions.MultiLabelCodec
+_target_: carbc.learning.codecs.MultiLabelCodec
 steer_threshold: 0.1
 gas_threshold: 0.05
 brake_threshold: 0.05

@@ -1,2 +1,2 @@
 # Regress (steer, gas, brake) with MSE; outputs squashed into the action bounds.
-_target_: carbc.actions.RegressionCodec
+_target_: carbc.learning.codecs.RegressionCodec

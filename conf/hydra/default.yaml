@@ -1,7 +1,7 @@
 # One directory per run, under experiments/<task>/ (never chdir: code writes under
 # HydraConfig.get().runtime.output_dir). A multirun (-m) puts each job in
 # experiments/<task>/multirun/<date>_<time>/<job number>_<its overrides>/ and ends with
-# report.md + report.png there (carbc.sweep.SweepReport).
+# report.md + report.png there (carbc.reports.sweep.SweepReport).
 run:
   dir: ${paths.experiments_dir}/${task_name}/${now:%Y-%m-%d}_${now:%H-%M-%S}
 sweep:
@@ -14,4 +14,4 @@ job:
       exclude_keys: [experiment, task_name, hparams_search, hydra/launcher, paths.root_dir, data.store]
 callbacks:
   sweep_report:
-    _target_: carbc.sweep.SweepReport
+    _target_: carbc.reports.sweep.SweepReport

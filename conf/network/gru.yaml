@@ -1,7 +1,7 @@
 # The small conv stack with memory: per-frame features -> GRU -> scores. The GRU's
 # hidden state is carried across an episode's steps (reset at its start); training
 # samples sequences of train.sequence_length steps (see conf/experiment/recurrent.yaml).
-_target_: carbc.models.RecurrentPolicyNet
+_target_: carbc.learning.networks.RecurrentPolicyNet
 hidden_size: 128
 num_layers: 1
 embedding: 128          # per-frame features fed to the GRU

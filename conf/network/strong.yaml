@@ -1,6 +1,6 @@
 # A stronger net: more channels, batch norm, dropout, and the dashboard sensors fed
 # into the fully connected layers.
-_target_: carbc.models.ConvPolicyNet
+_target_: carbc.learning.networks.ConvPolicyNet
 channels: [32, 64, 64, 128]
 kernels: [5, 3, 3, 3]
 strides: [2, 2, 2, 2]

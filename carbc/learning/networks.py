@@ -2,7 +2,7 @@
 
 Each network maps ``observation`` ``[B, C, 96, 96]`` (and optionally ``sensors``
 ``[B, 7]``) to raw scores ``[B, num_outputs]``; what the scores mean is the head's
-business (:mod:`carbc.actions`). ``in_channels`` and ``num_outputs`` are filled in
+business (:mod:`carbc.learning.codecs`). ``in_channels`` and ``num_outputs`` are filled in
 by the training code from the env and head configs, so a user never repeats them.
 
 :class:`RecurrentPolicyNet` adds memory: the conv features of each frame go through

@@ -28,8 +28,8 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs.transforms import Transform
 
-from carbc.envs import observation_channels, observation_transforms
-from carbc.models import RECURRENT_STATE
+from carbc.sim.env import observation_channels, observation_transforms
+from carbc.learning.networks import RECURRENT_STATE
 
 __all__ = ["Policy", "build_policy", "save_checkpoint", "load_policy", "load_driver", "CheckpointError",
            "CHECKPOINT", "read_checkpoint", "build_codec"]

@@ -198,7 +198,7 @@ def _draw_text(canvas: np.ndarray, texts: list[_TextItem]) -> np.ndarray:
     try:
         from PIL import Image, ImageDraw
     except ImportError as error:
-        raise ImportError("carbc.video.overlay needs Pillow for its labels: pip install pillow") from error
+        raise ImportError("carbc.reports.video.overlay needs Pillow for its labels: pip install pillow") from error
     image = Image.fromarray(canvas)
     draw = ImageDraw.Draw(image)
     for xy, text, colour in texts:
@@ -264,13 +264,13 @@ def _write_gif(path: Path, images: Sequence[np.ndarray], fps: int) -> None:
 
 def record_episode(driver: dict, seed: int, max_steps: int, path: str | os.PathLike[str], fps: int = 50,
                    scale: int = 4, expert_overlay: bool = False) -> float:
-    """Drive the episode of ``seed`` (a :mod:`carbc.scoring` driver) and write it as a video.
+    """Drive the episode of ``seed`` (a :mod:`carbc.reports.scoring` driver) and write it as a video.
 
     Each image shows the frame the driver saw and the action it took on it; with
     ``expert_overlay`` also the expert's action for the same state. Returns the
     episode's reward (the same as its scored episode: the rollout is deterministic).
     """
-    from carbc.scoring import run_episode
+    from carbc.reports.scoring import run_episode
 
     keep = ("pixels", "action", "expert_action") if expert_overlay and driver["kind"] == "run" else ("pixels", "action")
     episode = run_episode((driver, int(seed), int(max_steps), keep))

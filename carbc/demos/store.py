@@ -9,7 +9,7 @@ Every frame is stored once, raw (DESIGN.md): ``pixels`` uint8 [96,96,3], ``actio
 float32 [3] (steer, gas, brake) taken in that frame, ``reward`` float32 received for
 it, ``episode`` / ``step`` int32, ``done`` bool (last frame of its episode).
 Observations, sensors and frame stacks are rebuilt at sample time by the env's own
-transforms (:func:`carbc.envs.observation_transforms`).
+transforms (:func:`carbc.sim.env.observation_transforms`).
 
 Stores are written atomically: into a temporary sibling directory renamed into
 place at the end, so a failed write leaves nothing behind and never replaces an

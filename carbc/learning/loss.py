@@ -2,7 +2,7 @@
 
 :class:`CloningLoss` runs the policy network on a batch of demonstrations
 (``observation``, optionally ``sensors``) and compares its scores with the
-demonstrated ``action`` encoded by the head's codec (:mod:`carbc.actions`):
+demonstrated ``action`` encoded by the head's codec (:mod:`carbc.learning.codecs`):
 
 ========================  ===============  =======================================
 head (codec ``kind``)     loss key         metrics
@@ -35,7 +35,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import _reduce
 
-from carbc.actions import squash
+from carbc.learning.codecs import squash
 
 __all__ = ["CloningLoss"]
 
@@ -47,7 +47,7 @@ class CloningLoss(LossModule):
 
     Args:
         network: a ``TensorDictModule`` writing raw scores at the ``scores`` key.
-        codec: a codec of :mod:`carbc.actions` (its ``kind`` picks the loss).
+        codec: a codec of :mod:`carbc.learning.codecs` (its ``kind`` picks the loss).
         class_weights: per-class CE weights (``classification``), e.g. inverse frequency.
         pos_weight: per-label positive weights (``multilabel``).
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"`` (per sample).

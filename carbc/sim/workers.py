@@ -26,7 +26,7 @@ Job = TypeVar("Job")
 Result = TypeVar("Result")
 
 
-_PRELOAD = ["carbc.scoring", "carbc.collect"]
+_PRELOAD = ["carbc.reports.scoring", "carbc.collect"]
 
 
 def _init_worker() -> None:

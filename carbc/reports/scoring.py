@@ -9,7 +9,7 @@ by :class:`WheelsOnGrass`).
 Drivers are plain dicts, so they travel to worker processes:
 ``{"kind": "expert", "env": ..., "expert": ...}`` (the scripted expert) or
 ``{"kind": "run", "run_dir": ...}`` (a trained policy rebuilt from its run directory).
-Episodes run over worker processes (:func:`carbc.rollouts.map_episodes`); results
+Episodes run over worker processes (:func:`carbc.sim.workers.map_episodes`); results
 come back in seed order and do not depend on the number of workers.
 """
 
@@ -26,10 +26,10 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from carbc.envs import make_env
-from carbc.expert import ExpertAction, expert_policy
-from carbc.policy import load_policy
-from carbc.rollouts import map_episodes
+from carbc.sim.env import make_env
+from carbc.sim.expert import ExpertAction, expert_policy
+from carbc.learning.policy import load_policy
+from carbc.sim.workers import map_episodes
 
 __all__ = ["TRACE_KEYS", "EvaluationError", "WheelsOnGrass", "EpisodeScore", "Episode", "protocol_seeds", "run_episode",
            "run_episodes", "score", "summarise", "print_scores"]

@@ -2,8 +2,8 @@
 
 ``make_env(cfg)`` is the one place the observation pipeline is defined:
 
-``pixels`` uint8 [96,96,3] -> :class:`~carbc.transforms.SensorStrip` -> ``sensors`` [7]
-``pixels`` -> :class:`~carbc.transforms.FrameImage` (``ToTensorImage``, gray, score mask)
+``pixels`` uint8 [96,96,3] -> :class:`~carbc.sim.transforms.SensorStrip` -> ``sensors`` [7]
+``pixels`` -> :class:`~carbc.sim.transforms.FrameImage` (``ToTensorImage``, gray, score mask)
 -> (``CatFrames``) -> ``observation`` float [C*N, 96, 96].
 
 An episode is truncated after ``max_steps`` by gymnasium's own ``TimeLimit``
@@ -25,7 +25,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import CatFrames, Compose, GymEnv, Transform, TransformedEnv
 
-from carbc.transforms import FrameImage, SensorStrip
+from carbc.sim.transforms import FrameImage, SensorStrip
 
 __all__ = ["make_env", "CarRacingEnv", "torch_threads", "observation_transforms", "observation_channels",
            "observe_history", "COLORS"]
@@ -146,7 +146,7 @@ def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
     Args:
         cfg: the ``env`` config group (``conf/env/``).
         extra_transforms: transforms appended after the pipeline (e.g. the expert's
-            :class:`~carbc.expert.ExpertAction`, which labels every state).
+            :class:`~carbc.sim.expert.ExpertAction`, which labels every state).
     """
     transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
     env = CarRacingEnv(GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"])), transforms)

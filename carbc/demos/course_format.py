@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from carbc.data import DemoDataError, episode_frames
+from carbc.demos.store import DemoDataError, episode_frames
 
 __all__ = ["read_folder", "write_folder"]
 

@@ -149,7 +149,7 @@ def _figure(width: float, height: float) -> Figure:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("carbc.plots needs matplotlib to draw figures: pip install matplotlib") from exc
+        raise ImportError("carbc.reports.plots needs matplotlib to draw figures: pip install matplotlib") from exc
     fig = Figure(figsize=(width, height), dpi=_DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig

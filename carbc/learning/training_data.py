@@ -2,7 +2,7 @@
 
 The buffer's storage holds raw rows (``pixels`` uint8 + ``action`` + bookkeeping):
 the demonstrations of the chosen episodes plus materialised augmented copies,
-each row tagged with ``augmentation`` (:data:`carbc.augment.AUGMENTATIONS`) and
+each row tagged with ``augmentation`` (:data:`carbc.learning.augment.AUGMENTATIONS`) and
 ``source`` (its row in the demonstration store), ``history``: the rows of its
 frame stack (oldest first, the episode's first frame repeated at its start, as
 ``CatFrames`` does in the env), ``trajectory`` (which episode copy it belongs to)
@@ -13,7 +13,7 @@ that TorchRL's ``SliceSampler`` cuts out of single trajectories (never across an
 episode boundary).
 
 :class:`StackedObservation` runs the env's own observation transforms
-(:func:`carbc.envs.observation_transforms`) over every row once; at sample time it
+(:func:`carbc.sim.env.observation_transforms`) over every row once; at sample time it
 gathers each sample's history of images, so training sees exactly what the driving
 policy will see; then the random augmentations run. Validation is split by episode, never by frame.
 """
@@ -28,8 +28,8 @@ from torchrl.data import LazyTensorStorage, RandomSampler, SliceSampler, TensorD
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs.transforms import Compose, Transform
 
-from carbc.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
-from carbc.envs import observation_transforms, observe_history
+from carbc.learning.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
+from carbc.sim.env import observation_transforms, observe_history
 
 __all__ = ["split_episodes", "build_rows", "StackedObservation", "WeightedSampler", "make_buffer",
            "trajectories", "RANDOM_AUGMENTATIONS"]

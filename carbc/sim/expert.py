@@ -315,7 +315,7 @@ def expert_rollout(env_cfg: Mapping, expert_cfg: Mapping | None, seed: int, max_
 
     It stops after ``max_steps`` or when the episode ends (lap done, off the playfield).
     """
-    from carbc.envs import make_env  # envs does not depend on the expert
+    from carbc.sim.env import make_env  # envs does not depend on the expert
 
     env = make_env(env_cfg, extra_transforms=[ExpertAction(expert_cfg)])
     try:

@@ -1,0 +1,1 @@
+"""Demonstrations: the store on disk, the course folder format, expert collection."""

@@ -1,0 +1,1 @@
+"""Learning: action codecs, networks, the loss, augmentation, the training buffer, policies and checkpoints."""

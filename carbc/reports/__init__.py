@@ -1,0 +1,1 @@
+"""Reports: scoring protocols, plots, videos, comparison tables, sweep helpers."""
