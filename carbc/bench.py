@@ -49,16 +49,16 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import GymEnv
 
-from carbc.collect import collect_expert
 from carbc.config import compose_config, group_dict
+from carbc.demos.collection import collect_expert
 from carbc.demos.store import DemoStore, concat_episodes, package_versions
-from carbc.sim.env import make_env, observation_channels, torch_threads
-from carbc.sim.expert import ScriptedExpert
 from carbc.files import write_json
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import CHECKPOINT, build_policy, load_driver, save_checkpoint
-from carbc.reports.scoring import score
 from carbc.learning.training_data import StackedObservation, build_rows, make_buffer
+from carbc.reports.scoring import score
+from carbc.sim.env import make_env, observation_channels, torch_threads
+from carbc.sim.expert import ScriptedExpert
 from carbc.sim.transforms import SENSOR_NAMES
 
 __all__ = ["Sizes", "Row", "Stopwatch", "bench_env", "bench_collect", "bench_evaluate", "bench_training",

@@ -34,14 +34,15 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from carbc.config import user_errors
+from carbc.demos.collection import obtain_store
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
-from carbc.sim.env import make_env
-from carbc.evaluate import expert_reference
-from carbc.sim.expert import ExpertAction
 from carbc.files import write_json
 from carbc.learning.policy import CHECKPOINT, CheckpointError, load_policy
+from carbc.reports.protocols import expert_reference
+from carbc.sim.env import make_env
+from carbc.sim.expert import ExpertAction
 from carbc.sim.workers import map_episodes
-from carbc.train import obtain_store, run_training
+from carbc.train import run_training
 
 __all__ = ["beta_schedule", "MixturePolicy", "dagger_episode", "run_dagger", "main"]
 

@@ -19,12 +19,7 @@ videos of chosen episodes (default: best and worst of the first protocol) to ``v
 
 from __future__ import annotations
 
-import csv
-import hashlib
-import io
-import json
 import sys
-from dataclasses import asdict
 from pathlib import Path
 
 import hydra
@@ -34,69 +29,16 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from carbc.config import user_errors
-from carbc.files import atomic_write_text, write_json
 from carbc.learning.policy import CheckpointError, load_policy
-from carbc.reports.scoring import Episode, EpisodeScore, EvaluationError, print_scores, protocol_seeds, run_episodes, summarise
+from carbc.reports.protocols import evaluate_protocol, expert_reference, write_report
+from carbc.reports.scoring import (
+    EpisodeScore,
+    EvaluationError,
+    print_scores,
+    protocol_seeds,
+)
 
-__all__ = ["expert_reference", "evaluate_protocol", "write_report", "main"]
-
-CSV_FIELDS = ["seed", "reward", "steps", "terminated", "lap_finished", "grass_steps", "expert_reward"]
-
-
-def _cache_file(cache_dir: Path, protocol: dict, expert_cfg: dict) -> Path:
-    key = json.dumps({"expert": expert_cfg, "seeds": protocol_seeds(protocol), "max_steps": protocol["max_steps"]},
-                     sort_keys=True)
-    return Path(cache_dir) / f"{protocol['name']}-{hashlib.sha256(key.encode()).hexdigest()[:12]}.json"
-
-
-def expert_reference(protocol: dict, env_cfg: dict, expert_cfg: dict, workers: int,
-                     cache_dir: Path | None) -> list[EpisodeScore]:
-    """The expert's scores on the protocol's seeds, from the cache when it has them."""
-    file = _cache_file(cache_dir, protocol, expert_cfg) if cache_dir is not None else None
-    if file is not None and file.is_file():
-        try:
-            return [EpisodeScore(**e) for e in json.loads(file.read_text())["episodes"]]
-        except (ValueError, KeyError, TypeError):
-            print(f"warning: ignoring the unreadable expert cache {file}; scoring the expert again", file=sys.stderr)
-    driver = {"kind": "expert", "env": env_cfg, "expert": expert_cfg}
-    scores = [e.score for e in run_episodes(driver, protocol_seeds(protocol), protocol["max_steps"], workers,
-                                            desc=f"expert reference ({protocol['name']})")]
-    if file is not None:
-        write_json(file, {"protocol": protocol, "expert": expert_cfg, "episodes": [asdict(s) for s in scores]})
-    return scores
-
-
-def evaluate_protocol(driver: dict, protocol: dict, workers: int, reference: list[EpisodeScore] | None = None,
-                      keep: tuple[str, ...] = ()) -> tuple[dict, list[Episode]]:
-    """Run ``driver`` on ``protocol``; returns the report (see :func:`write_report`) and the episodes."""
-    episodes = run_episodes(driver, protocol_seeds(protocol), protocol["max_steps"], workers, keep=keep,
-                            desc=f"{driver['kind']} episodes ({protocol['name']})")
-    scores = [e.score for e in episodes]
-    expert = None
-    if reference is not None:
-        for s, r in zip(scores, reference, strict=True):
-            s.expert_reward = r.reward
-        expert = {"summary": summarise(reference)}
-    summary = summarise(scores)
-    ratio = summary["mean"] / expert["summary"]["mean"] if expert and expert["summary"]["mean"] else None
-    report = {"protocol": protocol, "policy": driver["kind"], "run_dir": driver.get("run_dir"), "summary": summary,
-              "expert": expert, "ratio": ratio, "episodes": [asdict(s) for s in scores]}
-    return report, episodes
-
-
-def write_report(out_dir: Path, report: dict) -> tuple[Path, Path]:
-    """``<out_dir>/eval/<protocol>.json`` (report) and ``.csv`` (one row per seed), atomically."""
-    name = report["protocol"]["name"]
-    base = Path(out_dir) / "eval"
-    json_path, csv_path = base / f"{name}.json", base / f"{name}.csv"
-    write_json(json_path, report)
-    rows = io.StringIO()
-    writer = csv.DictWriter(rows, fieldnames=CSV_FIELDS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows({k: e[k] for k in CSV_FIELDS} for e in report["episodes"])
-    atomic_write_text(csv_path, rows.getvalue())
-    return json_path, csv_path
-
+__all__ = ["main"]
 
 def print_summary(report: dict) -> None:
     """One line: mean ± std, min, median, laps, grass and the expert ratio."""
@@ -128,7 +70,9 @@ def _video_seeds(report: dict, choices) -> list[tuple[str, int]]:
 
 def write_videos(out_dir: Path, driver: dict, report: dict, video_cfg: dict) -> list[Path]:
     """Re-drive the chosen episodes with pixels kept and write them with an action overlay."""
-    from carbc.reports.video import record_episode  # imageio only when videos are asked for
+    from carbc.reports.video import (
+        record_episode,  # imageio only when videos are asked for
+    )
 
     paths = []
     for label, seed in _video_seeds(report, video_cfg["episodes"]):

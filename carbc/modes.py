@@ -21,10 +21,11 @@ import torch
 from tensordict import TensorDict
 
 from carbc.config import user_errors
-from carbc.sim.env import make_env, observation_transforms, observe_history
-from carbc.sim.expert import ExpertAction, expert_policy
-from carbc.reports.plots import style_disagreement
 from carbc.learning.policy import CheckpointError, Policy, load_policy
+from carbc.reports.plots import style_disagreement
+from carbc.sim.env import make_env, observation_transforms
+from carbc.sim.expert import ExpertAction, expert_policy
+from carbc.sim.history import history_rows, observe_history
 
 __all__ = ["label_styles", "pick_frames", "policy_outputs", "main"]
 
@@ -61,9 +62,9 @@ def policy_outputs(policy: Policy, env_cfg: dict, pixels: torch.Tensor, steps: l
     """The policy's raw scores at ``steps`` of an episode's ``pixels`` (feed-forward policies: frame stacks rebuilt)."""
     if policy.recurrent:
         raise ValueError("carbc.modes compares feed-forward runs; a recurrent run's output depends on the whole episode")
-    n = int(env_cfg["frame_stack"])
-    history = torch.stack([pixels[[max(t - k, 0) for k in range(n - 1, -1, -1)]] for t in steps])
-    observation, sensors = observe_history(observation_transforms(env_cfg, stack=False), history)
+    steps = torch.as_tensor(steps)
+    rows = history_rows(steps, steps, int(env_cfg["frame_stack"]))  # the episode's own rows are its steps
+    observation, sensors = observe_history(observation_transforms(env_cfg, stack=False), pixels[rows])
     batch = TensorDict(observation=observation, sensors=sensors, batch_size=[len(steps)])
     return policy.scores_module(batch)["scores"]
 

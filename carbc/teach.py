@@ -39,11 +39,8 @@ Keys are read from ``pygame.event.get()`` (KEYDOWN / KEYUP), not from
 
 from __future__ import annotations
 
-import json
 import random
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import hydra
@@ -53,7 +50,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from carbc.config import CONF_DIR
 from carbc.demos.course_format import write_folder
-from carbc.demos.store import MANIFEST, DemoDataError, DemoStore, episode_frames, replace_directory
+from carbc.demos.store import MANIFEST, DemoDataError, DemoStore, episode_frames
+from carbc.files import atomic_directory, write_json
 
 __all__ = ["BRAKE", "CONTROLS", "GAS", "STEER", "Teacher", "course_seeds", "main", "make_teach_env"]
 
@@ -259,16 +257,9 @@ class Teacher:
 
     def _export(self) -> None:
         """Rewrite ``export_folder`` with all the store's frames (staged, then swapped in)."""
-        folder = self.export_folder
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-        try:
+        with atomic_directory(self.export_folder) as staging:
             write_folder(self.store.frames, staging)
-            (staging / EXPORT_MARKER).write_text(json.dumps({"store": str(self.store_path.resolve())}) + "\n")
-            replace_directory(staging, folder)
-        except BaseException:
-            shutil.rmtree(staging, ignore_errors=True)
-            raise
+            write_json(staging / EXPORT_MARKER, {"store": str(self.store_path.resolve())})
 
     def run(self, fps: int = 50) -> int:
         """Drive until ESC at ``fps`` steps per second; returns the number of episodes saved this session."""

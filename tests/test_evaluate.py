@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from carbc.config import compose_config, group_dict
-from carbc.evaluate import expert_reference, run
+from carbc.evaluate import run
+from carbc.reports.protocols import expert_reference
 from carbc.reports.scoring import protocol_seeds
 from tests.tiny import tiny_store, train_tiny
 

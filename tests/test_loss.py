@@ -202,15 +202,15 @@ def test_class_weights_change_the_loss():
     targets = policy.codec.targets(batch["action"])
     assert targets.unique().numel() > 1  # weights can only matter with several classes present
     plain = CloningLoss(policy.scores_module, policy.codec)(batch)["loss_ce"]
-    ones = CloningLoss(policy.scores_module, policy.codec, class_weights=torch.ones(n))(batch)["loss_ce"]
+    ones = CloningLoss(policy.scores_module, policy.codec, weight=torch.ones(n))(batch)["loss_ce"]
     weighted = CloningLoss(policy.scores_module, policy.codec,
-                           class_weights=torch.arange(1, n + 1).float())(batch)["loss_ce"]
+                           weight=torch.arange(1, n + 1).float())(batch)["loss_ce"]
     torch.testing.assert_close(ones, plain)
     assert not torch.isclose(weighted, plain)
     # per sample, a weight scales that sample's loss by its class's weight
     weights = torch.arange(1, n + 1).float()
     none_plain = CloningLoss(policy.scores_module, policy.codec, reduction="none")(batch)["loss_ce"]
-    none_weighted = CloningLoss(policy.scores_module, policy.codec, class_weights=weights,
+    none_weighted = CloningLoss(policy.scores_module, policy.codec, weight=weights,
                                 reduction="none")(batch)["loss_ce"]
     torch.testing.assert_close(none_weighted, none_plain * weights[targets])
 
@@ -220,18 +220,18 @@ def test_pos_weight_changes_the_loss():
     batch = make_batch()
     assert policy.codec.targets(batch["action"]).sum() > 0  # pos_weight only acts on positive labels
     plain = CloningLoss(policy.scores_module, policy.codec)(batch)["loss_bce"]
-    ones = CloningLoss(policy.scores_module, policy.codec, pos_weight=torch.ones(4))(batch)["loss_bce"]
+    ones = CloningLoss(policy.scores_module, policy.codec, weight=torch.ones(4))(batch)["loss_bce"]
     weighted = CloningLoss(policy.scores_module, policy.codec,
-                           pos_weight=torch.tensor([2.0, 2.0, 0.5, 3.0]))(batch)["loss_bce"]
+                           weight=torch.tensor([2.0, 2.0, 0.5, 3.0]))(batch)["loss_bce"]
     torch.testing.assert_close(ones, plain)
     assert not torch.isclose(weighted, plain)
 
 
 def test_weights_are_float_buffers():
     policy = make_policy("classification")
-    loss_fn = CloningLoss(policy.scores_module, policy.codec, class_weights=[1.0] * policy.codec.num_outputs)
-    assert "class_weights" in dict(loss_fn.named_buffers())
-    assert loss_fn.class_weights.dtype == torch.float32
+    loss_fn = CloningLoss(policy.scores_module, policy.codec, weight=[1.0] * policy.codec.num_outputs)
+    assert "weight" in dict(loss_fn.named_buffers())
+    assert loss_fn.weight.dtype == torch.float32
 
 
 def test_network_with_sensors_consumes_them(head):

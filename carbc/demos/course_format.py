@@ -19,13 +19,12 @@ import torch
 from tensordict import TensorDict
 
 from carbc.demos.store import DemoDataError, episode_frames
+from carbc.sim.actions import ACTION_HIGH, ACTION_LOW
 
 __all__ = ["read_folder", "write_folder"]
 
 _NAME = re.compile(r"^(observation|action)_(\d{5})\.npy$")
 OBSERVATION_SHAPE = (96, 96, 3)
-ACTION_LOW = np.array([-1.0, 0.0, 0.0])
-ACTION_HIGH = np.array([1.0, 1.0, 1.0])
 
 
 def _load(path: Path) -> np.ndarray:
@@ -49,7 +48,7 @@ def _check_action(path: Path, array: np.ndarray) -> None:
         raise DemoDataError(f"{path}: action shape is {array.shape}, expected (3,) = [steer, gas, brake]")
     if not np.isfinite(array).all():
         raise DemoDataError(f"{path}: action {array.tolist()} contains NaN or inf")
-    if (array < ACTION_LOW).any() or (array > ACTION_HIGH).any():
+    if (array < np.array(ACTION_LOW)).any() or (array > np.array(ACTION_HIGH)).any():
         raise DemoDataError(
             f"{path}: action {array.tolist()} is out of range (steer in [-1, 1], gas and brake in [0, 1])"
         )

@@ -28,7 +28,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
@@ -37,10 +36,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
-from carbc.files import write_json
+from carbc.files import atomic_directory, atomic_path, write_json
 
 __all__ = ["DemoStore", "DemoDataError", "FRAME_KEYS", "MANIFEST", "package_versions", "episode_frames", "concat_episodes",
-           "replace_directory", "PartialStore", "save_episode", "load_episode"]
+           "PartialStore", "save_episode", "load_episode"]
 
 FRAME_KEYS = ("pixels", "action", "reward", "episode", "step", "done")
 MANIFEST = "manifest.json"
@@ -122,21 +121,6 @@ def _check_files(storage_dir: Path, layout: dict, frames: int) -> None:
             raise DemoDataError(f"{file} {problem}; the store is damaged, re-create it")
 
 
-def replace_directory(staging: Path, path: Path) -> None:
-    """Move a finished directory (a store, an export) into place; an old one is removed only after the new one is in."""
-    if not path.exists():
-        staging.rename(path)
-        return
-    retired = path.with_name(f".{path.name}.old-{os.getpid()}")
-    path.rename(retired)
-    try:
-        staging.rename(path)
-    except BaseException:
-        retired.rename(path)
-        raise
-    shutil.rmtree(retired, ignore_errors=True)
-
-
 def _make_buffer(size: int, scratch_dir: Path | None) -> TensorDictReplayBuffer:
     storage = LazyMemmapStorage(max(size, 1), scratch_dir=scratch_dir, existsok=True)
     return TensorDictReplayBuffer(storage=storage)
@@ -185,9 +169,7 @@ class DemoStore:
             raise DemoDataError(f"episodes for {path} lack the keys {missing}")
         frames = torch.cat([e.select(*FRAME_KEYS) for e in episodes], 0)
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-        try:
+        with atomic_directory(path) as staging:
             buffer = _make_buffer(len(frames), staging / BUFFER / "storage")
             buffer.extend(frames)
             buffer.dumps(staging / BUFFER)
@@ -201,11 +183,7 @@ class DemoStore:
                 "versions": package_versions(),
                 "content_sha256": _content_hash(frames),
             }
-            (staging / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-            replace_directory(staging, path)
-        except BaseException:
-            shutil.rmtree(staging, ignore_errors=True)
-            raise
+            write_json(staging / MANIFEST, manifest)
         return cls.load(path)
 
     # ---------------------------------------------------------------- reading
@@ -269,13 +247,8 @@ def save_episode(directory: str | os.PathLike, seed: int, frames: TensorDict) ->
     renamed into place, so the file is either whole or absent.
     """
     file = Path(directory) / f"seed-{seed}.pt"
-    tmp = file.with_name(f".{file.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_path(file) as tmp:
         torch.save({key: frames[key].contiguous() for key in FRAME_KEYS}, tmp)
-        os.replace(tmp, file)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return file
 
 

@@ -21,7 +21,14 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
-from carbc.sim.transforms import ABS_COLUMNS, GYRO_ORIGIN, STEERING_ORIGIN, STEERING_WINDOW, STRIP_TOP, UNIT
+from carbc.sim.transforms import (
+    ABS_COLUMNS,
+    GYRO_ORIGIN,
+    STEERING_ORIGIN,
+    STEERING_WINDOW,
+    STRIP_TOP,
+    UNIT,
+)
 
 __all__ = ["AUGMENTATIONS", "mirror_frames", "mirror_actions", "RandomColour", "RandomShift", "RandomNoise"]
 

@@ -1,6 +1,8 @@
-"""Action codecs: demonstration actions -> training targets, network scores -> actions.
+"""Action codecs: each head's targets, loss, metrics, class balance and decoding.
 
-One codec per head (``conf/head/``):
+A codec owns everything that depends on what the network's scores mean, so
+:class:`~carbc.learning.loss.CloningLoss` and training just ask it
+(:class:`ActionCodec` lists the questions). One codec per head (``conf/head/``):
 
 * :class:`ClassCodec` (``classification``): a set of action classes, each a fixed
   ``[steer, gas, brake]``; the default is the keyboard set of the course.
@@ -24,9 +26,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch.distributions import Categorical, Independent, MixtureSameFamily, Normal
 
-__all__ = ["action_flags", "ClassCodec", "MultiLabelCodec", "RegressionCodec", "MixtureCodec", "KEYBOARD_CLASSES"]
+from carbc.learning import registry
+from carbc.sim.actions import ACTION_HIGH, ACTION_LOW, ACTION_NAMES
+
+__all__ = ["action_flags", "ActionCodec", "ClassCodec", "MultiLabelCodec", "RegressionCodec", "MixtureCodec",
+           "KEYBOARD_CLASSES", "FLAG_NAMES", "BALANCE_MODES"]
+
+FLAG_NAMES = ("left", "right", "gas", "brake")  # the binary flags of an action (action_flags)
+BALANCE_MODES = ("none", "class_weights", "sampler")  # data.balance
 
 # The course's keyboard: LEFT/RIGHT steer -1/+1, UP gas 0.5, DOWN brake 0.8.
 KEYBOARD_CLASSES = {
@@ -51,6 +61,58 @@ def action_flags(actions: torch.Tensor, steer_threshold: float, gas_threshold: f
     ).float()
 
 
+class ActionCodec:
+    """What a head's codec answers; a new head is one subclass (registered) plus one ``conf/head/`` file.
+
+    Subclasses set ``kind`` (a label for reports), ``loss_key`` (the loss's name in
+    metrics, e.g. ``loss_ce``) and ``num_outputs``, and define :meth:`targets`,
+    :meth:`scores_to_action`, :meth:`loss` and :meth:`metrics`; heads with classes
+    also :meth:`balance`.
+    """
+
+    kind: str
+    loss_key: str
+    num_outputs: int
+
+    def targets(self, actions: torch.Tensor) -> torch.Tensor:
+        """Training targets of demonstrated actions ``[..., 3]``."""
+        raise NotImplementedError
+
+    def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
+        """Network scores ``[..., num_outputs]`` -> actions ``[..., 3]``."""
+        raise NotImplementedError
+
+    def loss(self, scores: torch.Tensor, targets: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+        """Per-sample loss ``[...]``; ``weight`` is what :meth:`balance` gave for the loss, if anything."""
+        raise NotImplementedError
+
+    def metrics(self, scores: torch.Tensor, targets: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Scalar metrics of a batch (computed without gradients by the caller's choice)."""
+        raise NotImplementedError
+
+    def balance(self, actions: torch.Tensor, mode: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """``(loss weight, per-row sampling weights)`` against class imbalance (``data.balance``).
+
+        ``class_weights``: inverse-frequency weights in the loss; ``sampler``: rows drawn
+        with probability inverse to their class frequency; ``none``: neither. A head
+        without classes (this default) has nothing to balance.
+        """
+        _balance_mode(mode)
+        return None, None
+
+
+def _balance_mode(mode: str) -> str:
+    """``mode`` if it is one of :data:`BALANCE_MODES`, else one sentence (ValueError)."""
+    if mode not in BALANCE_MODES:
+        raise ValueError(f"data.balance={mode!r} is not one of {', '.join(BALANCE_MODES)}")
+    return mode
+
+
+def _errors(predicted: torch.Tensor, targets: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Mean absolute error of each action dimension: ``error_steer``, ``error_gas``, ``error_brake``."""
+    return {f"error_{name}": (predicted[..., i] - targets[..., i]).abs().mean() for i, name in enumerate(ACTION_NAMES)}
+
+
 def _class_action(name: str, action) -> list[float]:
     """``head.classes.<name>`` as 3 floats, or one sentence saying what is wrong with it."""
     try:
@@ -62,7 +124,8 @@ def _class_action(name: str, action) -> list[float]:
     return values
 
 
-class ClassCodec:
+@registry.register("head")
+class ClassCodec(ActionCodec):
     """Cross-entropy targets over a set of action classes.
 
     Args:
@@ -73,6 +136,7 @@ class ClassCodec:
     """
 
     kind = "classification"
+    loss_key = "loss_ce"
 
     def __init__(self, classes: dict[str, Sequence[float]] | None = None, steer_threshold: float = 0.1,
                  gas_threshold: float = 0.05, brake_threshold: float = 0.05, decode: str = "argmax"):
@@ -87,6 +151,14 @@ class ClassCodec:
         self.thresholds = (steer_threshold, gas_threshold, brake_threshold)
         self.class_flags = action_flags(self.class_actions, *self.thresholds)
         self.decode = decode
+        shadowed = self.shadowed()
+        if shadowed:
+            name, earlier = next(iter(shadowed.items()))
+            k = self.names.index(name)
+            flags = "+".join(f for f, on in zip(FLAG_NAMES, self.class_flags[k].tolist(), strict=True) if on)
+            raise ValueError(f"head.classes.{name}={self.class_actions[k].tolist()} has the same flags "
+                             f"({flags or 'none set'}) as head.classes.{earlier} under the head's thresholds, so no "
+                             f"demonstration could ever be its target; give it another action or remove it")
 
     @property
     def num_outputs(self) -> int:
@@ -118,8 +190,26 @@ class ClassCodec:
             return scores.softmax(-1) @ table
         return table[scores.argmax(-1)]
 
+    def loss(self, scores, targets, weight=None):
+        """Cross-entropy per sample (``weight``: per-class weights)."""
+        return F.cross_entropy(scores.flatten(0, -2), targets.flatten(), weight=weight,
+                               reduction="none").reshape(targets.shape)
 
-class MultiLabelCodec:
+    def metrics(self, scores, targets):
+        return {"accuracy": (scores.argmax(-1) == targets).float().mean()}
+
+    def balance(self, actions, mode):
+        """Per-class inverse frequencies: CE weights, or each row's sampling weight."""
+        if _balance_mode(mode) == "none":
+            return None, None
+        targets = self.targets(actions)
+        counts = torch.bincount(targets, minlength=self.num_outputs).float()
+        inverse = counts.sum() / counts.clamp_min(1) / self.num_outputs
+        return (inverse, None) if mode == "class_weights" else (None, inverse[targets])
+
+
+@registry.register("head")
+class MultiLabelCodec(ActionCodec):
     """Four binary labels left / right / gas / brake, each with its own sigmoid.
 
     Args:
@@ -138,7 +228,8 @@ class MultiLabelCodec:
     """
 
     kind = "multilabel"
-    names = ("left", "right", "gas", "brake")
+    loss_key = "loss_bce"
+    names = FLAG_NAMES
     DECODINGS = ("threshold", "expectation", "expectation_threshold_brake")
 
     def __init__(self, steer_threshold: float = 0.1, gas_threshold: float = 0.05, brake_threshold: float = 0.05,
@@ -181,12 +272,35 @@ class MultiLabelCodec:
         left, right, gas, brake = on.unbind(-1)
         return torch.stack([steer_value * (right - left), gas_value * gas, brake_value * brake], dim=-1)
 
+    def loss(self, scores, targets, weight=None):
+        """Binary cross-entropy per sample, averaged over the labels (``weight``: per-label positive weights)."""
+        return F.binary_cross_entropy_with_logits(scores, targets, pos_weight=weight, reduction="none").mean(-1)
 
-class RegressionCodec:
-    """The action itself as the target; outputs squashed into the action bounds."""
+    def metrics(self, scores, targets):
+        correct = ((scores > 0) == (targets > 0.5)).float()
+        metrics = {f"accuracy_{name}": correct[..., i].mean() for i, name in enumerate(self.names)}
+        metrics["accuracy"] = correct.all(-1).float().mean()
+        return metrics
+
+    def balance(self, actions, mode):
+        """Per-label positive weights (negatives / positives), or rows with rare labels drawn more."""
+        if _balance_mode(mode) == "none":
+            return None, None
+        targets = self.targets(actions)
+        positives = targets.sum(0)
+        pos_weight = (len(targets) - positives) / positives.clamp_min(1)
+        if mode == "class_weights":
+            return pos_weight, None
+        return None, (targets * pos_weight).sum(-1) + 1.0
+
+
+@registry.register("head")
+class RegressionCodec(ActionCodec):
+    """The action itself as the target, by MSE; outputs squashed into the action bounds."""
 
     kind = "regression"
-    names = ("steer", "gas", "brake")
+    loss_key = "loss_mse"
+    names = ACTION_NAMES
     num_outputs = 3
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
@@ -196,17 +310,20 @@ class RegressionCodec:
         """Raw outputs ``[..., 3]`` -> ``[tanh(steer), sigmoid(gas), sigmoid(brake)]``."""
         return squash(scores)
 
+    def loss(self, scores, targets, weight=None):
+        return F.mse_loss(squash(scores), targets, reduction="none").mean(-1)
+
+    def metrics(self, scores, targets):
+        return _errors(squash(scores), targets)
+
 
 def squash(scores: torch.Tensor) -> torch.Tensor:
     """Map unbounded outputs into the action box: steer in (-1, 1), gas and brake in (0, 1)."""
     return torch.cat([scores[..., :1].tanh(), scores[..., 1:].sigmoid()], dim=-1)
 
 
-ACTION_LOW = torch.tensor([-1.0, 0.0, 0.0])
-ACTION_HIGH = torch.tensor([1.0, 1.0, 1.0])
-
-
-class MixtureCodec:
+@registry.register("head")
+class MixtureCodec(ActionCodec):
     """A mixture of ``components`` diagonal Gaussians over ``[steer, gas, brake]``.
 
     The network's ``7 K`` scores are, per component: a mixing logit, a mean (squashed
@@ -230,7 +347,8 @@ class MixtureCodec:
     """
 
     kind = "mixture"
-    names = ("steer", "gas", "brake")
+    loss_key = "loss_nll"
+    names = ACTION_NAMES
     DECODINGS = ("mode", "sample", "mean")
 
     def __init__(self, components: int = 5, min_std: float = 0.02, decode: str = "mode", logit_scale: float = 0.1):
@@ -280,4 +398,12 @@ class MixtureCodec:
         if self.decode == "mean":
             return (logits.softmax(-1)[..., None] * means).sum(-2)
         sample = self.distribution(scores).sample()
-        return torch.maximum(torch.minimum(sample, ACTION_HIGH.to(sample)), ACTION_LOW.to(sample))
+        return torch.maximum(torch.minimum(sample, torch.tensor(ACTION_HIGH).to(sample)),
+                             torch.tensor(ACTION_LOW).to(sample))
+
+    def loss(self, scores, targets, weight=None):
+        """Negative log-likelihood of the demonstrated action under the predicted mixture."""
+        return -self.distribution(scores).log_prob(targets)
+
+    def metrics(self, scores, targets):
+        return _errors(self.scores_to_action(scores.detach()), targets)

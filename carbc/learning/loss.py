@@ -1,26 +1,21 @@
-"""One TorchRL loss module for the four heads: cross-entropy, BCE, MSE and mixture NLL.
+"""One TorchRL loss module for every head: it asks the head's codec for the loss and the metrics.
 
 :class:`CloningLoss` runs the policy network on a batch of demonstrations
 (``observation``, optionally ``sensors``) and compares its scores with the
-demonstrated ``action`` encoded by the head's codec (:mod:`carbc.learning.codecs`):
+demonstrated ``action`` encoded by the head's codec (:mod:`carbc.learning.codecs`).
+The codec owns the loss (cross-entropy, BCE, MSE, mixture NLL), its name
+(``codec.loss_key``: ``loss_ce``, ``loss_bce``, ``loss_mse``, ``loss_nll``) and the
+metrics (accuracies, per-dimension errors); this module owns what is common:
+keys, reduction, detaching the metrics.
 
-========================  ===============  =======================================
-head (codec ``kind``)     loss key         metrics
-========================  ===============  =======================================
-``classification``        ``loss_ce``      ``accuracy``
-``multilabel``            ``loss_bce``     ``accuracy_<label>`` per label, ``accuracy``
-``regression``            ``loss_mse``     ``error_<dim>`` (mean absolute) per dimension
-``mixture``               ``loss_nll``     ``error_<dim>`` of the decoded action per dimension
-========================  ===============  =======================================
-
-Class imbalance is handled here by optional ``class_weights`` (CE) or
-``pos_weight`` (BCE), or upstream by a balanced sampler (:mod:`carbc.train`).
-With weights, ``"mean"`` is the plain mean of the weighted per-sample losses (not
-PyTorch's division by the summed weights), so its scale does not depend on the batch.
-Following TorchRL's conventions (``BCLoss``): keys are configurable through
-``_AcceptedKeys`` / :meth:`set_keys`, the reduction is ``"mean"``, ``"sum"`` or
-``"none"``, and the output is a TensorDict of ``loss_*`` entries plus detached
-metrics.
+Class imbalance is handled by an optional loss ``weight`` (what ``codec.balance``
+gives: per-class CE weights, per-label BCE positive weights), or upstream by a
+balanced sampler. With weights, ``"mean"`` is the plain mean of the weighted
+per-sample losses (not PyTorch's division by the summed weights), so its scale does
+not depend on the batch. Following TorchRL's conventions (``BCLoss``): keys are
+configurable through ``_AcceptedKeys`` / :meth:`set_keys`, the reduction is
+``"mean"``, ``"sum"`` or ``"none"``, and the output is a TensorDict of the loss plus
+detached metrics.
 """
 
 from __future__ import annotations
@@ -28,28 +23,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import _reduce
 
-from carbc.learning.codecs import squash
+from carbc.learning.codecs import ActionCodec
 
 __all__ = ["CloningLoss"]
 
-LOSS_NAMES = {"classification": "loss_ce", "multilabel": "loss_bce", "regression": "loss_mse", "mixture": "loss_nll"}
-
 
 class CloningLoss(LossModule):
-    """Behavioural-cloning loss switched by the head's codec.
+    """Behavioural-cloning loss: the codec's loss of the network's scores against the demonstrations.
 
     Args:
         network: a ``TensorDictModule`` writing raw scores at the ``scores`` key.
-        codec: a codec of :mod:`carbc.learning.codecs` (its ``kind`` picks the loss).
-        class_weights: per-class CE weights (``classification``), e.g. inverse frequency.
-        pos_weight: per-label positive weights (``multilabel``).
+        codec: the head's :class:`~carbc.learning.codecs.ActionCodec`.
+        weight: the codec's loss weight (``codec.balance(actions, "class_weights")[0]``), or ``None``.
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"`` (per sample).
     """
 
@@ -68,23 +59,20 @@ class CloningLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
 
-    def __init__(self, network: TensorDictModule, codec, *, class_weights: torch.Tensor | None = None,
-                 pos_weight: torch.Tensor | None = None, reduction: str = "mean"):
-        if codec.kind not in LOSS_NAMES:
-            raise ValueError(f"unknown head kind {codec.kind!r}; expected one of {sorted(LOSS_NAMES)}")
+    def __init__(self, network: TensorDictModule, codec: ActionCodec, *, weight: torch.Tensor | None = None,
+                 reduction: str = "mean"):
         if reduction not in ("mean", "sum", "none"):
             raise ValueError(f"reduction={reduction!r} is not one of mean, sum, none")
         super().__init__()
         self.network = network  # a plain submodule: batch-norm statistics update as usual
         self.codec = codec
         self.reduction = reduction
-        self.register_buffer("class_weights", None if class_weights is None else torch.as_tensor(class_weights).float())
-        self.register_buffer("pos_weight", None if pos_weight is None else torch.as_tensor(pos_weight).float())
+        self.register_buffer("weight", None if weight is None else torch.as_tensor(weight).float())
         self._in_keys = None
 
     @property
     def loss_key(self) -> str:
-        return LOSS_NAMES[self.codec.kind]
+        return self.codec.loss_key
 
     @property
     def out_keys(self) -> list[str]:
@@ -107,29 +95,8 @@ class CloningLoss(LossModule):
         """Loss and metrics for a batch of demonstrations."""
         tensordict = self.network(tensordict.copy())
         scores = tensordict.get(self.tensor_keys.scores)
-        actions = tensordict.get(self.tensor_keys.action)
-        targets = self.codec.targets(actions)
-        metrics: dict[str, torch.Tensor] = {}
-        if self.codec.kind == "classification":
-            loss = F.cross_entropy(scores.flatten(0, -2), targets.flatten(), weight=self.class_weights,
-                                   reduction="none").reshape(targets.shape)
-            metrics["accuracy"] = (scores.argmax(-1) == targets).float().mean()
-        elif self.codec.kind == "multilabel":
-            loss = F.binary_cross_entropy_with_logits(scores, targets, pos_weight=self.pos_weight,
-                                                      reduction="none").mean(-1)
-            correct = ((scores > 0) == (targets > 0.5)).float()
-            for i, name in enumerate(self.codec.names):
-                metrics[f"accuracy_{name}"] = correct[..., i].mean()
-            metrics["accuracy"] = correct.all(-1).float().mean()
-        else:
-            if self.codec.kind == "mixture":  # negative log-likelihood under the predicted mixture
-                loss = -self.codec.distribution(scores).log_prob(targets)
-                predicted = self.codec.scores_to_action(scores.detach())
-            else:
-                predicted = squash(scores)
-                loss = F.mse_loss(predicted, targets, reduction="none").mean(-1)
-            for i, name in enumerate(self.codec.names):
-                metrics[f"error_{name}"] = (predicted[..., i] - targets[..., i]).abs().mean()
-        out = {self.loss_key: _reduce(loss, self.reduction)}
-        out.update({k: v.detach() for k, v in metrics.items()})
-        return TensorDict(out, batch_size=[])
+        targets = self.codec.targets(tensordict.get(self.tensor_keys.action))
+        loss = self.codec.loss(scores, targets, self.weight)
+        with torch.no_grad():
+            metrics = self.codec.metrics(scores.detach(), targets)
+        return TensorDict({self.loss_key: _reduce(loss, self.reduction), **metrics}, batch_size=[])

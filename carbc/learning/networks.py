@@ -22,11 +22,14 @@ from torchrl.envs import InitTracker
 from torchrl.envs.transforms import Transform
 from torchrl.modules import GRUModule
 
+from carbc.learning import registry
+
 __all__ = ["ConvPolicyNet", "RecurrentPolicyNet", "RECURRENT_STATE"]
 
 RECURRENT_STATE = "recurrent_state"  # the GRU's hidden state in rollouts: [num_layers, hidden_size]
 
 
+@registry.register("network")
 class ConvPolicyNet(nn.Module):
     """Conv stack + fully connected layers, LeakyReLU, optional batch norm and dropout.
 
@@ -41,6 +44,8 @@ class ConvPolicyNet(nn.Module):
         use_sensors: concatenate the 7 dashboard ``sensors`` to the conv features.
         image_size: observation height = width.
     """
+
+    recurrent = False  # no state across steps: any batch of frames, in any order
 
     def __init__(self, in_channels: int, num_outputs: int, channels: Sequence[int] = (16, 32, 32),
                  kernels: Sequence[int] = (5, 5, 3), strides: Sequence[int] = (2, 2, 2),
@@ -81,7 +86,16 @@ class ConvPolicyNet(nn.Module):
             features = torch.cat([features, sensors.reshape(-1, sensors.shape[-1])], dim=-1)
         return self.head(features).reshape(*batch_shape, -1)
 
+    def tensordict_module(self, in_keys: list[str]) -> TensorDictModule:
+        """The scores module: ``in_keys`` -> ``scores``."""
+        return TensorDictModule(self, in_keys=in_keys, out_keys=["scores"])
 
+    def env_transforms(self) -> list[Transform]:
+        """Transforms a driving env needs for this network: none."""
+        return []
+
+
+@registry.register("network")
 class RecurrentPolicyNet(nn.Module):
     """Conv features -> GRU -> linear scores: a policy that remembers past frames.
 
@@ -98,6 +112,8 @@ class RecurrentPolicyNet(nn.Module):
     ``is_init``, ``recurrent_state`` -> ``scores``, ``("next", "recurrent_state")``);
     driving envs need :meth:`env_transforms` so the state is primed and carried.
     """
+
+    recurrent = True
 
     def __init__(self, in_channels: int, num_outputs: int, hidden_size: int = 128, num_layers: int = 1,
                  embedding: int = 128, **encoder):

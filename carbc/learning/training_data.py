@@ -21,18 +21,36 @@ policy will see; then the random augmentations run. Validation is split by episo
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import LazyTensorStorage, RandomSampler, SliceSampler, TensorDictReplayBuffer
+from torchrl.data import (
+    LazyTensorStorage,
+    RandomSampler,
+    SliceSampler,
+    TensorDictReplayBuffer,
+)
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs.transforms import Compose, Transform
+from torchrl.modules import set_recurrent_mode
 
-from carbc.learning.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
-from carbc.sim.env import observation_transforms, observe_history
+from carbc.demos.collection import obtain_store
+from carbc.demos.store import DemoStore, concat_episodes
+from carbc.learning.augment import (
+    AUGMENTATIONS,
+    RandomColour,
+    RandomNoise,
+    RandomShift,
+    mirror_actions,
+    mirror_frames,
+)
+from carbc.sim.env import observation_transforms
+from carbc.sim.history import history_rows, observe_history, stack_images
 
 __all__ = ["split_episodes", "build_rows", "StackedObservation", "WeightedSampler", "make_buffer",
-           "trajectories", "RANDOM_AUGMENTATIONS"]
+           "trajectories", "RANDOM_AUGMENTATIONS", "Validation", "TrainingData", "make_training_data"]
 
 RANDOM_AUGMENTATIONS = {"colour": RandomColour, "shift": RandomShift, "noise": RandomNoise}
 
@@ -45,13 +63,6 @@ def split_episodes(episodes: Sequence[int], val_episodes: int) -> tuple[list[int
                          f"one of the {len(episodes)} episodes for training")
     cut = len(episodes) - val_episodes
     return episodes[:cut], episodes[cut:]
-
-
-def _history(step: torch.Tensor, frame_stack: int) -> torch.Tensor:
-    """Row indices ``[rows, N]`` of each row's frame stack within a block of whole episodes."""
-    rows = torch.arange(len(step))
-    back = torch.arange(frame_stack - 1, -1, -1)  # N-1 .. 0 frames back
-    return rows[:, None] - torch.minimum(back[None, :], step[:, None].long())
 
 
 def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequence[str], frame_stack: int) -> TensorDict:
@@ -82,7 +93,7 @@ def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequenc
         blocks.append(copy)
     offset = 0
     for block in blocks:  # each block is whole episodes in order: histories stay inside it
-        block["history"] = _history(block["step"], frame_stack) + offset
+        block["history"] = history_rows(torch.arange(len(block)) + offset, block["step"], frame_stack)
         offset += len(block)
     rows = torch.cat(blocks, 0)
     rows["is_init"] = (rows["step"] == 0)[:, None]
@@ -137,7 +148,7 @@ class StackedObservation(Transform):
         if self.images is None:
             observation, sensors = observe_history(self.observe, self.pixels_table[history])
         else:
-            observation, sensors = self.images[history].flatten(-4, -3), self.sensors[history[..., -1]]
+            observation, sensors = stack_images(self.images, history), self.sensors[history[..., -1]]
         tensordict["observation"], tensordict["sensors"] = observation, sensors
         return tensordict
 
@@ -226,3 +237,74 @@ def make_buffer(rows: TensorDict, env_cfg: Mapping, batch_size: int, random: Seq
                                     transform=Compose(*transforms))
     buffer.extend(rows.exclude("pixels"))
     return buffer
+
+
+class Validation:
+    """Mean loss and metrics over held-out episodes (no augmentation).
+
+    The validation rows' images are built once (a :class:`StackedObservation`); every
+    validation reuses them. A recurrent policy runs each episode as one sequence from its first step.
+    """
+
+    def __init__(self, rows: TensorDict, env_cfg: Mapping, recurrent: bool, batch_size: int = 256):
+        self.stack = StackedObservation(rows["pixels"], env_cfg)
+        self.rows = rows.exclude("pixels")
+        if recurrent:
+            self.chunks = trajectories(self.rows)
+        else:
+            self.chunks = [self.rows[start : start + batch_size] for start in range(0, len(self.rows), batch_size)]
+        self.recurrent = recurrent
+
+    @torch.no_grad()
+    def __call__(self, loss) -> dict[str, float]:
+        loss.network.eval()
+        totals: dict[str, float] = {}
+        with set_recurrent_mode(True):
+            for chunk in self.chunks:
+                batch = self.stack(chunk).unsqueeze(0) if self.recurrent else self.stack(chunk)  # one sequence [1, T]
+                for key, value in loss(batch).items():
+                    totals[key] = totals.get(key, 0.0) + float(value) * len(chunk)
+        loss.network.train()
+        return {key: value / len(self.rows) for key, value in totals.items()}
+
+
+@dataclass
+class TrainingData:
+    """A run's demonstrations as training needs them: the buffer, the validation set and where they came from."""
+
+    stores: list  # the DemoStores, the main one first
+    train_episodes: list[int]
+    val_episodes: list[int]
+    buffer: TensorDictReplayBuffer
+    validation: Validation | None
+    loss_weight: torch.Tensor | None  # the codec's class balance in the loss (data.balance=class_weights)
+    augmented_rows: int
+
+    def manifest(self) -> dict:
+        """What ``run_info.json`` records of the data: stores, their hashes, the episode split."""
+        main, *extra = self.stores
+        keys = ("episodes", "frames", "content_sha256")
+        return {"store": str(main.path), **{k: main.manifest[k] for k in keys if k in main.manifest},
+                "extra_stores": [{"store": str(s.path), **{k: s.manifest[k] for k in ("source", *keys)
+                                                           if k in s.manifest}} for s in extra],
+                "train_episodes": self.train_episodes, "val_episodes": self.val_episodes,
+                "augmented_rows": self.augmented_rows}
+
+
+def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
+    """Stores -> rows -> the training buffer and the validation set, as ``cfg`` (data, env, augmentation, train) says."""
+    stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]
+    frames = concat_episodes([store.frames for store in stores])  # into RAM: histories are gathered at random
+    train_eps, val_eps = split_episodes(range(int(frames["episode"].max()) + 1), int(cfg.data.val_episodes))
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    aug = cfg.augmentation
+    rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
+    validation = Validation(build_rows(frames, val_eps, [], int(cfg.env.frame_stack)), env_cfg,
+                            policy.recurrent) if val_eps else None
+    loss_weight, sample_weights = policy.codec.balance(rows["action"], cfg.data.balance)
+    buffer = make_buffer(rows, env_cfg, int(cfg.train.batch_size), random=list(aug.random),
+                         random_options=OmegaConf.to_container(aug.options, resolve=True), weights=sample_weights,
+                         generator=generator,
+                         sequence_length=int(cfg.train.sequence_length) if policy.recurrent else None)
+    return TrainingData(stores, train_eps, val_eps, buffer, validation, loss_weight,
+                        int((rows["augmentation"] != 0).sum()))

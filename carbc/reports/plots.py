@@ -30,6 +30,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from carbc.files import atomic_path
+from carbc.sim.actions import ACTION_HIGH, ACTION_LOW, ACTION_NAMES
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -51,9 +54,7 @@ __all__ = [
 SPLITS = ("train", "val", "eval")
 """Known metric splits, in the order they are read and drawn (others follow, sorted)."""
 
-ACTION_NAMES = ("steer", "gas", "brake")
-ACTION_BOUNDS = ((-1.0, 1.0), (0.0, 1.0), (0.0, 1.0))
-"""CarRacing-v3's action box, per component of ``[steer, gas, brake]``."""
+ACTION_BOUNDS = tuple(zip(ACTION_LOW, ACTION_HIGH, strict=True))  # (low, high) of steer, gas, brake
 
 SCALARS_DIR = Path("metrics") / "scalars"
 _SPLIT_STYLE = {"train": {"color": "tab:blue"}, "val": {"color": "tab:orange"}, "eval": {"color": "tab:green"}}
@@ -158,14 +159,9 @@ def _figure(width: float, height: float) -> Figure:
 def _save(fig: Figure, out: str | os.PathLike) -> Path:
     """Write ``fig`` to ``out`` as PNG, atomically, and release the figure."""
     out = Path(out)
-    tmp = out.with_name(f"{out.stem}.tmp.png")
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(tmp, format="png", dpi=_DPI)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        with atomic_path(out) as tmp:
+            fig.savefig(tmp, format="png", dpi=_DPI)
     finally:
         fig.clear()
     return out

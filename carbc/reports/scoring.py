@@ -19,6 +19,7 @@ import functools
 import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -26,9 +27,10 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from carbc.learning.checkpoints import CHECKPOINT
+from carbc.learning.policy import load_policy
 from carbc.sim.env import make_env
 from carbc.sim.expert import ExpertAction, expert_policy
-from carbc.learning.policy import load_policy
 from carbc.sim.workers import map_episodes
 
 __all__ = ["TRACE_KEYS", "EvaluationError", "WheelsOnGrass", "EpisodeScore", "Episode", "protocol_seeds", "run_episode",
@@ -101,10 +103,17 @@ def protocol_seeds(protocol: Mapping) -> list[int]:
 
 
 @functools.lru_cache(maxsize=4)
-def _run_policy(run_dir: str):
-    """A run's policy and env config, loaded once per worker process."""
+def _cached_policy(run_dir: str, version: tuple):
+    """A run's policy and env config, loaded once per worker process and checkpoint ``version``."""
     policy, cfg = load_policy(run_dir)
     return policy, cfg["env"]
+
+
+def _run_policy(run_dir: str):
+    """:func:`_cached_policy` of the checkpoint as it is now: a run re-trained in place is loaded again."""
+    file = Path(run_dir) / CHECKPOINT
+    stat = file.stat() if file.is_file() else None
+    return _cached_policy(run_dir, (stat.st_ino, stat.st_mtime_ns, stat.st_size) if stat else None)
 
 
 class _Guarded:
@@ -150,7 +159,8 @@ def run_episode(job: tuple) -> Episode:
             if driver.get("expert") is None:
                 raise ValueError("keeping expert_action needs the driver's expert config (driver['expert'])")
             extra.append(ExpertAction(driver["expert"]))
-    env = make_env(env_cfg, extra_transforms=extra)
+    # the protocol's step count, not the trained run's env.max_steps (gymnasium's TimeLimit)
+    env = make_env({**env_cfg, "max_steps": max_steps}, extra_transforms=extra)
     try:
         with torch.no_grad():
             rollout = env.rollout(max_steps, policy, auto_reset=False, tensordict=env.reset(seed=seed),

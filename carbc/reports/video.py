@@ -13,12 +13,14 @@ rest of the package works without them.
 from __future__ import annotations
 
 import os
-import uuid
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from carbc.files import atomic_path
+from carbc.sim.actions import ACTION_NAMES
 
 __all__ = ["EXPERT_COLOUR", "POLICY_COLOUR", "overlay", "write_video", "record_episode"]
 
@@ -40,8 +42,8 @@ _VALUE_W = 44  # "+0.53"
 _LINE_H = 12  # one bar line (policy, then expert) per component
 _BAR_H = 8
 _ROW_GAP = 4
-_COMPONENTS = ("steer", "gas", "brake")
-_PANEL_H = _HEADER_H + len(_COMPONENTS) * (2 * _LINE_H + _ROW_GAP) + _MARGIN
+
+_PANEL_H = _HEADER_H + len(ACTION_NAMES) * (2 * _LINE_H + _ROW_GAP) + _MARGIN
 
 _SUFFIXES = (".mp4", ".gif")
 
@@ -98,18 +100,11 @@ def write_video(path: str | os.PathLike[str], images: Sequence[np.ndarray], fps:
     if isinstance(fps, bool) or not isinstance(fps, int | np.integer) or fps < 1:
         raise ValueError(f"cannot write video {path}: fps must be a positive integer, got {fps!r}")
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # Same directory (so os.replace is atomic), same suffix (so the writer picks the format).
-    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:8]}.tmp{suffix}")
-    try:
+    with atomic_path(path) as tmp:  # the same suffix: the writer picks the format by it
         if suffix == ".mp4":
             _write_mp4(tmp, images, int(fps))
         else:
             _write_gif(tmp, images, int(fps))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path
 
 
@@ -165,7 +160,7 @@ def _layout(
     bar_x1 = width - _MARGIN - _VALUE_W
     value_x = bar_x1 + 6
     actors = [(policy, POLICY_COLOUR)] + ([] if expert is None else [(expert, EXPERT_COLOUR)])
-    for i, label in enumerate(_COMPONENTS):
+    for i, label in enumerate(ACTION_NAMES):
         row_y = h + _HEADER_H + i * (2 * _LINE_H + _ROW_GAP)
         texts.append(((_MARGIN, row_y + _LINE_H // 2), label, _TEXT))
         for line, (values, colour) in enumerate(actors):

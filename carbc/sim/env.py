@@ -22,13 +22,12 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 
 import torch
-from tensordict import TensorDict
-from torchrl.envs import CatFrames, Compose, GymEnv, Transform, TransformedEnv
+from torchrl.envs import CatFrames, Compose, GymEnv, TransformedEnv
 
 from carbc.sim.transforms import FrameImage, SensorStrip
 
 __all__ = ["make_env", "CarRacingEnv", "torch_threads", "observation_transforms", "observation_channels",
-           "observe_history", "COLORS"]
+           "COLORS"]
 
 COLORS = ("rgb", "gray")
 
@@ -67,17 +66,6 @@ def observation_transforms(cfg: Mapping, stack: bool = True) -> Compose:
     return Compose(*transforms)
 
 
-def observe_history(observe: Compose, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(observation, sensors)`` of frame histories ``pixels`` uint8 ``[..., N, 96, 96, 3]``.
-
-    ``observe`` is ``observation_transforms(cfg, stack=False)``. The N images are
-    concatenated on the channel axis, oldest first, as ``CatFrames`` does in the env;
-    the sensors are the newest frame's.
-    """
-    frames = observe(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))
-    return frames["observation"].flatten(-4, -3), frames["sensors"][..., -1, :]
-
-
 @contextmanager
 def torch_threads(threads: int) -> Iterator[None]:
     """Run the block with ``threads`` torch intra-op threads, then restore the previous count."""
@@ -92,44 +80,20 @@ def torch_threads(threads: int) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def _acts_on_outputs_only(transform: Transform) -> bool:
-    """Whether ``transform`` leaves a step's input alone (TorchRL's inverse pass is a no-op for it)."""
-    if isinstance(transform, CatFrames):
-        return not transform.as_inverse
-    return not transform.in_keys_inv and type(transform)._inv_call is Transform._inv_call
-
-
 class CarRacingEnv(TransformedEnv):
-    """A ``TransformedEnv`` with a lean step, whose steps, resets and rollouts run on one torch thread.
+    """TorchRL's ``TransformedEnv`` whose steps, resets and rollouts run on one torch thread.
 
-    Lean step: while no transform acts on the step's input (carbc's never do), the
-    step skips TorchRL's inverse pass and its second completion of the done keys;
-    the result is the same to the bit (``tests/test_envs.py``). A transform with an
-    inverse (e.g. an action rescaling) brings back TorchRL's full step.
-
-    One thread: a step's tensors are one frame (a ``[4, 96, 96]`` stack is 37k
-    floats): waking a second OpenMP thread for each copy costs far more than the
-    copy, and on cores shared with other jobs the second thread may not even be
-    scheduled. Measured on 2 busy cores: a clone of a 4-frame stack 0.9 ms on 2
-    threads vs 0.025 ms on 1, ``CatFrames`` 14 ms per step vs 0.14 ms (about a
-    simulator step), stacking a 50-step rollout 20 ms per step vs 0.5 ms. A rollout's policy then runs on one
-    thread too, which is also the fastest for batch-1 inference. The caller's
+    A step's tensors are one frame (a ``[4, 96, 96]`` stack is 37k floats): waking a
+    second OpenMP thread for each small copy costs far more than the copy, and on cores
+    shared with other jobs the second thread may not even be scheduled
+    (``experiments/README.md`` has the measurements). A rollout's policy then runs on
+    one thread too, which is also the fastest for batch-1 inference. The caller's
     thread count (e.g. for training) is restored after every call.
     """
 
     def _step(self, tensordict):
         with torch_threads(1):
-            if not all(map(_acts_on_outputs_only, self.transform)):
-                return super()._step(tensordict)
-            # TorchRL's step (above) first runs every transform's inverse on a shallow
-            # copy of the input, and completes the base env's done keys. Here no
-            # transform has an inverse, and GymEnv writes done, terminated and truncated
-            # itself (the env's step completes them once more afterwards); what is left:
-            next_tensordict = self.base_env._step(tensordict)
-            preset = tensordict.get("next", None)  # e.g. a GRU's next hidden state
-            if preset is not None:
-                next_tensordict.update(preset.exclude(*next_tensordict.keys(True, True)))
-            return self.transform._step(tensordict, next_tensordict)
+            return super()._step(tensordict)
 
     def _reset(self, tensordict=None, **kwargs):
         with torch_threads(1):

@@ -6,9 +6,9 @@ gymnasium processes 222 steps/s vs 119 for one), where TorchRL's ``ParallelEnv``
 synchronises every step (93 steps/s for two). Results come back in job order, so
 they do not depend on the number of workers.
 
-Workers are forked from a ``forkserver`` that has imported carbc's rollout code once
-(torch, TorchRL, gymnasium: seconds per process with ``spawn``); forking from it is
-safe with torch's thread pools, unlike forking the main process.
+Workers are forked from a ``forkserver`` that has imported the work function's module
+once (with it torch, TorchRL, gymnasium: seconds per process with ``spawn``); forking
+from it is safe with torch's thread pools, unlike forking the main process.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def map_episodes(
                 torch.set_num_threads(threads)
         else:
             context = mp.get_context("forkserver")
-            context.set_forkserver_preload(_PRELOAD)
+            context.set_forkserver_preload([work.__module__])  # the work's imports, once for every worker
             with context.Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
                 for index, result in pool.imap_unordered(_indexed, [(work, i, job) for i, job in enumerate(jobs)]):
                     record(index, result)

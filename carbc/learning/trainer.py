@@ -1,0 +1,183 @@
+"""The parts of a training run around its loop: config checks, the optimiser, the run's state, interruption.
+
+* :func:`check_config` refuses a bad configuration before anything is collected or written;
+* :func:`make_optimizer` builds the optimiser (``_partial_: true``) and the optional LR schedule;
+* :class:`RunState` writes ``checkpoint.pt`` (best validation) and ``last.pt`` (everything
+  ``resume=true`` needs: weights, optimiser, scheduler, RNG, step, best value) and restores them;
+* :class:`StopAfterStep` turns Ctrl-C / SIGTERM into a stop after the current step
+  (:class:`TrainingInterrupted`).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers import CSVLogger
+
+from carbc.files import atomic_write_text
+from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
+from carbc.learning.policy import Policy, build_codec
+from carbc.sim.env import observation_channels
+
+__all__ = ["check_config", "make_optimizer", "git_state", "RunState", "StopAfterStep", "TrainingInterrupted"]
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Refuse a bad configuration with one sentence (``ValueError``) before any data is collected or file written."""
+    for key in ("train.steps", "train.batch_size", "train.eval_every", "train.log_every", "train.threads",
+                "train.sequence_length", "workers"):
+        value = OmegaConf.select(cfg, key)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ValueError(f"{key}={value} must be a whole number >= 1")
+    lr = cfg.optimizer.get("lr")
+    if lr is not None and not (isinstance(lr, int | float) and not isinstance(lr, bool) and lr > 0):
+        raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")
+    observation_channels(OmegaConf.to_container(cfg.env, resolve=True))  # env.color, env.frame_stack
+    build_codec(cfg.head)  # the head's own checks (head.classes, head.decode, ...)
+
+
+def make_optimizer(cfg: DictConfig, network: torch.nn.Module):
+    """``(optimizer, scheduler or None)`` from the ``optimizer`` group and ``train.scheduler``."""
+    optimizer = instantiate(cfg.optimizer)(network.parameters())
+    scheduler = instantiate(cfg.train.scheduler)(optimizer) if cfg.train.scheduler else None
+    return optimizer, scheduler
+
+
+def git_state() -> dict:
+    """The commit of the carbc checkout and whether it had uncommitted changes."""
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30).stdout
+
+    try:
+        commit = git("rev-parse", "HEAD").strip() or "unknown"
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no").strip())
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = "unknown", None
+    return {"commit": commit, "dirty": dirty}
+
+
+class RunState:
+    """What a run directory keeps of a training run, and how ``resume=true`` gets it back.
+
+    Every checkpoint holds the network, optimiser and scheduler states, the resolved
+    ``config`` and ``info`` (git state, versions, data manifest); ``last.pt`` adds the
+    RNG states and the best validation value so far.
+    """
+
+    def __init__(self, run_dir: Path, policy: Policy, optimizer, scheduler, generator: torch.Generator,
+                 config: dict, info: dict):
+        self.run_dir, self.policy, self.optimizer, self.scheduler = Path(run_dir), policy, optimizer, scheduler
+        self.generator, self.config, self.info = generator, config, info
+        self.best = float("inf")
+
+    def _state(self, step: int, **more) -> dict:
+        return {"network": self.policy.network.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict() if self.scheduler is not None else {},
+                "config": self.config, "step": step, **self.info, **more}
+
+    def save(self, step: int, metrics: dict, value: float) -> None:
+        """After a validation: ``checkpoint.pt`` if ``value`` is the best so far, and ``last.pt``."""
+        if value < self.best:
+            self.best = value
+            save_checkpoint(self.run_dir / CHECKPOINT, self._state(step, val=metrics))
+        self.save_last(step, metrics)
+
+    def save_last(self, step: int, metrics: dict) -> None:
+        rng = {"torch": torch.get_rng_state(), "generator": self.generator.get_state()}
+        save_checkpoint(self.run_dir / LAST, self._state(step, best=self.best, rng=rng, val=metrics))
+
+    def resume(self, logger) -> int:
+        """Restore ``last.pt`` if there is one; returns the first step to train (1 without one)."""
+        file = self.run_dir / LAST
+        if not file.is_file():  # e.g. the first start of a job that a cluster may requeue
+            print(f"resume=true: {self.run_dir} has no {LAST} yet, so training starts at step 1 "
+                  f"(give hydra.run.dir=<the run directory> to continue a run)")
+            return 1
+        advice = f"delete it to train {self.run_dir} again from step 1"
+        last = read_checkpoint(file, key="hydra.run.dir", advice=advice)
+        missing = [key for key in ("optimizer", "scheduler", "rng", "step", "best") if key not in last]
+        if missing:
+            raise CheckpointError(f"{file} is not a readable carbc checkpoint: it lacks {', '.join(missing)}; {advice}")
+        try:
+            self.policy.network.load_state_dict(last["network"])
+            self.optimizer.load_state_dict(last["optimizer"])
+            if self.scheduler is not None:
+                self.scheduler.load_state_dict(last["scheduler"])
+            torch.set_rng_state(last["rng"]["torch"])
+            self.generator.set_state(last["rng"]["generator"])
+        except (RuntimeError, ValueError, KeyError, TypeError) as error:
+            raise CheckpointError(f"{file} does not fit this config ({' '.join(str(error).split())[:300]}); resume "
+                                  f"with the overrides that started the run, or {advice}") from None
+        done, self.best = int(last["step"]), float(last["best"])
+        _trim_metrics(logger, done)
+        print(f"resuming {self.run_dir} after step {done}")
+        return done + 1
+
+
+def _trim_metrics(logger, last_step: int) -> None:
+    """On resume: drop CSV metric rows after ``last_step`` (or half written), logged by the run that stopped.
+
+    The resumed run logs those steps again; without this the CSVs would hold them twice.
+    Other loggers (TensorBoard) keep both; their viewers show the later values.
+    """
+    if not isinstance(logger, CSVLogger):
+        return
+    for file in sorted(Path(logger.experiment.log_dir, "scalars").rglob("*.csv")):
+        lines = file.read_text().splitlines(keepends=True)
+        kept = []
+        for line in lines:
+            step, _, value = line.partition(",")
+            if line.endswith("\n") and step.isdigit() and value.strip() and int(step) <= last_step:
+                kept.append(line)
+        if len(kept) != len(lines):
+            atomic_write_text(file, "".join(kept))
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM: ``signum``) stopped training after ``step``, whose whole state is in ``run_dir / last.pt``."""
+
+    def __init__(self, run_dir: Path, step: int, signum: int = signal.SIGINT):
+        super().__init__(f"training stopped after step {step}; {Path(run_dir) / LAST} holds it")
+        self.run_dir, self.step, self.signum = Path(run_dir), step, int(signum)
+
+
+class StopAfterStep:
+    """While active, a first Ctrl-C (SIGINT) or SIGTERM only sets :attr:`requested`: the loop stops at the end
+    of its step. SIGTERM is what ``kill``, ``docker stop`` and cluster schedulers (before a time limit or
+    preemption) send.
+
+    A second signal raises ``KeyboardInterrupt`` at once (the last saved ``last.pt``
+    stays intact). Signal handlers can only be set in the main thread; elsewhere
+    (e.g. a launcher's worker thread) the signals keep their usual effect.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested: int | None = None  # the signal that asked to stop
+        self._previous: dict[int, object] = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = signum
+        print(f"\ninterrupt ({signal.Signals(signum).name}): stopping after this step and saving it "
+              "(Ctrl-C again to stop at once, unsaved)", file=sys.stderr, flush=True)
+
+    def __enter__(self) -> StopAfterStep:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {signum: signal.signal(signum, self._handle) for signum in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)

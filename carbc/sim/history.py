@@ -1,0 +1,65 @@
+"""Frame history: which frames a stack of N holds, one rule for the env, the training buffer and the driver.
+
+At step ``s`` of an episode a stack holds the frames of steps ``s-N+1 .. s``, oldest
+first; where the episode is younger than N frames, its first frame stands in for the
+missing ones. That is what TorchRL's ``CatFrames`` gives in the env (its buffer starts
+filled with the reset frame); everything that stacks frames outside the env (the
+training buffer, :class:`FrameHistory` in the driver, ``carbc.modes``) goes through
+:func:`history_rows`, and the tests prove both sides equal.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs.transforms import Compose
+
+__all__ = ["history_rows", "stack_images", "observe_history", "FrameHistory"]
+
+
+def history_rows(rows: torch.Tensor, steps: torch.Tensor, frame_stack: int) -> torch.Tensor:
+    """Rows ``[..., N]`` of each frame's stack, oldest first.
+
+    ``rows`` are the frames' own rows in a table that holds each episode's frames in
+    order, ``steps`` their steps within their episode (the first frame is step 0).
+    """
+    back = torch.arange(frame_stack - 1, -1, -1)  # N-1 .. 0 frames back
+    return rows[..., None] - torch.minimum(back, steps.long()[..., None])
+
+
+def stack_images(images: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """The stacks of ``rows`` ``[..., N]`` from per-frame ``images`` ``[R, C, H, W]``: ``[..., N*C, H, W]``."""
+    return images[rows].flatten(-4, -3)
+
+
+def observe_history(observe: Compose, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(observation, sensors)`` of raw frame stacks ``pixels`` uint8 ``[..., N, 96, 96, 3]``.
+
+    ``observe`` is ``observation_transforms(cfg, stack=False)``; the images are stacked
+    on the channel axis as :func:`stack_images` does, and the sensors are the newest frame's.
+    """
+    frames = observe(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))
+    return frames["observation"].flatten(-4, -3), frames["sensors"][..., -1, :]
+
+
+class FrameHistory:
+    """The stacks of one episode, frame by frame: ``reset()``, then ``push(image)`` at every step.
+
+    It keeps only the last N images and picks the stack's rows with :func:`history_rows`.
+    """
+
+    def __init__(self, frame_stack: int):
+        self.frame_stack = int(frame_stack)
+        self.images: list[torch.Tensor] = []
+        self.step = 0
+
+    def reset(self) -> None:
+        self.images, self.step = [], 0
+
+    def push(self, image: torch.Tensor) -> torch.Tensor:
+        """This step's stack ``[N*C, H, W]`` after the frame's ``image`` ``[C, H, W]``."""
+        self.images = [*self.images, image][-self.frame_stack :]
+        first_row = self.step - len(self.images) + 1  # the episode row of images[0]
+        rows = history_rows(torch.tensor(self.step), torch.tensor(self.step), self.frame_stack) - first_row
+        self.step += 1
+        return stack_images(torch.stack(self.images), rows)
