@@ -53,8 +53,9 @@ from carbc.config import compose_config, group_dict
 from carbc.demos.collection import collect_expert
 from carbc.demos.store import DemoStore, concat_episodes, package_versions
 from carbc.files import write_json
+from carbc.learning.checkpoints import CHECKPOINT, save_checkpoint
 from carbc.learning.loss import CloningLoss
-from carbc.learning.policy import CHECKPOINT, build_policy, load_driver, save_checkpoint
+from carbc.learning.policy import build_policy, load_driver
 from carbc.learning.training_data import StackedObservation, build_rows, make_buffer
 from carbc.reports.scoring import score
 from carbc.sim.env import make_env, observation_channels, torch_threads

@@ -37,7 +37,8 @@ from carbc.config import user_errors
 from carbc.demos.collection import obtain_store
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.files import write_json
-from carbc.learning.policy import CHECKPOINT, CheckpointError, load_policy
+from carbc.learning.checkpoints import CHECKPOINT, CheckpointError
+from carbc.learning.policy import load_policy
 from carbc.reports.protocols import expert_reference
 from carbc.sim.env import make_env
 from carbc.sim.expert import ExpertAction

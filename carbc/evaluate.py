@@ -29,7 +29,8 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from carbc.config import user_errors
-from carbc.learning.policy import CheckpointError, load_policy
+from carbc.learning.checkpoints import CheckpointError
+from carbc.learning.policy import load_policy
 from carbc.reports.protocols import evaluate_protocol, expert_reference, write_report
 from carbc.reports.scoring import (
     EpisodeScore,

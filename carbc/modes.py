@@ -21,7 +21,8 @@ import torch
 from tensordict import TensorDict
 
 from carbc.config import user_errors
-from carbc.learning.policy import CheckpointError, Policy, load_policy
+from carbc.learning.checkpoints import CheckpointError
+from carbc.learning.policy import Policy, load_policy
 from carbc.reports.plots import style_disagreement
 from carbc.sim.env import make_env, observation_transforms
 from carbc.sim.expert import ExpertAction, expert_policy

@@ -7,7 +7,13 @@ import itertools
 import pytest
 import torch
 
-from carbc.learning.codecs import KEYBOARD_CLASSES, ClassCodec, MultiLabelCodec, RegressionCodec, action_flags
+from carbc.learning.codecs import (
+    KEYBOARD_CLASSES,
+    ClassCodec,
+    MultiLabelCodec,
+    RegressionCodec,
+    action_flags,
+)
 
 # A class set without the keyboard's combinations: used to exercise the nearest-class rule.
 CUSTOM_CLASSES = {

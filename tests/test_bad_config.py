@@ -12,7 +12,7 @@ Decided here:
 * a class set where two classes have the same flags (e.g. a duplicated action) is
   refused for training: the later class could never be a target (argmin takes the
   first), so its output would never be trained. Loading an old checkpoint with such a
-  head still works (only :func:`~carbc.train.check_config` refuses it);
+  head still works (only :func:`~carbc.learning.trainer.check_config` refuses it);
 * ``resume=true`` on a run directory without ``last.pt`` trains from step 1 and says so:
   the first start of a job that a cluster may requeue has nothing to resume yet.
 """
@@ -28,8 +28,8 @@ from hydra.errors import MissingConfigException
 
 from carbc.config import compose_config
 from carbc.evaluate import run as run_evaluation
-from carbc.learning.policy import CheckpointError
-from carbc.train import LAST, run_training
+from carbc.learning.checkpoints import LAST, CheckpointError
+from carbc.train import run_training
 from tests.tiny import TINY, tiny_store
 
 WRITTEN = ("checkpoint.pt", "last.pt", "run_info.json", "summary.json")  # what a failing run must not leave

@@ -8,7 +8,7 @@ import sys
 
 import torch
 
-from carbc.collect import collect_expert
+from carbc.demos.collection import collect_expert
 from carbc.demos.store import DemoStore
 
 SEEDS = [100000, 100001]
@@ -37,9 +37,18 @@ def test_make_demos_command_writes_a_store(tmp_path):
     assert len(list((tmp_path / "course").glob("observation_*.npy"))) == 60
     # the stored action of each frame is what the expert did in it: steering starts near 0, gas on
     assert torch.all(store.frames["action"][:5, 1] > 0)
-    # a second run with the same name refuses to overwrite and says so
-    again = subprocess.run(
-        [sys.executable, "-m", "carbc.collect", "episodes=2", "max_steps=30", "name=tiny", f"paths.root_dir={tmp_path}"],
-        capture_output=True, text=True, timeout=300,
-    )
-    assert again.returncode != 0 and "already exists" in again.stderr and "Traceback" not in again.stderr
+    # a second run of the same collection reuses the store and says so
+    command = [sys.executable, "-m", "carbc.collect", "episodes=2", "max_steps=30", "name=tiny",
+               f"paths.root_dir={tmp_path}"]
+    again = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert f"reusing demonstrations {store.path} (60 frames, recorded with the same settings)" in again.stdout
+    assert "wrote" not in again.stdout
+    assert DemoStore.load(store.path, verify=True).manifest == store.manifest
+    # one with other settings under the same name is refused, in one line naming the store and what to do
+    other = subprocess.run([*command, "expert.max_speed=80"], capture_output=True, text=True, timeout=300)
+    assert other.returncode == 2 and "Traceback" not in other.stderr, other.stderr[-3000:]
+    (line,) = other.stderr.strip().splitlines()
+    assert line == (f"error: {store.path} already exists, recorded with another expert config; "
+                    "pass overwrite=true to replace it, or choose another name"), line
+    assert DemoStore.load(store.path, verify=True).manifest == store.manifest  # untouched

@@ -9,8 +9,8 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from carbc.config import CONF_DIR, compose_config, group_dict
-from carbc.sim.env import observation_transforms
 from carbc.learning.policy import build_policy
+from carbc.sim.env import observation_transforms
 
 
 def _options(group: str) -> list[str]:

@@ -17,9 +17,10 @@ from tensordict import TensorDict
 from carbc.config import compose_config
 from carbc.dagger import MixturePolicy, beta_schedule, dagger_episode, run_dagger
 from carbc.demos.store import FRAME_KEYS, DemoStore
-from carbc.sim.expert import ScriptedExpert
-from carbc.learning.policy import CHECKPOINT, load_driver
+from carbc.learning.checkpoints import CHECKPOINT
+from carbc.learning.policy import load_driver
 from carbc.reports.scoring import protocol_seeds
+from carbc.sim.expert import ScriptedExpert
 from tests.tiny import TINY, train_tiny
 
 COURSE_SEEDS = {22597174, 68545857, 75568192, 91140053, 86018367, 49636746, 66759182, 91294619, 84274995, 31531469}

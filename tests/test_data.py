@@ -17,7 +17,13 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.demos.store import FRAME_KEYS, DemoDataError, DemoStore, concat_episodes, episode_frames
+from carbc.demos.store import (
+    FRAME_KEYS,
+    DemoDataError,
+    DemoStore,
+    concat_episodes,
+    episode_frames,
+)
 
 LENGTHS = (5, 7)
 FRAME_BYTES = 96 * 96 * 3  # 27648: one raw uint8 observation

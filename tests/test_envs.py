@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs import Compose, GrayScale, GymEnv, RenameTransform, ToTensorImage, TransformedEnv
+from torchrl.envs import (
+    Compose,
+    GrayScale,
+    GymEnv,
+    RenameTransform,
+    ToTensorImage,
+    TransformedEnv,
+)
 from torchrl.envs.utils import check_env_specs
 
 from carbc.sim.env import make_env, observation_channels, observation_transforms

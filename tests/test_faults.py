@@ -34,12 +34,11 @@ import torch
 from hydra.experimental.callback import Callback
 from torchrl.record.loggers import CSVLogger
 
-from carbc.collect import collect_expert_store
 from carbc.config import compose_config, group_dict
+from carbc.demos.collection import collect_expert_store
 from carbc.demos.store import FRAME_KEYS, DemoStore, load_episode
+from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint
 from carbc.sim.expert import ScriptedExpert
-from carbc.learning.policy import CHECKPOINT, CheckpointError, read_checkpoint
-from carbc.train import LAST
 from tests.test_bad_config import _one_sentence
 from tests.tiny import TINY, tiny_store, train_tiny
 
@@ -272,7 +271,7 @@ def bad_checkpoints(whole, tmp_path) -> dict[str, tuple[Path, str]]:
     (truncated / CHECKPOINT).write_bytes(data[: len(data) // 2])
     torch.save({"network": _WritesAFile(tmp_path / "pwned"), "config": {"env": {}}}, hostile / CHECKPOINT)
     return {"truncated": (truncated, f"it is truncated or damaged ({len(data) // 2} bytes; "),
-            "pickled code": (hostile, "it holds pickled code (Unsupported global: GLOBAL io.open), which "
+            "pickled code": (hostile, "it holds pickled code or objects, which "
                                       "torch.load(weights_only=True) refuses to run")}
 
 

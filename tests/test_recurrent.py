@@ -14,8 +14,8 @@ from torchrl.modules import set_recurrent_mode
 from carbc.demos.store import DemoStore
 from carbc.learning.networks import RECURRENT_STATE, RecurrentPolicyNet
 from carbc.learning.policy import load_driver, load_policy
-from carbc.reports.scoring import run_episode
 from carbc.learning.training_data import build_rows, make_buffer, trajectories
+from carbc.reports.scoring import run_episode
 from tests.tiny import train_tiny
 
 GRU = ["network=gru", "train.sequence_length=4"]

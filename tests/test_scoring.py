@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.sim.env import make_env
 from carbc.reports.scoring import (
     EpisodeScore,
     EvaluationError,
@@ -23,6 +22,7 @@ from carbc.reports.scoring import (
     run_episodes,
     summarise,
 )
+from carbc.sim.env import make_env
 from tests.tiny import tiny_store, train_tiny
 
 SEEDS = [1000, 1001]  # validation seeds; tests never use the course seeds
@@ -200,3 +200,30 @@ def test_lap_finished(env_cfg, expert_cfg):
     assert full.score.reward == pytest.approx(total, abs=1e-2)
     short = run_episode((driver, 1000, 50, ()))
     assert not short.score.lap_finished and not short.score.terminated and short.score.steps == 50
+
+
+def test_a_protocol_runs_its_own_step_count_whatever_the_run_was_trained_with(tmp_path, store_path):
+    """A run trained with ``env.max_steps=5`` is still scored over the protocol's steps (not cut by its TimeLimit)."""
+    short = tmp_path / "short"
+    train_tiny(store_path, short, "env.max_steps=5")
+    episode = run_episode(({"kind": "run", "run_dir": str(short)}, SEEDS[0], 12, ("action",)))
+    assert episode.score.steps == 12 and not episode.score.terminated
+    assert episode.trace["action"].shape == (12, 3)
+
+
+def test_a_run_retrained_in_place_is_not_scored_with_its_old_weights(tmp_path, store_path):
+    """The evaluation workers cache policies by run directory; a new checkpoint there is loaded again."""
+    from carbc.learning.checkpoints import CHECKPOINT
+    from carbc.reports.scoring import _run_policy
+
+    run_dir = tmp_path / "run"
+    train_tiny(store_path, run_dir)
+    first = run_episode(({"kind": "run", "run_dir": str(run_dir)}, SEEDS[0], 8, ("action",)))
+    old = _run_policy(str(run_dir))[0]
+    train_tiny(store_path, run_dir, "seed=1")  # the same directory, other weights
+    new = _run_policy(str(run_dir))[0]
+    saved = torch.load(run_dir / CHECKPOINT, weights_only=True)["network"]
+    assert new is not old
+    assert all(torch.equal(new.network.state_dict()[k], saved[k]) for k in saved)
+    second = run_episode(({"kind": "run", "run_dir": str(run_dir)}, SEEDS[0], 8, ("action",)))
+    assert not np.array_equal(first.trace["action"], second.trace["action"])

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import torch
 
+from carbc.learning.checkpoints import CheckpointError
+from carbc.learning.policy import load_driver, load_policy
 from carbc.sim.env import make_env
-from carbc.learning.policy import CheckpointError, load_driver, load_policy
 
 
 def _run(*args, cwd=None):

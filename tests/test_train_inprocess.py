@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from carbc.train import LAST
+from carbc.learning.checkpoints import LAST
 from tests.tiny import TINY, train_tiny
 
 _train = train_tiny

@@ -6,10 +6,22 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.learning.augment import AUGMENTATIONS, RandomColour, RandomNoise, RandomShift, mirror_actions, mirror_frames
 from carbc.demos.store import episode_frames
+from carbc.learning.augment import (
+    AUGMENTATIONS,
+    RandomColour,
+    RandomNoise,
+    RandomShift,
+    mirror_actions,
+    mirror_frames,
+)
+from carbc.learning.training_data import (
+    StackedObservation,
+    build_rows,
+    make_buffer,
+    split_episodes,
+)
 from carbc.sim.env import make_env
-from carbc.learning.training_data import StackedObservation, build_rows, make_buffer, split_episodes
 from carbc.sim.transforms import read_sensors
 from tests.conftest import VALIDATION_SEED
 
@@ -139,3 +151,20 @@ def test_weighted_sampler_prefers_heavy_rows(env_rollout):
     weights[:3] = 1.0
     buffer = make_buffer(rows, {**cfg, "frame_stack": 1}, batch_size=64, weights=weights)
     assert (buffer.sample()["index"] < 3).float().mean() > 0.8
+
+
+def test_the_drivers_frame_history_equals_the_envs_stacks(env_rollout):
+    """``FrameHistory`` (the driver's, frame by frame) gives ``CatFrames``' stacks, also after a reset."""
+    from tensordict import TensorDict
+
+    from carbc.sim.env import observation_transforms
+    from carbc.sim.history import FrameHistory
+
+    cfg, td = env_rollout
+    observe = observation_transforms(cfg, stack=False)
+    images = observe(TensorDict(pixels=td["pixels"], batch_size=td.batch_size))["observation"]
+    history = FrameHistory(3)
+    for episode in range(2):  # the second pass starts after reset(): the stack starts again from its first frame
+        history.reset()
+        for t in range(len(td)):
+            assert torch.equal(history.push(images[t]), td["observation"][t]), (episode, t)

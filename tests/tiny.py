@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from carbc.collect import collect_expert
 from carbc.config import compose_config, group_dict
+from carbc.demos.collection import collect_expert
 from carbc.demos.store import DemoStore
 from carbc.train import run_training
 

@@ -90,6 +90,9 @@ class ActionCodec:
         """Scalar metrics of a batch (computed without gradients by the caller's choice)."""
         raise NotImplementedError
 
+    def check_trainable(self) -> None:
+        """Refuse (ValueError, one sentence) options that load and drive but could not be trained well."""
+
     def balance(self, actions: torch.Tensor, mode: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """``(loss weight, per-row sampling weights)`` against class imbalance (``data.balance``).
 
@@ -151,14 +154,6 @@ class ClassCodec(ActionCodec):
         self.thresholds = (steer_threshold, gas_threshold, brake_threshold)
         self.class_flags = action_flags(self.class_actions, *self.thresholds)
         self.decode = decode
-        shadowed = self.shadowed()
-        if shadowed:
-            name, earlier = next(iter(shadowed.items()))
-            k = self.names.index(name)
-            flags = "+".join(f for f, on in zip(FLAG_NAMES, self.class_flags[k].tolist(), strict=True) if on)
-            raise ValueError(f"head.classes.{name}={self.class_actions[k].tolist()} has the same flags "
-                             f"({flags or 'none set'}) as head.classes.{earlier} under the head's thresholds, so no "
-                             f"demonstration could ever be its target; give it another action or remove it")
 
     @property
     def num_outputs(self) -> int:
@@ -174,6 +169,17 @@ class ClassCodec(ActionCodec):
             else:
                 first[flags] = name
         return shadowed
+
+    def check_trainable(self) -> None:
+        """Refuse (ValueError) a class set where some class could never be a target (it still loads and drives)."""
+        shadowed = self.shadowed()
+        if shadowed:
+            name, earlier = next(iter(shadowed.items()))
+            k = self.names.index(name)
+            flags = "+".join(f for f, on in zip(FLAG_NAMES, self.class_flags[k].tolist(), strict=True) if on)
+            raise ValueError(f"head.classes.{name}={self.class_actions[k].tolist()} has the same flags "
+                             f"({flags or 'none set'}) as head.classes.{earlier} under the head's thresholds, so no "
+                             f"demonstration could ever be its target; give it another action or remove it")
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         """Class index (int64 ``[...]``) of each action ``[..., 3]`` (module doc's rule)."""

@@ -40,7 +40,7 @@ def check_config(cfg: DictConfig) -> None:
     if lr is not None and not (isinstance(lr, int | float) and not isinstance(lr, bool) and lr > 0):
         raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")
     observation_channels(OmegaConf.to_container(cfg.env, resolve=True))  # env.color, env.frame_stack
-    build_codec(cfg.head)  # the head's own checks (head.classes, head.decode, ...)
+    build_codec(cfg.head).check_trainable()  # the head's own checks (head.classes, head.decode, ...)
 
 
 def make_optimizer(cfg: DictConfig, network: torch.nn.Module):

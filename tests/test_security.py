@@ -1,0 +1,161 @@
+"""A run directory never runs code: crafted checkpoints that name other callables are refused by every reader.
+
+Each crafted ``checkpoint.pt`` (or ``last.pt``) holds only tensors and plain data, so
+``torch.load(weights_only=True)`` reads it; what it tries is to make carbc *build* an
+arbitrary callable from its ``head`` or ``network`` config, the way
+``hydra.utils.instantiate`` would. Every target here writes a file if it is ever called;
+each test checks that the reader refuses with one sentence naming the file and the
+target, and that no file appeared. The report's own reader of ``.hydra/config.yaml``
+is covered in ``tests/test_report.py``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from carbc.learning import registry
+from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint
+from carbc.learning.policy import build_policy, load_driver
+from tests.tiny import train_tiny
+
+WAIT_S = 600
+
+
+def _callables(out: Path) -> dict[str, dict]:
+    """Configs naming stdlib and third-party callables, each of which writes ``out`` if it is called."""
+    return {
+        "builtins.open": {"_target_": "builtins.open", "file": str(out), "mode": "w"},
+        "io.open": {"_target_": "io.open", "file": str(out), "mode": "w"},
+        "os.system": {"_target_": "os.system", "command": f"touch {out}"},
+        "subprocess.run": {"_target_": "subprocess.run", "args": ["touch", str(out)]},
+        "pathlib.Path.touch": {"_target_": "pathlib.Path.touch", "self": str(out)},
+        "shutil.copyfile": {"_target_": "shutil.copyfile", "src": __file__, "dst": str(out)},
+        "numpy.save": {"_target_": "numpy.save", "file": str(out), "arr": [1, 2]},
+        "torch.save": {"_target_": "torch.save", "obj": [1], "f": str(out)},
+        "hydra.utils.instantiate": {"_target_": "hydra.utils.instantiate",
+                                    "config": {"_target_": "builtins.open", "file": str(out), "mode": "w"}},
+        # carbc's own module, but not a buildable class: a file writer
+        "carbc.files.atomic_write_text": {"_target_": "carbc.files.atomic_write_text", "path": str(out), "text": "x"},
+        # a carbc class with a callable hidden in its options (Hydra would build it first)
+        "nested _target_": {"_target_": "carbc.learning.codecs.ClassCodec",
+                            "classes": {"_target_": "builtins.open", "file": str(out), "mode": "w"}},
+        "_args_": {"_target_": "carbc.learning.codecs.RegressionCodec", "_args_": [str(out)]},
+    }
+
+
+def _written(out: Path) -> list[Path]:
+    """The files a crafted callable wrote (``numpy.save`` appends ``.npy``)."""
+    return sorted(out.parent.glob(f"{out.name}*"))
+
+
+@pytest.fixture(scope="module")
+def run(store_path, tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("security") / "run"
+    train_tiny(store_path, run_dir)
+    return run_dir
+
+
+def _crafted(run: Path, where: Path, group: str, cfg: dict, name: str = CHECKPOINT) -> Path:
+    """A copy of ``run``'s checkpoint whose ``group`` config is ``cfg``, as ``where / name``."""
+    checkpoint = torch.load(run / CHECKPOINT if name == CHECKPOINT else run / LAST, weights_only=True)
+    checkpoint["config"][group] = cfg
+    where.mkdir(parents=True, exist_ok=True)
+    torch.save(checkpoint, where / name)
+    return where
+
+
+@pytest.mark.parametrize("group", registry.GROUPS)
+@pytest.mark.parametrize("target", list(_callables(Path("x"))))
+def test_a_checkpoint_naming_another_callable_is_refused(run, tmp_path, group, target):
+    out = tmp_path / "pwned"
+    crafted = _crafted(run, tmp_path / "crafted", group, _callables(out)[target])
+    for read in (read_checkpoint, load_driver):
+        with pytest.raises(CheckpointError) as caught:
+            read(crafted)
+        message = str(caught.value)
+        assert message.startswith(f"{crafted / CHECKPOINT}: {group}") and "refused" in message, message
+        assert "\n" not in message
+    assert not _written(out)
+
+
+def test_the_refusal_names_the_target_and_the_allowed_classes(run, tmp_path):
+    crafted = _crafted(run, tmp_path / "crafted", "network", {"_target_": "os.system", "command": "true"})
+    with pytest.raises(CheckpointError) as caught:
+        read_checkpoint(crafted)
+    message = str(caught.value)
+    assert "network._target_='os.system' is refused" in message
+    assert all(name in message for name in registry.registered("network")), message
+
+
+def test_a_config_from_the_command_line_builds_only_carbc_classes_too(run, tmp_path):
+    """``build_policy`` is the one builder: a fresh config naming a callable is refused the same way."""
+    out = tmp_path / "pwned"
+    config = torch.load(run / CHECKPOINT, weights_only=True)["config"]
+    with pytest.raises(ValueError, match=r"head._target_='builtins.open' is refused"):
+        build_policy(config["env"], config["network"], _callables(out)["builtins.open"])
+    assert not _written(out)
+
+
+def test_the_registry_builds_carbc_classes(run):
+    config = torch.load(run / CHECKPOINT, weights_only=True)["config"]
+    policy = build_policy(config["env"], config["network"], config["head"])
+    assert type(policy.codec).__name__ == "RegressionCodec" and type(policy.network).__name__ == "ConvPolicyNet"
+    # run directories written before the layout of issue 14 name the classes by their former modules
+    former = {**config["head"], "_target_": "carbc.actions.RegressionCodec"}
+    assert type(build_policy(config["env"], {**config["network"], "_target_": "carbc.models.ConvPolicyNet"},
+                             former).codec).__name__ == "RegressionCodec"
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=WAIT_S, cwd=cwd)
+
+
+def _one_error_line(done: subprocess.CompletedProcess, *needles: str) -> None:
+    assert done.returncode == 2, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and all(n in errors[0] for n in needles), done.stderr[-3000:]
+
+
+@pytest.mark.parametrize("target", ["builtins.open", "os.system"])
+def test_evaluate_refuses_a_crafted_run_and_writes_nothing(run, tmp_path, target):
+    out = tmp_path / "pwned"
+    crafted = _crafted(run, tmp_path / "crafted", "head", _callables(out)[target])
+    done = _cli("-m", "carbc.evaluate", "policy=run", f"run_dir={crafted}", f"paths.root_dir={tmp_path}",
+                cwd=tmp_path)
+    _one_error_line(done, str(crafted / CHECKPOINT), f"head._target_='{target}' is refused")
+    assert not _written(out)
+    assert sorted(p.name for p in crafted.iterdir()) == [CHECKPOINT]  # no eval/, plots/ or videos/
+
+
+def test_init_from_and_resume_refuse_a_crafted_checkpoint(run, store_path, tmp_path):
+    out = tmp_path / "pwned"
+    crafted = _crafted(run, tmp_path / "crafted", "network", _callables(out)["numpy.save"])
+    with pytest.raises(CheckpointError, match=r"network._target_='numpy.save' is refused"):
+        train_tiny(store_path, tmp_path / "fine_tune", f"train.init_from={crafted}")
+    resumed = _crafted(run, tmp_path / "resumed", "head", _callables(out)["torch.save"], name=LAST)
+    with pytest.raises(CheckpointError, match=r"head._target_='torch.save' is refused"):
+        train_tiny(store_path, resumed, "resume=true")
+    assert not _written(out)
+    assert not (tmp_path / "fine_tune" / CHECKPOINT).exists() and not (resumed / CHECKPOINT).exists()
+
+
+@pytest.mark.parametrize("target", ["builtins.open", "numpy.save", "torch.save", "nested _target_"])
+def test_the_crafted_configs_really_write_files_when_instantiated(tmp_path, target):
+    """The control: what ``hydra.utils.instantiate`` would have done with them (Hydra blocks only a few, e.g. os.system and subprocess.run)."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    out = tmp_path / "pwned"
+    try:
+        result = instantiate(_callables(out)[target])
+        if hasattr(result, "close"):
+            result.close()
+    except InstantiationException:  # the nested case: the file is written before ClassCodec rejects its classes
+        pass
+    assert _written(out)
