@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install train dagger teach sweep evaluate report demos test test-slow expert-score bench lock clean
+.PHONY: help install train dagger teach sweep evaluate report demos test test-slow lint format expert-score bench lock clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -33,7 +33,7 @@ sweep: $(STAMP) ## The default sweep: the 4 heads x {none, mirror} augmentation,
 
 evaluate: $(STAMP) ## Leaderboard + 100-seed benchmark of a run, vs the expert, with plots and videos: make evaluate RUN=<run dir> [ARGS=...]
 	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make evaluate RUN=experiments/train/<date>_<time>" >&2; exit 2; }
-	$(PY) -m carbc.evaluate policy=run "run_dir='$(RUN)'" $(ARGS)
+	$(PY) -m carbc.evaluate policy=run "run_dir=$(RUN)" $(ARGS)
 
 report: $(STAMP) ## Markdown table + bar plot over run directories: make report RUNS="<dirs or globs>"
 	@test -n "$(RUNS)" || { echo "error: give RUNS=<run or sweep directories, or globs>, e.g. make report RUNS=experiments/train" >&2; exit 2; }
@@ -47,6 +47,14 @@ test: $(STAMP) ## Run the default test suite (fast; excludes `slow`)
 
 test-slow: $(STAMP) ## Run only the slow tests
 	$(PY) -m pytest -m slow $(ARGS)
+
+lint: $(STAMP) ## ruff: lint rules and the format check (configured in pyproject.toml)
+	$(VENV)/bin/ruff check carbc tests
+	$(VENV)/bin/ruff format --check carbc tests
+
+format: $(STAMP) ## ruff: fix what can be fixed and format the tree
+	$(VENV)/bin/ruff check --fix carbc tests
+	$(VENV)/bin/ruff format carbc tests
 
 expert-score: $(STAMP) ## Score the scripted expert: course leaderboard (600 steps) + 20 held-out seeds (1000 steps)
 	$(PY) -m carbc.evaluate policy=expert protocol=leaderboard protocol@benchmark=expert_check video.episodes=[] $(ARGS)

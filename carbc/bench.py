@@ -62,8 +62,20 @@ from carbc.sim.env import make_env, observation_channels, torch_threads
 from carbc.sim.expert import ScriptedExpert
 from carbc.sim.transforms import SENSOR_NAMES
 
-__all__ = ["Sizes", "Row", "Stopwatch", "bench_env", "bench_collect", "bench_evaluate", "bench_training",
-           "bench_storage", "bench_inference", "run_bench", "main", "BENCH_OVERRIDES"]
+__all__ = [
+    "BENCH_OVERRIDES",
+    "Row",
+    "Sizes",
+    "Stopwatch",
+    "bench_collect",
+    "bench_env",
+    "bench_evaluate",
+    "bench_inference",
+    "bench_storage",
+    "bench_training",
+    "main",
+    "run_bench",
+]
 
 BENCH_SEEDS_START = 400000  # disjoint from course, demo, validation and check seeds
 BENCH_OVERRIDES = ["env.color=gray", "env.frame_stack=4", "paths.root_dir=."]
@@ -85,8 +97,7 @@ class Sizes:
 
 
 DEFAULT = Sizes()
-QUICK = Sizes(rounds=2, env_steps=10, block=5, episode_steps=12, train_block=2, evaluate_rounds=1,
-              evaluate_episodes=2)
+QUICK = Sizes(rounds=2, env_steps=10, block=5, episode_steps=12, train_block=2, evaluate_rounds=1, evaluate_episodes=2)
 
 
 @dataclass
@@ -138,7 +149,7 @@ class Stopwatch:
     def alternate(self, contenders: dict[str, Callable[[], int]], turn: int) -> None:
         """Run every contender once, the order rotated by ``turn`` so none is always first."""
         names = list(contenders)
-        for name in names[turn % len(names):] + names[: turn % len(names)]:
+        for name in names[turn % len(names) :] + names[: turn % len(names)]:
             self.run(name, contenders[name])
 
     def rate(self, name: str) -> float:
@@ -216,14 +227,35 @@ def bench_env(env_cfg: dict, sizes: Sizes) -> tuple[Row, Row]:
         for side in (raw, pipeline, bare):
             side.reset(BENCH_SEEDS_START + i)
         for _ in range(max(1, sizes.env_steps // sizes.block)):
-            watch.alternate({"raw": lambda: raw.steps(sizes.block),
-                             "pipeline": lambda: pipeline.steps(sizes.block),
-                             "bare": lambda: bare.steps(sizes.block)}, turn)
+            watch.alternate(
+                {
+                    "raw": lambda: raw.steps(sizes.block),
+                    "pipeline": lambda: pipeline.steps(sizes.block),
+                    "bare": lambda: bare.steps(sizes.block),
+                },
+                turn,
+            )
             turn += 1
-    return (Row("env", "make_env pipeline (gray, 4-frame stack, sensors), env.step loop", watch.rate("pipeline"),
-                "plain gymnasium CarRacing-v3", watch.rate("raw"), "steps/s", 0.90),
-            Row("gymenv", "TorchRL GymEnv, no transform, same loop", watch.rate("bare"),
-                "plain gymnasium CarRacing-v3", watch.rate("raw"), "steps/s", None))
+    return (
+        Row(
+            "env",
+            "make_env pipeline (gray, 4-frame stack, sensors), env.step loop",
+            watch.rate("pipeline"),
+            "plain gymnasium CarRacing-v3",
+            watch.rate("raw"),
+            "steps/s",
+            0.90,
+        ),
+        Row(
+            "gymenv",
+            "TorchRL GymEnv, no transform, same loop",
+            watch.rate("bare"),
+            "plain gymnasium CarRacing-v3",
+            watch.rate("raw"),
+            "steps/s",
+            None,
+        ),
+    )
 
 
 def bench_inference(run_dir: Path, env_cfg: dict, sizes: Sizes) -> tuple[Row, Row]:
@@ -235,8 +267,11 @@ def bench_inference(run_dir: Path, env_cfg: dict, sizes: Sizes) -> tuple[Row, Ro
     run on one stacked observation per frame.
     """
     raw, driver = RawCarRacing(env_cfg["id"]), load_driver(run_dir)
-    step = TensorDict(observation=torch.zeros(1, observation_channels(env_cfg), 96, 96),
-                      sensors=torch.zeros(1, len(SENSOR_NAMES)), batch_size=[1])
+    step = TensorDict(
+        observation=torch.zeros(1, observation_channels(env_cfg), 96, 96),
+        sensors=torch.zeros(1, len(SENSOR_NAMES)),
+        batch_size=[1],
+    )
     if driver.policy.recurrent:
         step["is_init"] = torch.ones(1, 1, dtype=torch.bool)
     watch = Stopwatch()
@@ -260,10 +295,28 @@ def bench_inference(run_dir: Path, env_cfg: dict, sizes: Sizes) -> tuple[Row, Ro
                 watch.run("env", lambda: raw.steps(sizes.block))
                 watch.alternate({"act": act, "forward": forward}, turn)
     env_step = 1 / watch.rate("env")
-    return (Row("inference", "Driver.act time per step (batch 1, 1 thread)", 1 / watch.rate("act"),
-                "plain gymnasium step time", env_step, "s/step", 0.10, better="lower"),
-            Row("network", "network forward alone (batch 1, 1 thread)", 1 / watch.rate("forward"),
-                "plain gymnasium step time", env_step, "s/step", None, better="lower"))
+    return (
+        Row(
+            "inference",
+            "Driver.act time per step (batch 1, 1 thread)",
+            1 / watch.rate("act"),
+            "plain gymnasium step time",
+            env_step,
+            "s/step",
+            0.10,
+            better="lower",
+        ),
+        Row(
+            "network",
+            "network forward alone (batch 1, 1 thread)",
+            1 / watch.rate("forward"),
+            "plain gymnasium step time",
+            env_step,
+            "s/step",
+            None,
+            better="lower",
+        ),
+    )
 
 
 # --------------------------------------------------------------- collect / evaluate
@@ -299,18 +352,32 @@ def bench_collect(env_cfg: dict, expert_cfg: dict, sizes: Sizes) -> tuple[Row, l
 
     for i in range(sizes.rounds):
         seed = BENCH_SEEDS_START + i
-        watch.alternate({"raw": lambda: raw_gymnasium_steps(expert_cfg, [seed], sizes.episode_steps, env_cfg["id"]),
-                         "carbc": lambda: collect(seed)}, i)
-    row = Row("collect", "carbc expert collection, 1 process", watch.rate("carbc"),
-              "expert on plain gymnasium", watch.rate("raw"), "steps/s", None)
+        watch.alternate(
+            {
+                "raw": lambda seed=seed: raw_gymnasium_steps(expert_cfg, [seed], sizes.episode_steps, env_cfg["id"]),
+                "carbc": lambda seed=seed: collect(seed),
+            },
+            i,
+        )
+    row = Row(
+        "collect",
+        "carbc expert collection, 1 process",
+        watch.rate("carbc"),
+        "expert on plain gymnasium",
+        watch.rate("raw"),
+        "steps/s",
+        None,
+    )
     return row, episodes
 
 
 def untrained_run(run_dir: Path, cfg: DictConfig) -> Path:
     """A run directory holding an untrained policy of ``cfg`` (its speed does not depend on its weights)."""
     policy = build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
-    save_checkpoint(run_dir / CHECKPOINT, {"network": policy.network.state_dict(),
-                                           "config": OmegaConf.to_container(cfg, resolve=True)})
+    save_checkpoint(
+        run_dir / CHECKPOINT,
+        {"network": policy.network.state_dict(), "config": OmegaConf.to_container(cfg, resolve=True)},
+    )
     return run_dir
 
 
@@ -330,8 +397,15 @@ def bench_evaluate(run_dir: Path, sizes: Sizes) -> Row:
 
     for turn in range(sizes.evaluate_rounds):
         watch.alternate({"1 worker": lambda: scored(1), "2 workers": lambda: scored(2)}, turn)
-    return Row("evaluate", "carbc.reports.scoring.score, 2 workers", watch.rate("2 workers"),
-               "the same, 1 worker", watch.rate("1 worker"), "steps/s", 1.8)
+    return Row(
+        "evaluate",
+        "carbc.reports.scoring.score, 2 workers",
+        watch.rate("2 workers"),
+        "the same, 1 worker",
+        watch.rate("1 worker"),
+        "steps/s",
+        1.8,
+    )
 
 
 # ------------------------------------------------------------------------- training
@@ -346,9 +420,14 @@ def _real_training(cfg: DictConfig, frames) -> tuple[Callable[[int], int], Tenso
     rows = build_rows(frames, episodes, list(aug.materialise), int(cfg.env.frame_stack))
     policy = build_policy(env_cfg, cfg.network, cfg.head)
     loss = CloningLoss(policy.scores_module, policy.codec)
-    buffer = make_buffer(rows, env_cfg, int(cfg.train.batch_size), random=list(aug.random),
-                         random_options=OmegaConf.to_container(aug.options, resolve=True),
-                         generator=torch.Generator().manual_seed(0))
+    buffer = make_buffer(
+        rows,
+        env_cfg,
+        int(cfg.train.batch_size),
+        random=list(aug.random),
+        random_options=OmegaConf.to_container(aug.options, resolve=True),
+        generator=torch.Generator().manual_seed(0),
+    )
     optimizer = instantiate(cfg.optimizer)(policy.network.parameters())
     scheduler = instantiate(cfg.train.scheduler)(optimizer) if cfg.train.scheduler else None
 
@@ -398,15 +477,30 @@ def bench_training(cfg: DictConfig, frames, sizes: Sizes) -> Row:
         watch = Stopwatch()
         for turn in range(sizes.rounds):
             watch.alternate(contenders, turn)
-    return Row("training", "build_rows + make_buffer + CloningLoss + optimizer", watch.rate("real"),
-               "plain PyTorch loop, pre-built tensors", watch.rate("plain"), "samples/s", 0.85)
+    return Row(
+        "training",
+        "build_rows + make_buffer + CloningLoss + optimizer",
+        watch.rate("real"),
+        "plain PyTorch loop, pre-built tensors",
+        watch.rate("plain"),
+        "samples/s",
+        0.85,
+    )
 
 
 def bench_storage(store: DemoStore) -> Row:
     """Row ``storage``: bytes of all the store's files per stored step, over one RGB frame."""
     stored = sum(f.stat().st_size for f in store.path.rglob("*") if f.is_file())
-    return Row("storage", "DemoStore bytes on disk per step", stored / len(store),
-               "one RGB frame 96x96x3", RGB_FRAME_BYTES, "B/step", 1.1, better="lower")
+    return Row(
+        "storage",
+        "DemoStore bytes on disk per step",
+        stored / len(store),
+        "one RGB frame 96x96x3",
+        RGB_FRAME_BYTES,
+        "B/step",
+        1.1,
+        better="lower",
+    )
 
 
 # ---------------------------------------------------------------------- the table
@@ -428,12 +522,18 @@ def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
         run_dir = untrained_run(tmp, cfg)
         rows["inference"], rows["network"] = bench_inference(run_dir, env_cfg, sizes)
         rows["evaluate"] = bench_evaluate(run_dir, sizes)
-    settings = {"sizes": asdict(sizes), "overrides": [*BENCH_OVERRIDES, *overrides],
-                "env": env_cfg, "network": OmegaConf.to_container(cfg.network), "head": cfg.head._target_,
-                "augmentation": OmegaConf.to_container(cfg.augmentation, resolve=True),
-                "batch_size": int(cfg.train.batch_size), "train_threads": int(cfg.train.threads),
-                "machine": {"cpus": torch.get_num_threads(), "platform": platform.platform(),
-                            "python": sys.version.split()[0]}, "versions": package_versions()}
+    settings = {
+        "sizes": asdict(sizes),
+        "overrides": [*BENCH_OVERRIDES, *overrides],
+        "env": env_cfg,
+        "network": OmegaConf.to_container(cfg.network),
+        "head": cfg.head._target_,
+        "augmentation": OmegaConf.to_container(cfg.augmentation, resolve=True),
+        "batch_size": int(cfg.train.batch_size),
+        "train_threads": int(cfg.train.threads),
+        "machine": {"cpus": torch.get_num_threads(), "platform": platform.platform(), "python": sys.version.split()[0]},
+        "versions": package_versions(),
+    }
     return [rows[name] for name in ROW_ORDER], settings
 
 
@@ -448,19 +548,32 @@ def format_table(rows: list[Row]) -> str:
     for row in rows:
         bound = "(info)" if row.bound is None else f"{'>=' if row.better == 'higher' else '<='} {row.bound:.2f}"
         verdict = {None: "", True: "pass", False: "FAIL"}[row.passed]
-        lines.append((row.name, f"{_number(row.measured_value)} {row.unit}  {row.measured}",
-                      f"{_number(row.baseline_value)} {row.unit}  {row.baseline}", f"{row.ratio:.3f}", bound, verdict))
+        lines.append(
+            (
+                row.name,
+                f"{_number(row.measured_value)} {row.unit}  {row.measured}",
+                f"{_number(row.baseline_value)} {row.unit}  {row.baseline}",
+                f"{row.ratio:.3f}",
+                bound,
+                verdict,
+            )
+        )
     widths = [max(len(line[i]) for line in [header, *lines]) for i in range(len(header))]
-    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip()
-                     for line in [header, *lines])
+    return "\n".join(
+        "  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip() for line in [header, *lines]
+    )
 
 
 def main(argv=None) -> list[Row]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="a few steps per row (a smoke test, ratios are noisy)")
     parser.add_argument("--rounds", type=int, help="alternations per row (default 3)")
-    parser.add_argument("--out", type=Path, default=Path("experiments/bench/bench.json"),
-                        help="JSON output (default experiments/bench/bench.json)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("experiments/bench/bench.json"),
+        help="JSON output (default experiments/bench/bench.json)",
+    )
     parser.add_argument("overrides", nargs="*", help="config overrides on top of conf/train.yaml, e.g. network=strong")
     args = parser.parse_args(argv)
     sizes = QUICK if args.quick else DEFAULT
@@ -468,8 +581,10 @@ def main(argv=None) -> list[Row]:
         sizes = replace(sizes, rounds=args.rounds)
     rows, settings = run_bench(sizes, args.overrides)
     print(format_table(rows))
-    print("ratio = measured / baseline, both measured in this run in alternating blocks; "
-          "for storage and inference (costs) lower is better")
+    print(
+        "ratio = measured / baseline, both measured in this run in alternating blocks; "
+        "for storage and inference (costs) lower is better"
+    )
     failed = [row.name for row in rows if row.passed is False]
     write_json(args.out, {"rows": [row.as_dict() for row in rows], "failed": failed, "settings": settings})
     print(f"wrote {args.out}")

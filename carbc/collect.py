@@ -40,8 +40,14 @@ def _build(cfg: DictConfig) -> tuple[DemoStore, bool]:
     if cfg.source == "expert":
         seeds = [int(cfg.first_seed) + i for i in range(int(cfg.episodes))]
         store, written = collect_or_reuse_expert_store(
-            store_path, OmegaConf.to_container(cfg.env, resolve=True), OmegaConf.to_container(cfg.expert, resolve=True),
-            seeds, int(cfg.max_steps), int(cfg.workers), overwrite=bool(cfg.overwrite))
+            store_path,
+            OmegaConf.to_container(cfg.env, resolve=True),
+            OmegaConf.to_container(cfg.expert, resolve=True),
+            seeds,
+            int(cfg.max_steps),
+            int(cfg.workers),
+            overwrite=bool(cfg.overwrite),
+        )
     elif cfg.source == "folder":
         if not cfg.path:
             raise DemoDataError("source=folder needs path=<folder of observation_%05d.npy / action_%05d.npy>")
@@ -67,8 +73,10 @@ def main(cfg: DictConfig) -> None:
         sys.exit(130)
     if written:  # else _build said it reused the store
         per_step = store.bytes_on_disk() / len(store)
-        print(f"wrote {store.manifest['episodes']} episodes, {len(store)} frames to {store.path} "
-              f"({per_step:,.0f} bytes/step)")
+        print(
+            f"wrote {store.manifest['episodes']} episodes, {len(store)} frames to {store.path} "
+            f"({per_step:,.0f} bytes/step)"
+        )
     if cfg.export_folder:
         print(f"exported course-format folder {cfg.export_folder}")
 

@@ -34,4 +34,3 @@ def user_errors(*kinds: type[BaseException]) -> Iterator[None]:
     except kinds as error:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
-

@@ -45,7 +45,7 @@ from carbc.sim.expert import ExpertAction
 from carbc.sim.workers import map_episodes
 from carbc.train import run_training
 
-__all__ = ["beta_schedule", "MixturePolicy", "dagger_episode", "run_dagger", "main"]
+__all__ = ["MixturePolicy", "beta_schedule", "dagger_episode", "main", "run_dagger"]
 
 
 def beta_schedule(schedule: Mapping, rounds: int) -> list[float]:
@@ -99,8 +99,9 @@ def dagger_episode(job: tuple) -> tuple[TensorDict, torch.Tensor, int]:
     policy = MixturePolicy(learner.actor, beta, seed)
     try:
         with torch.no_grad():
-            rollout = env.rollout(max_steps, policy, auto_reset=False,
-                                  tensordict=env.reset(seed=seed), break_when_any_done=True)
+            rollout = env.rollout(
+                max_steps, policy, auto_reset=False, tensordict=env.reset(seed=seed), break_when_any_done=True
+            )
     finally:
         env.close()
     frames = episode_frames(rollout["pixels"], rollout["expert_action"], rollout["next", "reward"], index)
@@ -131,22 +132,42 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     rounds_of = [0] * len(episodes)
     seeds_of = list(demos.manifest.get("seeds", [None] * len(episodes)))
     expert = expert_reference(protocol, env_cfg, expert_cfg, int(cfg.workers), Path(cfg.paths.expert_cache))
-    record = {"betas": betas, "protocol": protocol["name"],
-              "expert_score": sum(s.reward for s in expert) / len(expert), "rounds": []}
+    record = {
+        "betas": betas,
+        "protocol": protocol["name"],
+        "expert_score": sum(s.reward for s in expert) / len(expert),
+        "rounds": [],
+    }
 
     summary = run_training(_round_cfg(cfg, demos.path, None, int(cfg.train.steps)), run_dir / "round_0")
-    record["rounds"].append({"round": 0, "beta": 1.0, "new_frames": len(demos), "labelled_frames": 0,
-                             "expert_steps": len(demos), "total_frames": len(demos), "score": summary["score"]})
+    record["rounds"].append(
+        {
+            "round": 0,
+            "beta": 1.0,
+            "new_frames": len(demos),
+            "labelled_frames": 0,
+            "expert_steps": len(demos),
+            "total_frames": len(demos),
+            "score": summary["score"],
+        }
+    )
     record["labelled_frames_to_95pct_expert"] = 0 if summary["score"] >= 0.95 * record["expert_score"] else None
     write_json(run_dir / "dagger.json", record)
     labelled = 0
     for i, beta in enumerate(betas, start=1):
         count = int(d.episodes)
         seeds = [int(d.first_seed) + (i - 1) * count + k for k in range(count)]
-        jobs = [(env_cfg, expert_cfg, str(run_dir / f"round_{i - 1}"), beta, seed, int(d.max_steps),
-                 len(episodes) + k) for k, seed in enumerate(seeds)]
-        results = map_episodes(dagger_episode, jobs, workers=int(cfg.workers), desc=f"dagger round {i} (β={beta:.2f})",
-                               steps_of=lambda r: len(r[0]))
+        jobs = [
+            (env_cfg, expert_cfg, str(run_dir / f"round_{i - 1}"), beta, seed, int(d.max_steps), len(episodes) + k)
+            for k, seed in enumerate(seeds)
+        ]
+        results = map_episodes(
+            dagger_episode,
+            jobs,
+            workers=int(cfg.workers),
+            desc=f"dagger round {i} (β={beta:.2f})",
+            steps_of=lambda r: len(r[0]),
+        )
         new = [frames for frames, _, _ in results]
         new_frames = sum(len(f) for f in new)
         expert_steps = sum(steps for _, _, steps in results)
@@ -154,16 +175,36 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
         rounds_of += [i] * count
         seeds_of += seeds
         labelled += new_frames
-        store = DemoStore.write(run_dir / "data" / "aggregate", episodes, overwrite=True, info={
-            "source": "dagger", "seeds": seeds_of, "rounds": rounds_of, "expert": expert_cfg,
-            "max_steps": int(d.max_steps), "demonstrations": str(demos.path)})
+        store = DemoStore.write(
+            run_dir / "data" / "aggregate",
+            episodes,
+            overwrite=True,
+            info={
+                "source": "dagger",
+                "seeds": seeds_of,
+                "rounds": rounds_of,
+                "expert": expert_cfg,
+                "max_steps": int(d.max_steps),
+                "demonstrations": str(demos.path),
+            },
+        )
         init = run_dir / f"round_{i - 1}" / CHECKPOINT if d.fine_tune else None
         steps = int(d.steps_per_round) if d.fine_tune else int(cfg.train.steps)
         summary = run_training(_round_cfg(cfg, store.path, init, steps), run_dir / f"round_{i}")
-        record["rounds"].append({"round": i, "beta": beta, "new_frames": new_frames, "labelled_frames": labelled,
-                                 "expert_steps": expert_steps, "total_frames": len(store), "score": summary["score"]})
+        record["rounds"].append(
+            {
+                "round": i,
+                "beta": beta,
+                "new_frames": new_frames,
+                "labelled_frames": labelled,
+                "expert_steps": expert_steps,
+                "total_frames": len(store),
+                "score": summary["score"],
+            }
+        )
         record["labelled_frames_to_95pct_expert"] = next(
-            (r["labelled_frames"] for r in record["rounds"] if r["score"] >= 0.95 * record["expert_score"]), None)
+            (r["labelled_frames"] for r in record["rounds"] if r["score"] >= 0.95 * record["expert_score"]), None
+        )
         write_json(run_dir / "dagger.json", record)
     last = run_dir / f"round_{len(betas)}"
     shutil.copyfile(last / CHECKPOINT, run_dir / CHECKPOINT)

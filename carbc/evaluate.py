@@ -41,12 +41,15 @@ from carbc.reports.scoring import (
 
 __all__ = ["main"]
 
+
 def print_summary(report: dict) -> None:
     """One line: mean ± std, min, median, laps, grass and the expert ratio."""
     s, p = report["summary"], report["protocol"]
-    line = (f"{p['name']} ({s['episodes']} seeds, {p['max_steps']} steps): {s['mean']:.1f} ± {s['std']:.1f}, "
-            f"min {s['min']:.1f}, median {s['median']:.1f}, laps finished {100 * s['lap_share']:.0f} %, "
-            f"all wheels on grass {100 * s['grass_share']:.1f} % of steps")
+    line = (
+        f"{p['name']} ({s['episodes']} seeds, {p['max_steps']} steps): {s['mean']:.1f} ± {s['std']:.1f}, "
+        f"min {s['min']:.1f}, median {s['median']:.1f}, laps finished {100 * s['lap_share']:.0f} %, "
+        f"all wheels on grass {100 * s['grass_share']:.1f} % of steps"
+    )
     if report["ratio"] is not None:
         line += f"; expert {report['expert']['summary']['mean']:.1f}, policy ÷ expert {report['ratio']:.3f}"
     print(line)
@@ -64,8 +67,9 @@ def _video_seeds(report: dict, choices) -> list[tuple[str, int]]:
         elif str(choice).lstrip("-").isdigit() and int(choice) in {e["seed"] for e in episodes}:
             picked.append(("seed", int(choice)))
         else:
-            raise ValueError(f"video.episodes: {choice!r} is neither best, worst nor a seed of protocol "
-                             f"{report['protocol']['name']}")
+            raise ValueError(
+                f"video.episodes: {choice!r} is neither best, worst nor a seed of protocol {report['protocol']['name']}"
+            )
     return list(dict.fromkeys(picked))
 
 
@@ -78,11 +82,20 @@ def write_videos(out_dir: Path, driver: dict, report: dict, video_cfg: dict) -> 
     paths = []
     for label, seed in _video_seeds(report, video_cfg["episodes"]):
         path = Path(out_dir) / "videos" / f"{report['protocol']['name']}_{label}_{seed}.{video_cfg['format']}"
-        reward = record_episode(driver, seed, report["protocol"]["max_steps"], path, fps=int(video_cfg["fps"]),
-                                scale=int(video_cfg["scale"]), expert_overlay=bool(video_cfg["expert_overlay"]))
+        reward = record_episode(
+            driver,
+            seed,
+            report["protocol"]["max_steps"],
+            path,
+            fps=int(video_cfg["fps"]),
+            scale=int(video_cfg["scale"]),
+            expert_overlay=bool(video_cfg["expert_overlay"]),
+        )
         scored = next(e["reward"] for e in report["episodes"] if e["seed"] == seed)
         if abs(reward - scored) > 1e-3:
-            print(f"warning: the video of seed {seed} scored {reward:.2f}, the evaluation {scored:.2f}", file=sys.stderr)
+            print(
+                f"warning: the video of seed {seed} scored {reward:.2f}, the evaluation {scored:.2f}", file=sys.stderr
+            )
         paths.append(path)
     return paths
 
@@ -106,8 +119,15 @@ def write_plots(out_dir: Path, reports: list[dict], traces: list[dict], codec) -
         if codec is not None and codec.kind == "classification":
             chosen = np.concatenate([t["scores"].argmax(-1) for t in labelled])
             demanded = codec.targets(torch.from_numpy(expert_actions)).numpy()
-            paths.append(plots.confusion_matrix(demanded, chosen, codec.names, out_dir / "plots" / f"confusion_{name}.png",
-                                                title=f"classes on {name} states: expert (rows) vs policy"))
+            paths.append(
+                plots.confusion_matrix(
+                    demanded,
+                    chosen,
+                    codec.names,
+                    out_dir / "plots" / f"confusion_{name}.png",
+                    title=f"classes on {name} states: expert (rows) vs policy",
+                )
+            )
     return paths
 
 
@@ -116,7 +136,11 @@ def _driver(cfg: DictConfig) -> tuple[dict, Path, object]:
     expert_cfg = OmegaConf.to_container(cfg.expert, resolve=True)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     if cfg.policy == "expert":
-        return {"kind": "expert", "env": env_cfg, "expert": expert_cfg}, Path(HydraConfig.get().runtime.output_dir), None
+        return (
+            {"kind": "expert", "env": env_cfg, "expert": expert_cfg},
+            Path(HydraConfig.get().runtime.output_dir),
+            None,
+        )
     if cfg.policy != "run":
         raise ValueError(f"policy={cfg.policy!r} is not one of expert, run")
     if not cfg.run_dir:
@@ -131,10 +155,13 @@ def run(cfg: DictConfig) -> list[dict]:
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     protocols = [OmegaConf.to_container(p, resolve=True) for p in (cfg.protocol, cfg.get("benchmark")) if p]
     if len({p["name"] for p in protocols}) < len(protocols):
-        raise ValueError(f"protocol and benchmark are both named {protocols[0]['name']!r}; give benchmark=null "
-                         f"or another benchmark")
-    _video_seeds({"protocol": protocols[0], "episodes": [{"seed": s, "reward": 0} for s in protocol_seeds(protocols[0])]},
-                 cfg.video.episodes or [])  # a bad video choice fails before any episode runs or report is written
+        raise ValueError(
+            f"protocol and benchmark are both named {protocols[0]['name']!r}; give benchmark=null or another benchmark"
+        )
+    _video_seeds(
+        {"protocol": protocols[0], "episodes": [{"seed": s, "reward": 0} for s in protocol_seeds(protocols[0])]},
+        cfg.video.episodes or [],
+    )  # a bad video choice fails before any episode runs or report is written
     workers = int(cfg.workers)
     reports, traces = [], []
     for k, protocol in enumerate(protocols):
@@ -146,9 +173,10 @@ def run(cfg: DictConfig) -> list[dict]:
         if driver["kind"] == "expert" and cfg.compare_expert:  # the expert is its own reference
             report["expert"], report["ratio"] = {"summary": report["summary"]}, 1.0
         if k == 0:
-            print_scores([EpisodeScore(**e) for e in report["episodes"]],
-                         f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps, "
-                         f"policy={driver['kind']}")
+            print_scores(
+                [EpisodeScore(**e) for e in report["episodes"]],
+                f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps, policy={driver['kind']}",
+            )
             traces = [e.trace for e in episodes]
         print_summary(report)
         for path in write_report(out_dir, report):

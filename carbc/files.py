@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_directory", "atomic_write_text", "write_json", "replace_directory"]
+__all__ = ["atomic_directory", "atomic_path", "atomic_write_text", "replace_directory", "write_json"]
 
 
 @contextmanager

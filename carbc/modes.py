@@ -28,7 +28,7 @@ from carbc.sim.env import make_env, observation_transforms
 from carbc.sim.expert import ExpertAction, expert_policy
 from carbc.sim.history import history_rows, observe_history
 
-__all__ = ["label_styles", "pick_frames", "policy_outputs", "main"]
+__all__ = ["label_styles", "main", "pick_frames", "policy_outputs"]
 
 STYLES = {"left line": 0, "right line": 1}
 
@@ -39,14 +39,15 @@ def label_styles(env_cfg: dict, expert_cfg: dict, seed: int, max_steps: int) -> 
     env = make_env(env_cfg, extra_transforms=[ExpertAction(expert_cfg), *labellers])
     try:
         with torch.no_grad():
-            return env.rollout(max_steps, expert_policy(), auto_reset=False, tensordict=env.reset(seed=seed),
-                               break_when_any_done=True)
+            return env.rollout(
+                max_steps, expert_policy(), auto_reset=False, tensordict=env.reset(seed=seed), break_when_any_done=True
+            )
     finally:
         env.close()
 
 
 def pick_frames(rollout: TensorDict, count: int, skip: int = 60, apart: int = 30) -> list[int]:
-    """The ``count`` steps (after ``skip``, at least ``apart`` steps from each other) where the styles' steering differs most."""
+    """The ``count`` steps (after ``skip``, ``apart`` steps from each other) where the styles' steering differs most."""
     gap = (rollout["style_0"][:, 0] - rollout["style_1"][:, 0]).abs()
     gap[:skip] = -1.0
     chosen: list[int] = []
@@ -62,7 +63,9 @@ def pick_frames(rollout: TensorDict, count: int, skip: int = 60, apart: int = 30
 def policy_outputs(policy: Policy, env_cfg: dict, pixels: torch.Tensor, steps: list[int]) -> torch.Tensor:
     """The policy's raw scores at ``steps`` of an episode's ``pixels`` (feed-forward policies: frame stacks rebuilt)."""
     if policy.recurrent:
-        raise ValueError("carbc.modes compares feed-forward runs; a recurrent run's output depends on the whole episode")
+        raise ValueError(
+            "carbc.modes compares feed-forward runs; a recurrent run's output depends on the whole episode"
+        )
     steps = torch.as_tensor(steps)
     rows = history_rows(steps, steps, int(env_cfg["frame_stack"]))  # the episode's own rows are its steps
     observation, sensors = observe_history(observation_transforms(env_cfg, stack=False), pixels[rows])
@@ -87,26 +90,40 @@ def main(argv: list[str] | None = None) -> Path:
                 raise ValueError(f"{run} has a {policy.codec.kind} head; give a {kind} run")
         expert_cfg = mixture_cfg["expert"]
         if not expert_cfg.get("lane_offset"):
-            raise ValueError(f"{args.mixture} was trained on a deterministic expert; give a run of "
-                             f"experiment=stochastic_demos (its expert has styles to disagree)")
+            raise ValueError(
+                f"{args.mixture} was trained on a deterministic expert; give a run of "
+                f"experiment=stochastic_demos (its expert has styles to disagree)"
+            )
         rollout = label_styles(mixture_cfg["env"], expert_cfg, args.seed, args.steps)
         steps = pick_frames(rollout, args.frames)
         if not steps:
             raise ValueError(f"the styles never disagree on seed {args.seed}; try another --seed")
-        reg_steer = regression.codec.scores_to_action(policy_outputs(regression, regression_cfg["env"],
-                                                                     rollout["pixels"], steps))[:, 0]
-        weights, means, stds = mixture.codec.parameters(policy_outputs(mixture, mixture_cfg["env"],
-                                                                       rollout["pixels"], steps))
-        frames = [{"pixels": rollout["pixels"][t].numpy(), "step": t,
-                   "styles": {name: float(rollout[f"style_{k}"][t, 0]) for name, k in STYLES.items()},
-                   "regression": float(reg_steer[i]),
-                   "mixture": {"weights": weights[i].softmax(-1).numpy(), "means": means[i, :, 0].numpy(),
-                               "stds": stds[i, :, 0].numpy()}}
-                  for i, t in enumerate(steps)]
+        reg_steer = regression.codec.scores_to_action(
+            policy_outputs(regression, regression_cfg["env"], rollout["pixels"], steps)
+        )[:, 0]
+        weights, means, stds = mixture.codec.parameters(
+            policy_outputs(mixture, mixture_cfg["env"], rollout["pixels"], steps)
+        )
+        frames = [
+            {
+                "pixels": rollout["pixels"][t].numpy(),
+                "step": t,
+                "styles": {name: float(rollout[f"style_{k}"][t, 0]) for name, k in STYLES.items()},
+                "regression": float(reg_steer[i]),
+                "mixture": {
+                    "weights": weights[i].softmax(-1).numpy(),
+                    "means": means[i, :, 0].numpy(),
+                    "stds": stds[i, :, 0].numpy(),
+                },
+            }
+            for i, t in enumerate(steps)
+        ]
         out = args.out or Path(args.mixture) / "plots" / "modes.png"
         style_disagreement(frames, out)
-    print(f"wrote {out} (seed {args.seed}, steps {steps}; styles' steer gap "
-          f"{np.round([abs(f['styles']['left line'] - f['styles']['right line']) for f in frames], 2).tolist()})")
+    print(
+        f"wrote {out} (seed {args.seed}, steps {steps}; styles' steer gap "
+        f"{np.round([abs(f['styles']['left line'] - f['styles']['right line']) for f in frames], 2).tolist()})"
+    )
     return out
 
 

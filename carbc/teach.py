@@ -91,7 +91,9 @@ def _load_human_store(path: Path) -> DemoStore | None:
         return None
     if not (path / MANIFEST).is_file():
         kind = "a file" if path.is_file() else "a folder without manifest.json"
-        raise DemoDataError(f"{path} exists but is not a demonstration store ({kind}); choose another name= or move it away")
+        raise DemoDataError(
+            f"{path} exists but is not a demonstration store ({kind}); choose another name= or move it away"
+        )
     store = DemoStore.load(path)
     source = store.manifest.get("source")
     if source != "human":
@@ -217,8 +219,11 @@ class Teacher:
         elif self.steps >= self.max_steps:
             self.ended = "max_steps"
         if self.ended is not None:
-            print(f"run ended ({self.ended}, {self.steps} steps, reward {sum(self._rewards):.1f}): "
-                  "TAB saves it, SPACE discards it", flush=True)
+            print(
+                f"run ended ({self.ended}, {self.steps} steps, reward {sum(self._rewards):.1f}): "
+                "TAB saves it, SPACE discards it",
+                flush=True,
+            )
         return True
 
     def restart(self) -> None:
@@ -250,8 +255,11 @@ class Teacher:
         self.store, self.seeds, self.ends = store, seeds, ends
         if self.export_folder is not None:
             self._export()
-        print(f"saved episode {index} (seed {self.seed}, {len(episode)} steps, reward {sum(self._rewards):.1f}): "
-              f"{store.path} holds {store.manifest['episodes']} episodes, {len(store)} frames", flush=True)
+        print(
+            f"saved episode {index} (seed {self.seed}, {len(episode)} steps, reward {sum(self._rewards):.1f}): "
+            f"{store.path} holds {store.manifest['episodes']} episodes, {len(store)} frames",
+            flush=True,
+        )
         self.restart()
         return store
 
@@ -284,7 +292,9 @@ def main(cfg: DictConfig) -> None:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
     except pygame.error as error:
-        print(f"error: cannot open the driving window ({error}); run teach on a machine with a display", file=sys.stderr)
+        print(
+            f"error: cannot open the driving window ({error}); run teach on a machine with a display", file=sys.stderr
+        )
         sys.exit(2)
     except KeyboardInterrupt:
         print("interrupted: the unsaved run was discarded", file=sys.stderr)

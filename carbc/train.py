@@ -53,7 +53,7 @@ from carbc.learning.training_data import make_training_data
 from carbc.reports.protocols import evaluate_protocol, write_report
 from carbc.reports.scoring import print_scores
 
-__all__ = ["run_training", "main"]
+__all__ = ["main", "run_training"]
 
 
 def run_training(cfg: DictConfig, run_dir: Path) -> dict:
@@ -76,8 +76,17 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     first_step = run.resume(logger) if cfg.resume else 1
     steps = int(cfg.train.steps)
     sequence = int(cfg.train.sequence_length) if policy.recurrent else None
-    with StopAfterStep() as stop, tqdm(range(first_step, steps + 1), desc="train", unit="step", dynamic_ncols=True,
-                                       initial=first_step - 1, total=steps) as bar:
+    with (
+        StopAfterStep() as stop,
+        tqdm(
+            range(first_step, steps + 1),
+            desc="train",
+            unit="step",
+            dynamic_ncols=True,
+            initial=first_step - 1,
+            total=steps,
+        ) as bar,
+    ):
         for step in bar:
             batch = data.buffer.sample() if sequence is None else data.buffer.sample().reshape(-1, sequence)
             with set_recurrent_mode(True):  # a recurrent policy trains on [B, T] sequences
@@ -106,12 +115,18 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
     report, episodes = evaluate_protocol({"kind": "run", "run_dir": str(run_dir)}, protocol, int(cfg.workers))
-    total = print_scores([e.score for e in episodes],
-                         f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps")
+    total = print_scores(
+        [e.score for e in episodes], f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps"
+    )
     write_report(run_dir, report)
     logger.log_scalar(f"eval/{protocol['name']}", total, step=steps)
-    summary = {"score": total, "protocol": protocol["name"], "best_val_loss": run.best,
-               "train_seconds": train_seconds, "total_seconds": time.perf_counter() - started}
+    summary = {
+        "score": total,
+        "protocol": protocol["name"],
+        "best_val_loss": run.best,
+        "train_seconds": train_seconds,
+        "total_seconds": time.perf_counter() - started,
+    }
     write_json(run_dir / "summary.json", summary)
     return summary
 
@@ -119,8 +134,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 def _resume_command(run_dir: Path) -> str:
     """This command line with ``resume=true hydra.run.dir=<run_dir>``: what continues the run."""
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith(("resume=", "hydra.run.dir="))]
-    return shlex.join(["python", "-m", "carbc.train", *overrides, "resume=true",
-                       f"hydra.run.dir={run_dir}"])
+    return shlex.join(["python", "-m", "carbc.train", *overrides, "resume=true", f"hydra.run.dir={run_dir}"])
 
 
 def _interrupted(run_dir: Path, stop: KeyboardInterrupt) -> str:

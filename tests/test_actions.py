@@ -42,24 +42,29 @@ def random_actions(*shape: int, seed: int = 0) -> torch.Tensor:
 
 
 def test_action_flags_follow_the_documented_rule():
-    actions = torch.tensor([
-        [-0.1, 0.0, 0.0],   # steer <= -threshold: left (boundary included)
-        [-0.099, 0.0, 0.0],  # inside the dead zone: nothing
-        [0.1, 0.0, 0.0],    # steer >= threshold: right (boundary included)
-        [0.0, 0.05, 0.0],   # gas must be > threshold: not gas
-        [0.0, 0.051, 0.0],  # gas
-        [0.0, 0.0, 0.05],   # brake must be > threshold: not brake
-        [0.0, 0.0, 0.06],   # brake
-    ])
-    expected = torch.tensor([
-        [1, 0, 0, 0],
-        [0, 0, 0, 0],
-        [0, 1, 0, 0],
-        [0, 0, 0, 0],
-        [0, 0, 1, 0],
-        [0, 0, 0, 0],
-        [0, 0, 0, 1],
-    ], dtype=torch.float32)
+    actions = torch.tensor(
+        [
+            [-0.1, 0.0, 0.0],  # steer <= -threshold: left (boundary included)
+            [-0.099, 0.0, 0.0],  # inside the dead zone: nothing
+            [0.1, 0.0, 0.0],  # steer >= threshold: right (boundary included)
+            [0.0, 0.05, 0.0],  # gas must be > threshold: not gas
+            [0.0, 0.051, 0.0],  # gas
+            [0.0, 0.0, 0.05],  # brake must be > threshold: not brake
+            [0.0, 0.0, 0.06],  # brake
+        ]
+    )
+    expected = torch.tensor(
+        [
+            [1, 0, 0, 0],
+            [0, 0, 0, 0],
+            [0, 1, 0, 0],
+            [0, 0, 0, 0],
+            [0, 0, 1, 0],
+            [0, 0, 0, 0],
+            [0, 0, 0, 1],
+        ],
+        dtype=torch.float32,
+    )
     flags = action_flags(actions, 0.1, 0.05, 0.05)
     assert flags.dtype == torch.float32
     torch.testing.assert_close(flags, expected)
@@ -101,17 +106,20 @@ def test_class_codec_decodes_one_hot_scores_to_the_class_action(classes, decode)
     torch.testing.assert_close(codec.scores_to_action(scores), table, atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize("action, name", [
-    ([-0.05, 1.0, 0.0], "gas"),          # small steer is no steer
-    ([-0.3, 0.0, 0.0], "left"),
-    ([0.3, 0.0, 0.0], "right"),
-    ([0.5, 0.3, 0.0], "right_gas"),
-    ([-0.9, 0.2, 0.0], "left_gas"),
-    ([-1.0, 0.0, 0.4], "left_brake"),
-    ([0.7, 0.0, 1.0], "right_brake"),
-    ([0.0, 0.0, 0.3], "brake"),
-    ([0.02, 0.01, 0.01], "none"),
-])
+@pytest.mark.parametrize(
+    "action, name",
+    [
+        ([-0.05, 1.0, 0.0], "gas"),  # small steer is no steer
+        ([-0.3, 0.0, 0.0], "left"),
+        ([0.3, 0.0, 0.0], "right"),
+        ([0.5, 0.3, 0.0], "right_gas"),
+        ([-0.9, 0.2, 0.0], "left_gas"),
+        ([-1.0, 0.0, 0.4], "left_brake"),
+        ([0.7, 0.0, 1.0], "right_brake"),
+        ([0.0, 0.0, 0.3], "brake"),
+        ([0.02, 0.01, 0.01], "none"),
+    ],
+)
 def test_continuous_expert_actions_map_to_keyboard_classes(action, name):
     codec = ClassCodec()
     assert codec.names[codec.targets(torch.tensor(action)).item()] == name
@@ -154,11 +162,13 @@ def test_expectation_decode_is_the_probability_weighted_mean():
     scores = torch.tensor([2.0, 0.0, 1.0])
     e = torch.exp(scores)
     p = e / e.sum()
-    expected = torch.tensor([
-        -1.0 * p[0] + 1.0 * p[1] + 0.0 * p[2],
-        0.5 * p[1],
-        0.8 * p[2],
-    ])
+    expected = torch.tensor(
+        [
+            -1.0 * p[0] + 1.0 * p[1] + 0.0 * p[2],
+            0.5 * p[1],
+            0.8 * p[2],
+        ]
+    )
     torch.testing.assert_close(codec.scores_to_action(scores), expected)
     # argmax, by contrast, gives the most likely class's action exactly
     torch.testing.assert_close(ClassCodec(classes).scores_to_action(scores), torch.tensor(classes["a"]))
@@ -204,8 +214,9 @@ def test_multilabel_targets_are_the_flags():
     torch.testing.assert_close(codec.targets(actions), expected)
 
 
-@pytest.mark.parametrize("labels", list(itertools.product([0.0, 1.0], repeat=4)),
-                         ids=lambda labels: "".join(str(int(v)) for v in labels))
+@pytest.mark.parametrize(
+    "labels", list(itertools.product([0.0, 1.0], repeat=4)), ids=lambda labels: "".join(str(int(v)) for v in labels)
+)
 def test_multilabel_round_trip_of_every_label_combination(labels):
     codec = MultiLabelCodec()
     labels = torch.tensor(labels)
@@ -267,8 +278,12 @@ def test_regression_targets_are_the_identity():
 def test_regression_squash_stays_inside_the_bounds():
     codec = RegressionCodec()
     g = torch.Generator().manual_seed(3)
-    scores = torch.cat([torch.randn(64, 3, generator=g) * 5,
-                        torch.tensor([[1e4, 1e4, 1e4], [-1e4, -1e4, -1e4], [30.0, 30.0, 30.0], [-30.0, -30.0, -30.0]])])
+    scores = torch.cat(
+        [
+            torch.randn(64, 3, generator=g) * 5,
+            torch.tensor([[1e4, 1e4, 1e4], [-1e4, -1e4, -1e4], [30.0, 30.0, 30.0], [-30.0, -30.0, -30.0]]),
+        ]
+    )
     action = codec.scores_to_action(scores)
     steer, gas, brake = action.unbind(-1)
     # saturates at the bounds for huge scores in float32, but never leaves them

@@ -120,33 +120,50 @@ def test_frame_stack_must_be_positive(store, tmp_path, value):
     assert message == f"env.frame_stack={value} must be >= 1 (1 = no stacking)"
 
 
-@pytest.mark.parametrize("overrides, expected", [
-    (["head=classification", "head.classes.left=[-1,0]"], "head.classes.left=[-1, 0] must be 3 numbers"),
-    (["head=classification", "head.classes.left=fast"], "head.classes.left='fast' must be 3 numbers"),
-    (["head=classification", "~head.classes", "+head.classes={only:[0,0.5,0]}"],
-     "head.classes has ['only'], but a classification head needs at least 2 classes"),
-    (["head=classification", "head.classes.left_gas=[-1,0,0]"],  # a duplicate of `left`
-     "head.classes.left_gas=[-1.0, 0.0, 0.0] has the same flags (left) as head.classes.left"),
-    (["head=classification", "head.classes.gas=[0,0.01,0]"],  # gas below gas_threshold: the flags of `none`...
-     "head.classes.none=[0.0, 0.0, 0.0] has the same flags (none set) as head.classes.gas"),  # ...which comes later
-    (["head=classification", "head.decode=sideways"], "head.decode='sideways' is not one of argmax, expectation"),
-    (["head=multilabel", "head.decode=sideways"], "head.decode='sideways' is not one of threshold, expectation"),
-    (["head=multilabel", "head.targets=fuzzy"], "head.targets='fuzzy' is not one of hard, soft"),
-])
+@pytest.mark.parametrize(
+    "overrides, expected",
+    [
+        (["head=classification", "head.classes.left=[-1,0]"], "head.classes.left=[-1, 0] must be 3 numbers"),
+        (["head=classification", "head.classes.left=fast"], "head.classes.left='fast' must be 3 numbers"),
+        (
+            ["head=classification", "~head.classes", "+head.classes={only:[0,0.5,0]}"],
+            "head.classes has ['only'], but a classification head needs at least 2 classes",
+        ),
+        (
+            ["head=classification", "head.classes.left_gas=[-1,0,0]"],  # a duplicate of `left`
+            "head.classes.left_gas=[-1.0, 0.0, 0.0] has the same flags (left) as head.classes.left",
+        ),
+        (
+            ["head=classification", "head.classes.gas=[0,0.01,0]"],  # gas below gas_threshold: the flags of `none`...
+            "head.classes.none=[0.0, 0.0, 0.0] has the same flags (none set) as head.classes.gas",
+        ),  # ...which comes later
+        (["head=classification", "head.decode=sideways"], "head.decode='sideways' is not one of argmax, expectation"),
+        (["head=multilabel", "head.decode=sideways"], "head.decode='sideways' is not one of threshold, expectation"),
+        (["head=multilabel", "head.targets=fuzzy"], "head.targets='fuzzy' is not one of hard, soft"),
+    ],
+)
 def test_incompatible_heads_are_refused(store, tmp_path, overrides, expected):
     assert _refused(store, tmp_path, ValueError, *overrides).startswith(expected)
 
 
-@pytest.mark.parametrize("overrides", [["optimizer.lr=0"], ["optimizer.lr=-1"], ["optimizer=sgd", "optimizer.lr=0"],
-                                       ["optimizer=adamw", "optimizer.lr=fast"]])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["optimizer.lr=0"],
+        ["optimizer.lr=-1"],
+        ["optimizer=sgd", "optimizer.lr=0"],
+        ["optimizer=adamw", "optimizer.lr=fast"],
+    ],
+)
 def test_learning_rate_must_be_positive(store, tmp_path, overrides):
     value = overrides[-1].split("=")[1]
     message = _refused(store, tmp_path, ValueError, *overrides)
     assert message == f"optimizer.lr={value} must be a number > 0 (e.g. optimizer.lr=1e-3)"
 
 
-@pytest.mark.parametrize("key", ["train.steps", "train.batch_size", "train.eval_every", "train.log_every",
-                                 "train.threads", "workers"])
+@pytest.mark.parametrize(
+    "key", ["train.steps", "train.batch_size", "train.eval_every", "train.log_every", "train.threads", "workers"]
+)
 def test_counts_must_be_positive(store, tmp_path, key):
     assert _refused(store, tmp_path, ValueError, f"{key}=0") == f"{key}=0 must be a whole number >= 1"
 
@@ -154,16 +171,18 @@ def test_counts_must_be_positive(store, tmp_path, key):
 @pytest.mark.parametrize("value", [2, 5, -1])
 def test_validation_must_leave_training_episodes(store, tmp_path, value):
     message = _refused(store, tmp_path, ValueError, f"data.val_episodes={value}")
-    assert message == (f"data.val_episodes={value} must be from 0 to 1, leaving at least one of the 2 episodes "
-                       f"for training")
+    assert message == (
+        f"data.val_episodes={value} must be from 0 to 1, leaving at least one of the 2 episodes for training"
+    )
 
 
 def test_init_from_a_directory_without_checkpoint(store, tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
     message = _refused(store, tmp_path, CheckpointError, f"train.init_from='{empty}'")
-    assert message == (f"{empty / 'checkpoint.pt'} does not exist; give train.init_from=<a training run directory "
-                       f"with checkpoint.pt>")
+    assert message == (
+        f"{empty / 'checkpoint.pt'} does not exist; give train.init_from=<a training run directory with checkpoint.pt>"
+    )
 
 
 def test_evaluate_a_missing_run_directory(tmp_path):

@@ -1,74 +1,28 @@
 """Concurrent collection of one named store: one process collects, the others wait and reuse it.
 
 Every process is a real ``python -m carbc.<entry point>``. To make two collections of
-the same store overlap without racing the clock, :class:`PauseCollection` (a Hydra
+the same store overlap without racing the clock, :class:`~tests.processes.PauseMidEpisode` (a Hydra
 callback) holds the first one mid-episode until the test sees the second one wait.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
-from hydra.experimental.callback import Callback
 
 from carbc.config import compose_config, group_dict
 from carbc.demos.collection import collect_expert_store
 from carbc.demos.store import DemoStore
-from carbc.sim.expert import ScriptedExpert
+from tests.processes import start, wait_until
 
-REPO = Path(__file__).resolve().parents[1]
 WAIT_S = 300  # generous: a stuck process fails the test, a slow machine does not
 SEEDS = [100000, 100001]
 COLLECT = ["episodes=2", "max_steps=30", "workers=1", "name=two"]
 WAITS = "waiting for another process collecting"
-
-
-class PauseCollection(Callback):
-    """A Hydra callback: ``steps`` steps into its first episode the expert writes ``marker`` and waits for ``release``.
-
-    No pause when ``marker`` already exists: a process started after it goes straight through.
-    """
-
-    def __init__(self, marker: str, release: str, steps: int = 10):
-        self.marker, self.release, self.steps = Path(marker), Path(release), steps
-
-    def on_job_start(self, config, **kwargs) -> None:
-        if self.marker.exists():
-            return
-        act, calls = ScriptedExpert.act, 0
-
-        def act_then_pause(expert, env):
-            nonlocal calls
-            calls += 1
-            if calls == self.steps:
-                self.marker.write_text(str(os.getpid()))
-                while not self.release.exists():
-                    time.sleep(0.05)
-            return act(expert, env)
-
-        ScriptedExpert.act = act_then_pause
-
-
-def _start(module: str, args: list[str], log: Path) -> subprocess.Popen:
-    """``python -m <module> <args>`` in the repository (so ``tests.*`` targets import), output to ``log``."""
-    with open(log, "w") as out:
-        return subprocess.Popen([sys.executable, "-m", module, *args], cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
-
-
-def _wait_until(condition, processes: list[subprocess.Popen], log: Path) -> None:
-    """Poll ``condition()`` until true; fail if a process ends first or nothing happens for ``WAIT_S``."""
-    deadline = time.monotonic() + WAIT_S
-    while not condition():
-        for process in processes:
-            assert process.poll() is None, f"exited {process.returncode} early:\n{log.read_text()[-3000:]}"
-        assert time.monotonic() < deadline, f"still waiting:\n{log.read_text()[-3000:]}"
-        time.sleep(0.05)
 
 
 def _finish(process: subprocess.Popen, log: Path) -> str:
@@ -100,17 +54,21 @@ def _assert_one_store_like(demos: Path, single: DemoStore) -> None:
 def test_a_second_collection_of_the_same_store_waits_for_the_first_and_reuses_it(tmp_path, single):
     demos = tmp_path / "experiments" / "demos"
     marker, release = tmp_path / "paused", tmp_path / "release"
-    args = [*COLLECT, f"paths.root_dir='{tmp_path}'",
-            "+hydra.callbacks.pause._target_=tests.test_concurrency.PauseCollection",
-            f"+hydra.callbacks.pause.marker='{marker}'", f"+hydra.callbacks.pause.release='{release}'"]
+    args = [
+        *COLLECT,
+        f"paths.root_dir='{tmp_path}'",
+        "+hydra.callbacks.pause._target_=tests.processes.PauseMidEpisode",
+        f"+hydra.callbacks.pause.marker='{marker}'",
+        f"+hydra.callbacks.pause.release='{release}'",
+    ]
     first_log, second_log = tmp_path / "first.log", tmp_path / "second.log"
-    first = _start("carbc.collect", args, first_log)
+    first = start("carbc.collect", args, first_log)
     try:
-        _wait_until(marker.exists, [first], first_log)  # mid-episode, the store's lock held
-        second = _start("carbc.collect", args, second_log)  # the very same command
+        wait_until(marker.exists, [first], first_log)  # mid-episode, the store's lock held
+        second = start("carbc.collect", args, second_log)  # the very same command
         try:
             # it waits (the fixed code), or it collects the store itself and ends (the race this test is about)
-            _wait_until(lambda: WAITS in second_log.read_text() or second.poll() is not None, [first], second_log)
+            wait_until(lambda: WAITS in second_log.read_text() or second.poll() is not None, [first], second_log)
             assert second.poll() is None, f"did not wait:\n{second_log.read_text()[-3000:]}"
             release.touch()
             first_out, second_out = _finish(first, first_log), _finish(second, second_log)
@@ -131,7 +89,7 @@ def test_two_collections_of_the_same_store_started_at_once_write_it_once(tmp_pat
     demos = tmp_path / "experiments" / "demos"
     args = [*COLLECT, f"paths.root_dir='{tmp_path}'"]
     logs = [tmp_path / "a.log", tmp_path / "b.log"]
-    processes = [_start("carbc.collect", args, log) for log in logs]
+    processes = [start("carbc.collect", args, log) for log in logs]
     try:
         outs = [_finish(process, log) for process, log in zip(processes, logs, strict=True)]
     finally:
@@ -148,12 +106,29 @@ def test_two_collections_of_the_same_store_started_at_once_write_it_once(tmp_pat
 
 
 def test_a_parallel_sweep_from_no_store_collects_it_once_and_runs_every_job(tmp_path):
-    args = [sys.executable, "-m", "carbc.train", "-m", "hydra/launcher=parallel", "train.threads=1", "workers=1",
-            "head=regression,classification", "experiment=fast_dev_run", f"paths.root_dir='{tmp_path}'",
-            # smaller than fast_dev_run where the store does not depend on it: the network, steps, scoring
-            "train.steps=6", "train.eval_every=3", "train.log_every=2", "train.batch_size=8",
-            "protocol.seeds=[1000]", "protocol.max_steps=10", "network.channels=[4,8]", "network.kernels=[5,3]",
-            "network.strides=[4,4]", "network.hidden=[16]"]
+    args = [
+        sys.executable,
+        "-m",
+        "carbc.train",
+        "-m",
+        "hydra/launcher=parallel",
+        "train.threads=1",
+        "workers=1",
+        "head=regression,classification",
+        "experiment=fast_dev_run",
+        f"paths.root_dir='{tmp_path}'",
+        # smaller than fast_dev_run where the store does not depend on it: the network, steps, scoring
+        "train.steps=6",
+        "train.eval_every=3",
+        "train.log_every=2",
+        "train.batch_size=8",
+        "protocol.seeds=[1000]",
+        "protocol.max_steps=10",
+        "network.channels=[4,8]",
+        "network.kernels=[5,3]",
+        "network.strides=[4,4]",
+        "network.hidden=[16]",
+    ]
     done = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=WAIT_S)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     (sweep,) = (tmp_path / "experiments" / "fast_dev_run" / "multirun").iterdir()

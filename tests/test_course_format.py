@@ -27,9 +27,7 @@ def random_frames(n: int = N_FRAMES, seed: int = 0, episode: int = 0):
     """``n`` frames with random pixels and valid actions (including the range ends)."""
     rng = np.random.default_rng(seed)
     pixels = rng.integers(0, 256, size=(n, 96, 96, 3), dtype=np.uint8)
-    action = np.stack(
-        [rng.uniform(-1, 1, n), rng.uniform(0, 1, n), rng.uniform(0, 1, n)], axis=1
-    ).astype(np.float32)
+    action = np.stack([rng.uniform(-1, 1, n), rng.uniform(0, 1, n), rng.uniform(0, 1, n)], axis=1).astype(np.float32)
     action[0] = [-1.0, 0.0, 1.0]  # the bounds themselves are valid
     action[-1] = [1.0, 1.0, 0.0]
     reward = rng.normal(size=n).astype(np.float32)
@@ -260,10 +258,18 @@ def cli_runs(tmp_path_factory):
             folder, named = good_folder(folders / "good", n=3, seed=7), None
         else:
             folder, named, _ = bad_folder(folders, case)
-        command = [sys.executable, "-m", "carbc.collect", "source=folder", f"path={folder}",
-                   f"paths.root_dir={root}", f"name={_store_name(case)}"]
-        process = subprocess.Popen(command, cwd=root, env=env, stdout=subprocess.PIPE,
-                                   stderr=subprocess.PIPE, text=True)
+        command = [
+            sys.executable,
+            "-m",
+            "carbc.collect",
+            "source=folder",
+            f"path={folder}",
+            f"paths.root_dir={root}",
+            f"name={_store_name(case)}",
+        ]
+        process = subprocess.Popen(
+            command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         started[case] = (process, root, folder, named)
     results = {}
     for case, (process, root, folder, named) in started.items():
@@ -286,7 +292,7 @@ def _only_hydra_log_dirs(experiments: Path) -> None:
 
 @pytest.mark.parametrize("case", [c for c in CLI_CASES if c != "good"])
 def test_cli_bad_folder_reports_one_error_line_and_writes_nothing(cli_runs, case):
-    returncode, stdout, stderr, root, folder, named = cli_runs[case]
+    returncode, stdout, stderr, root, _folder, named = cli_runs[case]
     assert returncode != 0, (stdout, stderr)
     assert "Traceback" not in stderr, stderr
     error_lines = [line for line in stderr.splitlines() if line.startswith("error:")]

@@ -36,13 +36,21 @@ def learner_run(store_path, tmp_path_factory) -> Path:
 
 
 def _tiny_dagger(store: Path, root: Path) -> list[str]:
-    return [*TINY, f"data.store={store}", f"paths.root_dir='{root}'", "dagger.rounds=2", "dagger.episodes=2",
-            "dagger.max_steps=30", "dagger.steps_per_round=4"]
+    return [
+        *TINY,
+        f"data.store={store}",
+        f"paths.root_dir='{root}'",
+        "dagger.rounds=2",
+        "dagger.episodes=2",
+        "dagger.max_steps=30",
+        "dagger.steps_per_round=4",
+    ]
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "carbc.dagger", *args], check=False, capture_output=True, text=True,
-                          timeout=600, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "carbc.dagger", *args], check=False, capture_output=True, text=True, timeout=600, cwd=cwd
+    )
 
 
 # ---------------------------------------------------------------------------------------------- beta schedule
@@ -57,10 +65,15 @@ def test_beta_schedule_values():
     assert beta_schedule(d.beta, int(d.rounds)) == pytest.approx([0.5 * 0.5**i for i in range(int(d.rounds))])
 
 
-@pytest.mark.parametrize("schedule", [{"kind": "cosine", "start": 0.5},
-                                      {"kind": "constant", "start": 1.5},
-                                      {"kind": "linear", "start": 1.0, "end": -0.5},
-                                      {"kind": "exponential", "start": 0.5, "decay": 3.0}])
+@pytest.mark.parametrize(
+    "schedule",
+    [
+        {"kind": "cosine", "start": 0.5},
+        {"kind": "constant", "start": 1.5},
+        {"kind": "linear", "start": 1.0, "end": -0.5},
+        {"kind": "exponential", "start": 0.5, "decay": 3.0},
+    ],
+)
 def test_beta_schedule_rejects_bad_kinds_and_betas(schedule):
     with pytest.raises(ValueError, match=r"dagger\.beta"):
         beta_schedule(schedule, 3)
@@ -205,7 +218,7 @@ def test_run_dagger_aggregate_store_keeps_demos_and_tags_rounds(dagger_run, stor
         episode = store.episode(i)
         assert torch.equal(episode["step"], torch.arange(len(episode), dtype=torch.int32))
 
-    rollout_seeds = [s for s, r in zip(manifest["seeds"], manifest["rounds"]) if r >= 1]
+    rollout_seeds = [s for s, r in zip(manifest["seeds"], manifest["rounds"], strict=False) if r >= 1]
     assert rollout_seeds == [600000, 600001, 600002, 600003]
     # the shipped config's whole rollout range is disjoint from every other seed list
     d = compose_config("dagger").dagger
@@ -237,8 +250,11 @@ def test_run_dagger_rounds_fine_tune_and_the_run_drives(dagger_run):
     assert action.shape == (3,) and action.dtype == np.float32 and np.isfinite(action).all()
 
 
-@pytest.mark.parametrize("policy", [[], ["head=mixture", "head.components=2"], ["network=gru", "train.sequence_length=4"]],
-                         ids=["regression", "mixture", "gru"])
+@pytest.mark.parametrize(
+    "policy",
+    [[], ["head=mixture", "head.components=2"], ["network=gru", "train.sequence_length=4"]],
+    ids=["regression", "mixture", "gru"],
+)
 def test_cli_runs_the_rounds(store_path, tmp_path, policy):
     done = _cli(*_tiny_dagger(store_path, tmp_path), *policy, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]

@@ -100,8 +100,13 @@ def test_load_in_a_new_process_gives_identical_frames(store, episodes, tmp_path)
         torch.save({k: v.as_subclass(torch.Tensor).clone() for k, v in frames.items()}, sys.argv[2])
         """
     )
-    result = subprocess.run([sys.executable, "-c", script, str(store.path), str(out)],
-                            cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(store.path), str(out)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
     loaded = torch.load(out)
     for key in FRAME_KEYS:
@@ -345,8 +350,12 @@ def test_loaded_buffer_samples_stored_frames(store, episodes):
 
 
 def test_concat_episodes_renumbers_in_order():
-    a = torch.cat([episode_frames(torch.zeros(2, 96, 96, 3), torch.zeros(2, 3), torch.zeros(2), 0),
-                   episode_frames(torch.ones(1, 96, 96, 3), torch.zeros(1, 3), torch.zeros(1), 1)])
+    a = torch.cat(
+        [
+            episode_frames(torch.zeros(2, 96, 96, 3), torch.zeros(2, 3), torch.zeros(2), 0),
+            episode_frames(torch.ones(1, 96, 96, 3), torch.zeros(1, 3), torch.zeros(1), 1),
+        ]
+    )
     b = episode_frames(torch.full((2, 96, 96, 3), 7), torch.ones(2, 3), torch.ones(2), 5)
     both = concat_episodes([a, b])
     assert both["episode"].tolist() == [0, 0, 1, 2, 2]

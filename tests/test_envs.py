@@ -1,4 +1,4 @@
-"""The TorchRL env pipeline: seeding, specs for every option, observation layout, the lean step."""
+"""The TorchRL env pipeline: seeding, specs for every option, observation layout, TorchRL's own step."""
 
 from __future__ import annotations
 
@@ -105,8 +105,8 @@ def test_frame_image_equals_torchrls_transforms_chained(env_cfg, color, mask_sco
 
 
 @pytest.mark.parametrize("frame_stack", [1, 4])
-def test_lean_step_equals_torchrls_transformed_env(env_cfg, frame_stack):
-    """carbc's step (no inverse pass) gives exactly what TorchRL's own TransformedEnv gives."""
+def test_the_env_step_equals_torchrls_transformed_env(env_cfg, frame_stack):
+    """carbc's env (one thread) gives exactly what TorchRL's own TransformedEnv gives."""
     cfg = _cfg(env_cfg, frame_stack=frame_stack, max_steps=40)
     plain = TransformedEnv(GymEnv(cfg["id"], max_episode_steps=40), observation_transforms(cfg))
     ours = make_env(cfg)
@@ -119,7 +119,7 @@ def test_lean_step_equals_torchrls_transformed_env(env_cfg, frame_stack):
 
 
 def test_a_transform_with_an_inverse_still_gets_its_inverse_pass(env_cfg):
-    """An appended action-side transform makes the step take TorchRL's full path again."""
+    """An appended action-side transform (e.g. an action rescaling) gets TorchRL's inverse pass."""
     renamed = RenameTransform(in_keys=[], out_keys=[], in_keys_inv=["action"], out_keys_inv=["steer_gas_brake"])
     env = make_env(env_cfg, extra_transforms=[renamed])
     td = env.reset(seed=SEEDS[0]).set("steer_gas_brake", torch.tensor([0.0, 1.0, 0.0]))

@@ -19,14 +19,30 @@ from tests.tiny import tiny_store, train_tiny
 
 SUMMARY_KEYS = {"mean", "std", "min", "median", "max", "lap_share", "grass_share", "episodes", "steps"}
 CSV_HEADER = "seed,reward,steps,terminated,lap_finished,grass_steps,expert_reward"
-E2E = ["protocol=validation", "protocol.name=val", "protocol.count=2", "protocol.max_steps=20", "benchmark.count=2",
-       "benchmark.max_steps=20", "workers=2", "video.format=gif"]
+E2E = [
+    "protocol=validation",
+    "protocol.name=val",
+    "protocol.count=2",
+    "protocol.max_steps=20",
+    "benchmark.count=2",
+    "benchmark.max_steps=20",
+    "workers=2",
+    "video.format=gif",
+]
 
 
 def _evaluate(*overrides: str, cwd: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONIOENCODING": "utf-8"}
-    return subprocess.run([sys.executable, "-m", "carbc.evaluate", *overrides], check=False, capture_output=True,
-                          text=True, encoding="utf-8", timeout=600, cwd=cwd, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "carbc.evaluate", *overrides],
+        check=False,
+        capture_output=True,
+        text=True,
+        encoding="utf-8",
+        timeout=600,
+        cwd=cwd,
+        env=env,
+    )
 
 
 def _listing(directory: Path) -> list[str]:
@@ -119,10 +135,22 @@ def test_a_second_call_reuses_the_expert_cache(end_to_end):
 
 
 def _evaluate_in_process(run_dir: Path, root: Path) -> list[dict]:
-    cfg = compose_config("evaluate", ["policy=run", f"run_dir='{run_dir}'", "protocol=validation",
-                                      "protocol.name=val", "protocol.seeds=[1000]", "protocol.max_steps=10",
-                                      "benchmark=null", "compare_expert=false", "video.episodes=[]", "workers=1",
-                                      f"paths.root_dir='{root}'"])
+    cfg = compose_config(
+        "evaluate",
+        [
+            "policy=run",
+            f"run_dir='{run_dir}'",
+            "protocol=validation",
+            "protocol.name=val",
+            "protocol.seeds=[1000]",
+            "protocol.max_steps=10",
+            "benchmark=null",
+            "compare_expert=false",
+            "video.episodes=[]",
+            "workers=1",
+            f"paths.root_dir='{root}'",
+        ],
+    )
     return run(cfg)
 
 
@@ -140,9 +168,18 @@ def test_classification_runs_get_a_confusion_matrix(tiny, tmp_path):
 
 
 def test_the_expert_is_its_own_reference(tmp_path):
-    done = _evaluate("policy=expert", "protocol=validation", "protocol.name=val", "protocol.count=2",
-                     "protocol.max_steps=20", "benchmark=null", "video.episodes=[]", "workers=1",
-                     f"paths.root_dir='{tmp_path}'", cwd=tmp_path)
+    done = _evaluate(
+        "policy=expert",
+        "protocol=validation",
+        "protocol.name=val",
+        "protocol.count=2",
+        "protocol.max_steps=20",
+        "benchmark=null",
+        "video.episodes=[]",
+        "workers=1",
+        f"paths.root_dir='{tmp_path}'",
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     assert "total score (val, 2 seeds, 20 steps, policy=expert)" in done.stdout
     found = list(tmp_path.glob("experiments/evaluate/*/eval/val.json"))
@@ -159,10 +196,14 @@ SMALL = ["protocol=validation", "protocol.name=bad", "protocol.count=2", "protoc
 BAD = {
     "missing run": (["policy=run", "run_dir='{tmp}/nope'", *SMALL], "nope"),
     "unknown policy": (["policy=nobody", "run_dir='{run}'", *SMALL], "nobody"),
-    "video of a seed outside the protocol": (["policy=run", "run_dir='{run}'", *SMALL, "video.episodes=[12345]"],
-                                             "12345"),
-    "protocol named like the benchmark": (["policy=run", "run_dir='{run}'", "protocol=benchmark", "protocol.count=1",
-                                           "protocol.max_steps=5"], "both named"),
+    "video of a seed outside the protocol": (
+        ["policy=run", "run_dir='{run}'", *SMALL, "video.episodes=[12345]"],
+        "12345",
+    ),
+    "protocol named like the benchmark": (
+        ["policy=run", "run_dir='{run}'", "protocol=benchmark", "protocol.count=1", "protocol.max_steps=5"],
+        "both named",
+    ),
 }
 
 
@@ -171,8 +212,13 @@ def test_bad_input_is_one_sentence_and_writes_nothing(case, tiny, tmp_path):
     overrides, named = BAD[case]
     run_dir = tiny["run"]
     before = _listing(run_dir / "eval")
-    args = [*(o.format(tmp=tmp_path, run=run_dir) for o in overrides), "benchmark.count=1", "benchmark.max_steps=5",
-            "workers=1", f"paths.root_dir='{tmp_path}'"]
+    args = [
+        *(o.format(tmp=tmp_path, run=run_dir) for o in overrides),
+        "benchmark.count=1",
+        "benchmark.max_steps=5",
+        "workers=1",
+        f"paths.root_dir='{tmp_path}'",
+    ]
     done = _evaluate(*args, cwd=tmp_path)
     assert done.returncode == 2, (done.stdout[-2000:], done.stderr[-3000:])
     assert "Traceback" not in done.stderr
@@ -233,6 +279,11 @@ def test_benchmark_seeds_are_held_out():
     assert set(validation) <= set(range(1000, 2000))
     assert set(check) <= set(range(300000, 301000))
     assert BENCH_SEEDS_START == 400000
-    used = course | set(range(100000, 101000)) | set(range(1000, 2000)) | set(range(300000, 301000)) \
+    used = (
+        course
+        | set(range(100000, 101000))
+        | set(range(1000, 2000))
+        | set(range(300000, 301000))
         | set(range(400000, 401000))
+    )
     assert not set(seeds) & used

@@ -13,7 +13,7 @@
 Every process is a real ``python -m carbc.<entry point>`` and every signal a real one.
 To stop a process at a chosen point without racing the clock, the test drives it
 through Hydra's own extension points: training logs through :class:`PausingLogger`
-(``logger._target_``), collection runs a :class:`PauseMidEpisode` callback
+(``logger._target_``), collection runs a :class:`~tests.processes.PauseMidEpisode` callback
 (``hydra.callbacks``). Each writes a marker file at its point and waits there; the test
 sees the marker and sends the signal. Both pause only once (no marker yet), so the very
 same command line, run again, goes straight through.
@@ -21,29 +21,23 @@ same command line, run again, goes straight through.
 
 from __future__ import annotations
 
-import os
 import shlex
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
-from hydra.experimental.callback import Callback
 from torchrl.record.loggers import CSVLogger
 
 from carbc.config import compose_config, group_dict
 from carbc.demos.collection import collect_expert_store
 from carbc.demos.store import FRAME_KEYS, DemoStore, load_episode
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint
-from carbc.sim.expert import ScriptedExpert
+from tests.processes import REPO, WAIT_S, pause, start, wait_until
 from tests.test_bad_config import _one_sentence
 from tests.tiny import TINY, tiny_store, train_tiny
-
-REPO = Path(__file__).resolve().parents[1]
-WAIT_S = 600  # generous: a stuck process fails the test, a slow machine does not
 
 
 def _with(base: list[str], *overrides: str) -> list[str]:
@@ -61,13 +55,6 @@ COLLECT = ["episodes=4", "max_steps=40", "workers=1", "name=four"]
 # ---------------------------------------------------------------- pause points (they run in the child process)
 
 
-def _pause(marker: Path, release: Path | None) -> None:
-    """Say where we are (``marker``), then wait for ``release`` (forever without one: for the kill)."""
-    marker.write_text(str(os.getpid()))
-    while release is None or not release.exists():
-        time.sleep(0.05)
-
-
 class PausingLogger(CSVLogger):
     """The CSV logger, except that the first time ``pause_at`` is logged it pauses (:func:`_pause`).
 
@@ -82,57 +69,19 @@ class PausingLogger(CSVLogger):
     def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
         super().log_scalar(name, value, step=step)
         if step == self.pause_at and not self.marker.exists():
-            _pause(self.marker, self.release)
-
-
-class PauseMidEpisode(Callback):
-    """A Hydra callback: once the file ``after`` exists, the expert pauses ``steps`` steps into its next episode.
-
-    No pause when ``marker`` already exists (the re-run).
-    """
-
-    def __init__(self, after: str, marker: str, steps: int = 20):
-        self.after, self.marker, self.steps = Path(after), Path(marker), steps
-
-    def on_job_start(self, config, **kwargs) -> None:
-        if self.marker.exists():
-            return
-        act, calls = ScriptedExpert.act, 0
-
-        def act_then_pause(expert, env):
-            nonlocal calls
-            calls += self.after.exists()
-            if calls == self.steps:
-                _pause(self.marker, None)
-            return act(expert, env)
-
-        ScriptedExpert.act = act_then_pause
+            pause(self.marker, self.release)
 
 
 # ---------------------------------------------------------------- processes
 
 
-def _start(module: str, args: list[str], log: Path) -> subprocess.Popen:
-    """``python -m <module> <args>`` in the repository (so ``tests.*`` targets import), output to ``log``."""
-    with open(log, "w") as out:
-        return subprocess.Popen([sys.executable, "-m", module, *args], cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
-
-
 def _run(args: list[str], log: Path) -> tuple[int, str]:
     """Run a command line (``python -m ...``) to its end; (exit code, its output)."""
     with open(log, "w") as out:
-        code = subprocess.run([sys.executable, *args[1:]], cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                              timeout=WAIT_S).returncode
+        code = subprocess.run(
+            [sys.executable, *args[1:]], cwd=REPO, stdout=out, stderr=subprocess.STDOUT, timeout=WAIT_S
+        ).returncode
     return code, log.read_text()
-
-
-def _wait_until(condition, process: subprocess.Popen, log: Path) -> None:
-    """Poll ``condition()`` until true; fail if ``process`` ends first or nothing happens for ``WAIT_S``."""
-    deadline = time.monotonic() + WAIT_S
-    while not condition():
-        assert process.poll() is None, f"exited {process.returncode} early:\n{log.read_text()[-3000:]}"
-        assert time.monotonic() < deadline, f"still waiting:\n{log.read_text()[-3000:]}"
-        time.sleep(0.05)
 
 
 # ---------------------------------------------------------------- training
@@ -144,13 +93,25 @@ def store(tmp_path_factory) -> Path:
 
 
 def _train_args(store: Path, root: Path, run_dir: Path, *more: str) -> list[str]:
-    return ["python", "-m", "carbc.train", *TRAIN, f"data.store='{store}'", f"paths.root_dir='{root}'",
-            f"hydra.run.dir='{run_dir}'", *more]
+    return [
+        "python",
+        "-m",
+        "carbc.train",
+        *TRAIN,
+        f"data.store='{store}'",
+        f"paths.root_dir='{root}'",
+        f"hydra.run.dir='{run_dir}'",
+        *more,
+    ]
 
 
 def _pausing(at: int, marker: Path, release: Path | None = None) -> list[str]:
-    return ["logger._target_=tests.test_faults.PausingLogger", f"+logger.pause_at={at}", f"+logger.marker='{marker}'",
-            *([f"+logger.release='{release}'"] if release else [])]
+    return [
+        "logger._target_=tests.test_faults.PausingLogger",
+        f"+logger.pause_at={at}",
+        f"+logger.marker='{marker}'",
+        *([f"+logger.release='{release}'"] if release else []),
+    ]
 
 
 def _metrics(run_dir: Path) -> dict[str, str]:
@@ -178,8 +139,8 @@ def _assert_same_run(run_dir: Path, whole: Path) -> None:
 def test_kill_9_mid_training_then_resume_is_bit_identical(store, whole, tmp_path):
     run_dir, marker = tmp_path / "run", tmp_path / "paused"
     args = _train_args(store, tmp_path, run_dir, *_pausing(17, marker))
-    training = _start("carbc.train", args[3:], tmp_path / "killed.log")
-    _wait_until(marker.exists, training, tmp_path / "killed.log")
+    training = start("carbc.train", args[3:], tmp_path / "killed.log")
+    wait_until(marker.exists, training, tmp_path / "killed.log")
     assert torch.load(run_dir / LAST, weights_only=True)["step"] == 15  # the last save before step 17
     training.send_signal(signal.SIGKILL)
     assert training.wait(timeout=WAIT_S) == -signal.SIGKILL
@@ -193,11 +154,11 @@ def test_kill_9_mid_training_then_resume_is_bit_identical(store, whole, tmp_path
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_ctrl_c_or_sigterm_saves_the_current_step_and_the_printed_command_resumes_it(store, whole, tmp_path, signum):
     run_dir, marker, release, log = tmp_path / "run", tmp_path / "paused", tmp_path / "go", tmp_path / "signal.log"
-    training = _start("carbc.train", _train_args(store, tmp_path, run_dir, *_pausing(12, marker, release))[3:], log)
-    _wait_until(marker.exists, training, log)
+    training = start("carbc.train", _train_args(store, tmp_path, run_dir, *_pausing(12, marker, release))[3:], log)
+    wait_until(marker.exists, training, log)
     training.send_signal(signum)  # during step 12 (not a validation step)
     name = signal.Signals(signum).name
-    _wait_until(lambda: f"interrupt ({name}): stopping after this step" in log.read_text(), training, log)
+    wait_until(lambda: f"interrupt ({name}): stopping after this step" in log.read_text(), training, log)
     release.touch()
     assert training.wait(timeout=WAIT_S) == 128 + signum  # 130, 143: what a shell reports for the signal
     out = log.read_text()
@@ -221,16 +182,22 @@ def test_kill_9_mid_collection_keeps_finished_episodes_and_the_rerun_fills_in_th
     demos = tmp_path / "experiments" / "demos"
     partial, marker = demos / ".four.partial", tmp_path / "paused"
     first = partial / f"seed-{SEEDS[0]}.pt"
-    args = [*COLLECT, f"paths.root_dir='{tmp_path}'", "+hydra.callbacks.pause._target_=tests.test_faults.PauseMidEpisode",
-            f"+hydra.callbacks.pause.after='{first}'", f"+hydra.callbacks.pause.marker='{marker}'"]
-    collecting = _start("carbc.collect", args, tmp_path / "killed.log")
-    _wait_until(marker.exists, collecting, tmp_path / "killed.log")  # 20 steps into the second episode
+    args = [
+        *COLLECT,
+        f"paths.root_dir='{tmp_path}'",
+        "+hydra.callbacks.pause._target_=tests.processes.PauseMidEpisode",
+        f"+hydra.callbacks.pause.after='{first}'",
+        f"+hydra.callbacks.pause.marker='{marker}'",
+    ]
+    collecting = start("carbc.collect", args, tmp_path / "killed.log")
+    wait_until(marker.exists, collecting, tmp_path / "killed.log")  # 20 steps into the second episode
     collecting.send_signal(signal.SIGKILL)
     assert collecting.wait(timeout=WAIT_S) == -signal.SIGKILL
 
     cfg = compose_config("collect")
-    want = collect_expert_store(tmp_path / "uninterrupted", group_dict(cfg, "env"), group_dict(cfg, "expert"), SEEDS,
-                                40, workers=1)
+    want = collect_expert_store(
+        tmp_path / "uninterrupted", group_dict(cfg, "env"), group_dict(cfg, "expert"), SEEDS, 40, workers=1
+    )
     assert not (demos / "four").exists()  # no store yet; the finished episode is whole, the second left nothing
     assert sorted(p.name for p in partial.iterdir()) == ["job.json", first.name]
     assert (load_episode(first) == want.episode(0).select(*FRAME_KEYS)).all()
@@ -270,9 +237,13 @@ def bad_checkpoints(whole, tmp_path) -> dict[str, tuple[Path, str]]:
     data = (whole / CHECKPOINT).read_bytes()
     (truncated / CHECKPOINT).write_bytes(data[: len(data) // 2])
     torch.save({"network": _WritesAFile(tmp_path / "pwned"), "config": {"env": {}}}, hostile / CHECKPOINT)
-    return {"truncated": (truncated, f"it is truncated or damaged ({len(data) // 2} bytes; "),
-            "pickled code": (hostile, "it holds pickled code or objects, which "
-                                      "torch.load(weights_only=True) refuses to run")}
+    return {
+        "truncated": (truncated, f"it is truncated or damaged ({len(data) // 2} bytes; "),
+        "pickled code": (
+            hostile,
+            "it holds pickled code or objects, which torch.load(weights_only=True) refuses to run",
+        ),
+    }
 
 
 @pytest.mark.parametrize("kind", ["truncated", "pickled code"])
@@ -285,8 +256,12 @@ def test_a_bad_checkpoint_is_one_clear_sentence(bad_checkpoints, tmp_path, kind)
     assert message.startswith(f"{file} is not a readable carbc checkpoint: {reason}"), message
     assert message.endswith("; re-train or pick another run") and "\n" not in message, message
 
-    done = subprocess.run([sys.executable, "-m", "carbc.evaluate", "policy=run", f"run_dir='{run_dir}'",
-                           f"paths.root_dir='{tmp_path}'"], capture_output=True, text=True, timeout=WAIT_S)
+    done = subprocess.run(
+        [sys.executable, "-m", "carbc.evaluate", "policy=run", f"run_dir='{run_dir}'", f"paths.root_dir='{tmp_path}'"],
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S,
+    )
     assert _one_sentence(done, str(file), reason) == f"error: {message}"
     assert not (tmp_path / "pwned").exists()  # the pickled code never ran
 
@@ -317,5 +292,9 @@ def test_resume_with_another_network_is_one_clear_sentence(store, whole, tmp_pat
         train_tiny(store, run_dir, "resume=true", "network.hidden=[32]")
     message = str(caught.value)
     assert message.startswith(f"{run_dir / LAST} does not fit this config (") and "size mismatch" in message
-    assert message.endswith(f"resume with the overrides that started the run, or delete it to train {run_dir} again "
-                            f"from step 1") and "\n" not in message, message
+    assert (
+        message.endswith(
+            f"resume with the overrides that started the run, or delete it to train {run_dir} again from step 1"
+        )
+        and "\n" not in message
+    ), message

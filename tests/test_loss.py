@@ -41,11 +41,14 @@ def make_batch(seed: int = 0, batch: int = B, action_key: str = "action") -> Ten
     steer = torch.rand(batch, generator=g) * 2 - 1
     gas = torch.rand(batch, generator=g) * (torch.rand(batch, generator=g) < 0.6)
     brake = torch.rand(batch, generator=g) * (torch.rand(batch, generator=g) < 0.3)
-    return TensorDict({
-        "observation": torch.rand(batch, 2, 96, 96, generator=g),
-        "sensors": torch.rand(batch, 7, generator=g) * 2 - 1,
-        action_key: torch.stack([steer, gas, brake], dim=-1),
-    }, batch_size=[batch])
+    return TensorDict(
+        {
+            "observation": torch.rand(batch, 2, 96, 96, generator=g),
+            "sensors": torch.rand(batch, 7, generator=g) * 2 - 1,
+            action_key: torch.stack([steer, gas, brake], dim=-1),
+        },
+        batch_size=[batch],
+    )
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -131,7 +134,9 @@ def test_reductions(head):
     policy = make_policy(head)
     batch = make_batch()
     key = LOSS_KEYS[head]
-    values = {r: CloningLoss(policy.scores_module, policy.codec, reduction=r)(batch)[key] for r in ("mean", "sum", "none")}
+    values = {
+        r: CloningLoss(policy.scores_module, policy.codec, reduction=r)(batch)[key] for r in ("mean", "sum", "none")
+    }
     assert values["mean"].shape == () and values["sum"].shape == ()
     assert values["none"].shape == (B,)
     assert (values["none"] >= 0).all()
@@ -203,15 +208,13 @@ def test_class_weights_change_the_loss():
     assert targets.unique().numel() > 1  # weights can only matter with several classes present
     plain = CloningLoss(policy.scores_module, policy.codec)(batch)["loss_ce"]
     ones = CloningLoss(policy.scores_module, policy.codec, weight=torch.ones(n))(batch)["loss_ce"]
-    weighted = CloningLoss(policy.scores_module, policy.codec,
-                           weight=torch.arange(1, n + 1).float())(batch)["loss_ce"]
+    weighted = CloningLoss(policy.scores_module, policy.codec, weight=torch.arange(1, n + 1).float())(batch)["loss_ce"]
     torch.testing.assert_close(ones, plain)
     assert not torch.isclose(weighted, plain)
     # per sample, a weight scales that sample's loss by its class's weight
     weights = torch.arange(1, n + 1).float()
     none_plain = CloningLoss(policy.scores_module, policy.codec, reduction="none")(batch)["loss_ce"]
-    none_weighted = CloningLoss(policy.scores_module, policy.codec, weight=weights,
-                                reduction="none")(batch)["loss_ce"]
+    none_weighted = CloningLoss(policy.scores_module, policy.codec, weight=weights, reduction="none")(batch)["loss_ce"]
     torch.testing.assert_close(none_weighted, none_plain * weights[targets])
 
 
@@ -221,8 +224,9 @@ def test_pos_weight_changes_the_loss():
     assert policy.codec.targets(batch["action"]).sum() > 0  # pos_weight only acts on positive labels
     plain = CloningLoss(policy.scores_module, policy.codec)(batch)["loss_bce"]
     ones = CloningLoss(policy.scores_module, policy.codec, weight=torch.ones(4))(batch)["loss_bce"]
-    weighted = CloningLoss(policy.scores_module, policy.codec,
-                           weight=torch.tensor([2.0, 2.0, 0.5, 3.0]))(batch)["loss_bce"]
+    weighted = CloningLoss(policy.scores_module, policy.codec, weight=torch.tensor([2.0, 2.0, 0.5, 3.0]))(batch)[
+        "loss_bce"
+    ]
     torch.testing.assert_close(ones, plain)
     assert not torch.isclose(weighted, plain)
 
@@ -268,3 +272,27 @@ def test_multilabel_soft_targets_loss_and_accuracy():
     torch.testing.assert_close(out["loss_bce"].detach(), F.binary_cross_entropy_with_logits(scores, targets))
     correct = (scores > 0) == (targets > 0.5)
     torch.testing.assert_close(out["accuracy"], correct.all(-1).float().mean())
+
+
+def test_the_readmes_new_head_is_one_class_and_one_config():
+    """README "Adding a head": its codec class and config file train through CloningLoss unchanged."""
+    import re
+
+    import carbc.learning.codecs as codecs
+    from carbc.learning import registry
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("## Adding a head") :]
+    python, yaml = re.findall(r"```(?:python|yaml)\n(.*?)```", section, flags=re.S)[:2]
+    namespace = dict(vars(codecs))
+    exec(compile(python, "README.md", "exec"), namespace)  # defines and registers the class in codecs' namespace
+    target = "carbc.learning.codecs.HuberCodec"
+    try:
+        policy = build_policy(
+            ENV_CFG, OmegaConf.merge(OmegaConf.load(CONF / "network" / "small.yaml"), TINY), OmegaConf.create(yaml)
+        )
+        out = CloningLoss(policy.scores_module, policy.codec)(make_batch())
+        assert set(out.keys()) == {"loss_huber", "error_steer", "error_gas", "error_brake"}
+        out["loss_huber"].backward()
+    finally:
+        registry._CLASSES["head"].pop(target, None)

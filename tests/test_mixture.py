@@ -31,12 +31,17 @@ def test_nll_is_the_mixture_density_written_out():
     scores, actions = torch.randn(6, 21), torch.rand(6, 3) * torch.tensor([2.0, 1.0, 1.0]) - torch.tensor([1.0, 0, 0])
     logits, means, stds = codec.parameters(scores)
     weights = logits.softmax(-1)
-    density = (weights * torch.exp(-0.5 * (((actions[:, None] - means) / stds) ** 2)).prod(-1)
-               / ((2 * math.pi) ** 1.5 * stds.prod(-1))).sum(-1)
+    density = (
+        weights
+        * torch.exp(-0.5 * (((actions[:, None] - means) / stds) ** 2)).prod(-1)
+        / ((2 * math.pi) ** 1.5 * stds.prod(-1))
+    ).sum(-1)
     out = _loss(codec, scores, actions)
     assert torch.allclose(out["loss_nll"], -density.log(), atol=1e-4)
     assert torch.allclose(out["loss_nll"], -codec.distribution(scores).log_prob(actions))
-    assert (stds >= 0.05).all() and (means[..., 0].abs() < 1).all() and ((means[..., 1:] > 0) & (means[..., 1:] < 1)).all()
+    assert (
+        (stds >= 0.05).all() and (means[..., 0].abs() < 1).all() and ((means[..., 1:] > 0) & (means[..., 1:] < 1)).all()
+    )
 
 
 def test_one_component_is_a_diagonal_gaussian():
@@ -69,8 +74,9 @@ def test_the_mixture_keeps_two_modes_where_mse_averages_them():
     """Half the demonstrations steer -0.6, half +0.6 at the same frame."""
     generator = torch.Generator().manual_seed(0)
     steer = torch.where(torch.rand(128, generator=generator) < 0.5, -0.6, 0.6)
-    actions = torch.stack([steer + 0.02 * torch.randn(128, generator=generator), torch.full((128,), 0.3),
-                           torch.zeros(128)], dim=-1).clamp(-1, 1)
+    actions = torch.stack(
+        [steer + 0.02 * torch.randn(128, generator=generator), torch.full((128,), 0.3), torch.zeros(128)], dim=-1
+    ).clamp(-1, 1)
     one, mixture = torch.ones(1, 1), MixtureCodec(components=3)
     mse_net, mixture_net = _fit(RegressionCodec(), actions), _fit(mixture, actions)
     with torch.no_grad():
@@ -108,9 +114,15 @@ def test_sampled_actions_stay_in_the_action_box():
     assert (actions != again).any(-1).float().mean() > 0.9  # it does sample: the same scores, other actions
 
 
-@pytest.mark.parametrize("option, value, match", [("components", 0, "head.components"), ("min_std", 0.0, "min_std"),
-                                                  ("decode", "argmax", "head.decode"),
-                                                  ("logit_scale", 0.0, "head.logit_scale")])
+@pytest.mark.parametrize(
+    "option, value, match",
+    [
+        ("components", 0, "head.components"),
+        ("min_std", 0.0, "min_std"),
+        ("decode", "argmax", "head.decode"),
+        ("logit_scale", 0.0, "head.logit_scale"),
+    ],
+)
 def test_bad_mixture_options_are_one_sentence(option, value, match):
     cfg = {"_target_": "carbc.learning.codecs.MixtureCodec", option: value}
     with pytest.raises(ValueError, match=match):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import pytest
@@ -25,15 +26,27 @@ def test_picked_frames_are_where_the_style_labels_differ_most():
     rollout = label_styles(group_dict(cfg, "env"), group_dict(cfg, "expert"), 1003, 200)
     steps = pick_frames(rollout, 3, skip=60, apart=20)
     gap = (rollout["style_0"][:, 0] - rollout["style_1"][:, 0]).abs()
-    assert len(steps) == 3 and min(steps) >= 60 and all(b - a >= 20 for a, b in zip(steps, steps[1:]))
+    assert len(steps) == 3 and min(steps) >= 60 and all(b - a >= 20 for a, b in itertools.pairwise(steps))
     assert float(gap[steps].min()) > float(gap[60:].median())  # disagreement well above the typical gap
     assert int(gap[60:].argmax()) + 60 in steps  # the largest gap is always drawn
 
 
 def test_modes_png_from_a_regression_and_a_mixture_run(runs, tmp_path, capsys):
     regression, mixture = runs
-    out = main(["--regression", str(regression), "--mixture", str(mixture), "--steps", "150", "--frames", "2",
-                "--out", str(tmp_path / "modes.png")])
+    out = main(
+        [
+            "--regression",
+            str(regression),
+            "--mixture",
+            str(mixture),
+            "--steps",
+            "150",
+            "--frames",
+            "2",
+            "--out",
+            str(tmp_path / "modes.png"),
+        ]
+    )
     assert out.is_file() and out.stat().st_size > 10_000
     assert "wrote" in capsys.readouterr().out
 

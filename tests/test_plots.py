@@ -48,9 +48,16 @@ def report(expert: bool = True) -> dict:
     seeds = list(range(1000, 1010))
     rewards = [612.3, 700.0, 300.2, 650.0, 800.0, -20.5, 640.0, 655.0, 690.0, 720.0]
     experts = [790.1, 810.0, None, 805.5, 820.0, 799.0, 801.0, 812.0, 795.0, 808.0] if expert else [None] * 10
-    summary = {"mean": float(np.mean(rewards)), "std": float(np.std(rewards)), "min": min(rewards),
-               "median": float(np.median(rewards)), "max": max(rewards), "lap_share": 0.0,
-               "grass_share": 0.01, "episodes": 10}
+    summary = {
+        "mean": float(np.mean(rewards)),
+        "std": float(np.std(rewards)),
+        "min": min(rewards),
+        "median": float(np.median(rewards)),
+        "max": max(rewards),
+        "lap_share": 0.0,
+        "grass_share": 0.01,
+        "episodes": 10,
+    }
     known = [e for e in experts if e is not None]
     return {
         "protocol": {"name": "leaderboard", "max_steps": 600, "seeds": seeds},
@@ -58,8 +65,18 @@ def report(expert: bool = True) -> dict:
         "summary": summary,
         "expert": {"summary": {**summary, "mean": float(np.mean(known))}} if expert else None,
         "ratio": summary["mean"] / float(np.mean(known)) if expert else None,
-        "episodes": [{"seed": s, "reward": r, "steps": 600, "terminated": False, "lap_finished": False,
-                      "grass_steps": 3, "expert_reward": e} for s, r, e in zip(seeds, rewards, experts)],
+        "episodes": [
+            {
+                "seed": s,
+                "reward": r,
+                "steps": 600,
+                "terminated": False,
+                "lap_finished": False,
+                "grass_steps": 3,
+                "expert_reward": e,
+            }
+            for s, r, e in zip(seeds, rewards, experts, strict=False)
+        ],
     }
 
 
@@ -121,9 +138,7 @@ def test_malformed_line_names_file_and_line(tmp_path, bad):
 def test_confusion_counts_matches_a_hand_count():
     true = np.array([0, 0, 1, 2, 2, 2, 1, 0])
     predicted = np.array([0, 1, 1, 2, 0, 2, 1, 0])
-    expected = np.array([[2, 1, 0],
-                         [0, 2, 0],
-                         [1, 0, 2]])
+    expected = np.array([[2, 1, 0], [0, 2, 0], [1, 0, 2]])
     counts = confusion_counts(true, predicted, 3)
     np.testing.assert_array_equal(counts, expected)
     assert counts.dtype == np.int64
@@ -204,8 +219,11 @@ def test_confusion_matrix(tmp_path, plots):
     predicted = np.where(g.random(300) < 0.7, true, g.integers(0, 5, 300))
     names = ["left", "right", "gas", "brake", "none"]
     check_png(plots.confusion_matrix(true, predicted, names, tmp_path / "cm.png"))
-    check_png(plots.confusion_matrix(torch.from_numpy(true), torch.from_numpy(predicted), names,
-                                     tmp_path / "cm_torch.png", title="validation"))
+    check_png(
+        plots.confusion_matrix(
+            torch.from_numpy(true), torch.from_numpy(predicted), names, tmp_path / "cm_torch.png", title="validation"
+        )
+    )
 
 
 def test_action_histograms(tmp_path, plots):
@@ -216,8 +234,13 @@ def test_action_histograms(tmp_path, plots):
 
 
 def test_score_comparison(tmp_path, plots):
-    path = plots.score_comparison(["expert-bc small", "bc + dagger", "bc regression"], [635.0, 702.5, -40.0],
-                                  [120.1, None, 30.0], tmp_path / "compare.png", expert_mean=810.0)
+    path = plots.score_comparison(
+        ["expert-bc small", "bc + dagger", "bc regression"],
+        [635.0, 702.5, -40.0],
+        [120.1, None, 30.0],
+        tmp_path / "compare.png",
+        expert_mean=810.0,
+    )
     check_png(path)
     check_png(plots.score_comparison(["one"], [1.0], [None], tmp_path / "one.png"))
 

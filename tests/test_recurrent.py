@@ -52,9 +52,9 @@ def test_sequences_stay_inside_one_episode_copy(store_path, env_cfg):
 
 def test_sequences_need_whole_slices_and_no_weighted_sampler(store_path, env_cfg):
     rows = build_rows(DemoStore.load(store_path).frames, [0], [], frame_stack=1)
-    with pytest.raises(ValueError, match="multiple of train.sequence_length"):
+    with pytest.raises(ValueError, match=r"multiple of train\.sequence_length"):
         make_buffer(rows, env_cfg, batch_size=10, sequence_length=4)
-    with pytest.raises(ValueError, match="data.balance=sampler"):
+    with pytest.raises(ValueError, match=r"data\.balance=sampler"):
         make_buffer(rows, env_cfg, batch_size=8, sequence_length=4, weights=torch.ones(len(rows)))
 
 
@@ -100,8 +100,9 @@ def test_gru_input_is_normalised_whatever_the_features_scale():
     network = RecurrentPolicyNet(1, 3, hidden_size=8, embedding=16, channels=[4], kernels=[5], strides=[8], hidden=[8])
     module = network.tensordict_module(["observation"])
     for scale in (1.0, 1000.0):
-        step = TensorDict(observation=scale * torch.rand(5, 1, 96, 96), is_init=torch.ones(5, 1, dtype=torch.bool),
-                          batch_size=[5])
+        step = TensorDict(
+            observation=scale * torch.rand(5, 1, 96, 96), is_init=torch.ones(5, 1, dtype=torch.bool), batch_size=[5]
+        )
         embedding = module(step)["embedding"]
         assert torch.allclose(embedding.mean(-1), torch.zeros(5), atol=1e-4)
         assert torch.allclose(embedding.std(-1, unbiased=False), torch.ones(5), atol=1e-2)

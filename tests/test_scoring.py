@@ -56,8 +56,11 @@ def _replay(seed: int, actions: np.ndarray) -> tuple[float, int, bool]:
 
 @pytest.mark.parametrize("kind", ["expert", "run"])
 def test_score_is_the_sum_of_the_rewards_gymnasium_gives(kind, run, env_cfg, expert_cfg):
-    driver = ({"kind": "expert", "env": env_cfg, "expert": expert_cfg} if kind == "expert"
-              else {"kind": "run", "run_dir": str(run)})
+    driver = (
+        {"kind": "expert", "env": env_cfg, "expert": expert_cfg}
+        if kind == "expert"
+        else {"kind": "run", "run_dir": str(run)}
+    )
     episodes = run_episodes(driver, SEEDS, 20, workers=1, keep=("action",))
     assert [e.score.seed for e in episodes] == SEEDS
     for episode in episodes:
@@ -89,8 +92,9 @@ def test_wheels_on_grass_reads_the_simulator(env_cfg):
 
     env = make_env(env_cfg, extra_transforms=[WheelsOnGrass()])
     try:
-        rollout = env.rollout(steps, constant, auto_reset=False, tensordict=env.reset(seed=1000),
-                              break_when_any_done=True)
+        rollout = env.rollout(
+            steps, constant, auto_reset=False, tensordict=env.reset(seed=1000), break_when_any_done=True
+        )
     finally:
         env.close()
     measured = rollout["next", "on_grass"].reshape(-1).tolist()
@@ -118,19 +122,37 @@ def test_summarise_hand_made_scores():
     rewards = [2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]  # mean 5, population std 2, median 4.5
     scores = [_score(1000 + i, r, steps=100 + 10 * i, lap=i in (3, 6), grass=i) for i, r in enumerate(rewards)]
     summary = summarise(scores)
-    assert summary == {"mean": 5.0, "std": 2.0, "min": 2.0, "median": 4.5, "max": 9.0, "lap_share": 0.25,
-                       "grass_share": 28 / 1080, "episodes": 8, "steps": 1080}
+    assert summary == {
+        "mean": 5.0,
+        "std": 2.0,
+        "min": 2.0,
+        "median": 4.5,
+        "max": 9.0,
+        "lap_share": 0.25,
+        "grass_share": 28 / 1080,
+        "episodes": 8,
+        "steps": 1080,
+    }
     one = summarise([_score(1000, -3.5, steps=7, grass=7)])
-    assert one == {"mean": -3.5, "std": 0.0, "min": -3.5, "median": -3.5, "max": -3.5, "lap_share": 0.0,
-                   "grass_share": 1.0, "episodes": 1, "steps": 7}
+    assert one == {
+        "mean": -3.5,
+        "std": 0.0,
+        "min": -3.5,
+        "median": -3.5,
+        "max": -3.5,
+        "lap_share": 0.0,
+        "grass_share": 1.0,
+        "episodes": 1,
+        "steps": 7,
+    }
 
 
 def test_print_scores_course_form(capsys):
     mean = print_scores([_score(1000, 1.5), _score(1001, 2.0)], "val, 2 seeds, 20 steps")
     assert mean == 1.75
-    assert capsys.readouterr().out == ("episode 0  reward 1.50\n"
-                                       "episode 1  reward 2.00\n"
-                                       "total score (val, 2 seeds, 20 steps): 1.75\n")
+    assert capsys.readouterr().out == (
+        "episode 0  reward 1.50\nepisode 1  reward 2.00\ntotal score (val, 2 seeds, 20 steps): 1.75\n"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -165,10 +187,28 @@ def test_nan_scores_fail_even_when_the_decoded_action_is_finite(nan_run, tmp_pat
 
 def test_a_nan_policy_on_the_command_line_is_one_sentence(nan_run):
     before = sorted(p.name for p in (nan_run / "eval").iterdir())
-    done = subprocess.run([sys.executable, "-m", "carbc.evaluate", "policy=run", f"run_dir='{nan_run}'",
-                           "protocol.seeds=[1000]", "protocol.max_steps=5", "benchmark=null", "compare_expert=false",
-                           "plots=false", "video.episodes=[]", "workers=1", f"paths.root_dir='{nan_run.parent}'"],
-                          check=False, capture_output=True, text=True, timeout=600, cwd=nan_run.parent)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "carbc.evaluate",
+            "policy=run",
+            f"run_dir='{nan_run}'",
+            "protocol.seeds=[1000]",
+            "protocol.max_steps=5",
+            "benchmark=null",
+            "compare_expert=false",
+            "plots=false",
+            "video.episodes=[]",
+            "workers=1",
+            f"paths.root_dir='{nan_run.parent}'",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=nan_run.parent,
+    )
     assert done.returncode == 2, done.stderr[-3000:]
     assert "Traceback" not in done.stderr
     errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]

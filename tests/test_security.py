@@ -37,13 +37,17 @@ def _callables(out: Path) -> dict[str, dict]:
         "shutil.copyfile": {"_target_": "shutil.copyfile", "src": __file__, "dst": str(out)},
         "numpy.save": {"_target_": "numpy.save", "file": str(out), "arr": [1, 2]},
         "torch.save": {"_target_": "torch.save", "obj": [1], "f": str(out)},
-        "hydra.utils.instantiate": {"_target_": "hydra.utils.instantiate",
-                                    "config": {"_target_": "builtins.open", "file": str(out), "mode": "w"}},
+        "hydra.utils.instantiate": {
+            "_target_": "hydra.utils.instantiate",
+            "config": {"_target_": "builtins.open", "file": str(out), "mode": "w"},
+        },
         # carbc's own module, but not a buildable class: a file writer
         "carbc.files.atomic_write_text": {"_target_": "carbc.files.atomic_write_text", "path": str(out), "text": "x"},
         # a carbc class with a callable hidden in its options (Hydra would build it first)
-        "nested _target_": {"_target_": "carbc.learning.codecs.ClassCodec",
-                            "classes": {"_target_": "builtins.open", "file": str(out), "mode": "w"}},
+        "nested _target_": {
+            "_target_": "carbc.learning.codecs.ClassCodec",
+            "classes": {"_target_": "builtins.open", "file": str(out), "mode": "w"},
+        },
         "_args_": {"_target_": "carbc.learning.codecs.RegressionCodec", "_args_": [str(out)]},
     }
 
@@ -107,8 +111,12 @@ def test_the_registry_builds_carbc_classes(run):
     assert type(policy.codec).__name__ == "RegressionCodec" and type(policy.network).__name__ == "ConvPolicyNet"
     # run directories written before the layout of issue 14 name the classes by their former modules
     former = {**config["head"], "_target_": "carbc.actions.RegressionCodec"}
-    assert type(build_policy(config["env"], {**config["network"], "_target_": "carbc.models.ConvPolicyNet"},
-                             former).codec).__name__ == "RegressionCodec"
+    assert (
+        type(
+            build_policy(config["env"], {**config["network"], "_target_": "carbc.models.ConvPolicyNet"}, former).codec
+        ).__name__
+        == "RegressionCodec"
+    )
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -126,8 +134,7 @@ def _one_error_line(done: subprocess.CompletedProcess, *needles: str) -> None:
 def test_evaluate_refuses_a_crafted_run_and_writes_nothing(run, tmp_path, target):
     out = tmp_path / "pwned"
     crafted = _crafted(run, tmp_path / "crafted", "head", _callables(out)[target])
-    done = _cli("-m", "carbc.evaluate", "policy=run", f"run_dir={crafted}", f"paths.root_dir={tmp_path}",
-                cwd=tmp_path)
+    done = _cli("-m", "carbc.evaluate", "policy=run", f"run_dir={crafted}", f"paths.root_dir={tmp_path}", cwd=tmp_path)
     _one_error_line(done, str(crafted / CHECKPOINT), f"head._target_='{target}' is refused")
     assert not _written(out)
     assert sorted(p.name for p in crafted.iterdir()) == [CHECKPOINT]  # no eval/, plots/ or videos/
@@ -147,7 +154,7 @@ def test_init_from_and_resume_refuse_a_crafted_checkpoint(run, store_path, tmp_p
 
 @pytest.mark.parametrize("target", ["builtins.open", "numpy.save", "torch.save", "nested _target_"])
 def test_the_crafted_configs_really_write_files_when_instantiated(tmp_path, target):
-    """The control: what ``hydra.utils.instantiate`` would have done with them (Hydra blocks only a few, e.g. os.system and subprocess.run)."""
+    """The control: what ``hydra.utils.instantiate`` would do with them (it blocks only a few, e.g. os.system)."""
     from hydra.errors import InstantiationException
     from hydra.utils import instantiate
 

@@ -21,7 +21,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
-from carbc.config import CONF_DIR
+from carbc.config import CONF_DIR, compose_config
 from carbc.reports.sweep import MAX_NAME, job_dir_name
 from tests.tiny import TINY, tiny_store
 
@@ -40,15 +40,24 @@ def store(tmp_path_factory) -> Path:
     return tiny_store(tmp_path_factory.mktemp("store") / "tiny")
 
 
-def _train(store: Path, root: Path, *overrides: str, multirun: bool = True,
-           name_root: bool = True) -> subprocess.CompletedProcess:
+def _train(
+    store: Path, root: Path, *overrides: str, multirun: bool = True, name_root: bool = True
+) -> subprocess.CompletedProcess:
     """``python -m carbc.train [-m] ...`` in ``root`` (its experiments/ go there), tiny and on ``store``.
 
     ``name_root=False`` leaves ``paths.root_dir`` to its default (the working directory).
     """
     root.mkdir(parents=True, exist_ok=True)
-    args = [sys.executable, "-m", "carbc.train", *(["-m"] if multirun else []),
-            *([f"paths.root_dir='{root}'"] if name_root else []), f"data.store='{store}'", *TINY, *overrides]
+    args = [
+        sys.executable,
+        "-m",
+        "carbc.train",
+        *(["-m"] if multirun else []),
+        *([f"paths.root_dir='{root}'"] if name_root else []),
+        f"data.store='{store}'",
+        *TINY,
+        *overrides,
+    ]
     done = subprocess.run(args, check=False, capture_output=True, text=True, timeout=600, cwd=root)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     return done
@@ -70,8 +79,16 @@ def _jobs(sweep: Path) -> list[Path]:
 
 def _assert_complete_job(job: Path, num: int) -> dict:
     """A job directory holds what a single run's does, named by the carbc_job_dir resolver; returns its config."""
-    for name in ("checkpoint.pt", "last.pt", "summary.json", "run_info.json", "eval/tiny.json",
-                 ".hydra/config.yaml", ".hydra/overrides.yaml", ".hydra/hydra.yaml"):
+    for name in (
+        "checkpoint.pt",
+        "last.pt",
+        "summary.json",
+        "run_info.json",
+        "eval/tiny.json",
+        ".hydra/config.yaml",
+        ".hydra/overrides.yaml",
+        ".hydra/hydra.yaml",
+    ):
         assert (job / name).is_file(), f"{job.name}: no {name}"
     assert list((job / "metrics").rglob("*.csv")), f"{job.name}: no metrics"
     hydra_cfg = OmegaConf.load(job / ".hydra" / "hydra.yaml").hydra
@@ -99,21 +116,46 @@ def _assert_report_lists(sweep: Path, jobs: list[Path]) -> None:
 
 
 def test_job_dir_name_is_safe_short_and_deterministic():
-    assert job_dir_name(0, "head=regression,seed=1") == "0_head=regression,seed=1"
+    # what Hydra hands over with conf/hydra/default.yaml's separators (item_sep "__", kv_sep "-")
+    assert job_dir_name(0, "head-regression__seed-1") == "0_head-regression__seed-1"
     assert job_dir_name(3, "") == "3_defaults"  # a job without overrides
-    assert job_dir_name("7", r"data.store=/a/b\c") == r"7_data.store=_a_b_c"
-    assert job_dir_name(1, "x=a\0b") == "1_x=a_b"
-    exact = "k=" + "v" * (MAX_NAME - 2)
+    # values as typed: a list, a path, quotes, spaces, a negative number
+    assert job_dir_name(2, "augmentation.random-[shift,noise]__seed--1") == "2_augmentation.random-shift+noise__seed--1"
+    assert job_dir_name("7", r"train.init_from-/a/b\c") == "7_train.init_from-_a_b_c"
+    assert job_dir_name(4, "head.decode-'expectation'__x-{a: 1}__y-${z}~ *?$") == (
+        "4_head.decode-expectation__x-a__1__y-_z_____"
+    )
+    assert job_dir_name(1, "x-a\0b=c,d") == "1_x-a_b_c+d"
+    exact = "k-" + "v" * (MAX_NAME - 2)
     assert job_dir_name(12, exact) == f"12_{exact}"  # MAX_NAME characters: kept whole
-    long_a, long_b = "a=" + "x" * 300 + ",b=1", "a=" + "x" * 300 + ",b=2"  # the same first 300 characters
+    long_a, long_b = "a-" + "x" * 300 + "__b-1", "a-" + "x" * 300 + "__b-2"  # the same first 300 characters
     for long in (long_a, long_b, exact + "v"):
         name = job_dir_name(12, long)
         assert len(name) == MAX_NAME + len("12_")  # cut to MAX_NAME characters after the prefix
-        assert name.startswith("12_" + long[:MAX_NAME - 9]) and re.fullmatch(r".*~[0-9a-f]{8}", name)
+        assert name.startswith("12_" + long[: MAX_NAME - 9]) and re.fullmatch(r".*@[0-9a-f]{8}", name)
     assert job_dir_name(12, long_a) != job_dir_name(12, long_b)  # the hash of the whole name tells them apart
     assert job_dir_name(12, long_a) == job_dir_name("12", long_a)  # deterministic (no per-process hash seed)
     long_path = "/".join(["dir"] * 100)
     assert "/" not in job_dir_name(0, long_path) and len(job_dir_name(0, long_path)) == MAX_NAME + 2
+    parser = OverridesParser.create()
+    for name in (job_dir_name(5, "a-[x,y]__b-'q r'__c-{d: e}"), job_dir_name(9, long_a)):
+        (override,) = parser.parse_overrides([f"run_dir=experiments/train/multirun/x/{name}"])  # no quoting needed
+        assert override.value() == f"experiments/train/multirun/x/{name}" and not override.is_sweep_override()
+
+
+def test_job_dir_name_settings_are_hydra_s_own():
+    job = compose_hydra(
+        [
+            "head=classification",
+            "workers=1",
+            "train.threads=1",
+            "resume=false",
+            "seed=3",
+            "augmentation.random=[shift,noise]",
+        ]
+    ).hydra.job
+    assert job.override_dirname == "augmentation.random-[shift,noise]__head-classification__seed-3"  # bookkeeping out
+    assert job_dir_name(0, job.override_dirname) == "0_augmentation.random-shift+noise__head-classification__seed-3"
 
 
 # --------------------------------------------------------------------------- basic sweeper
@@ -125,14 +167,20 @@ def test_two_job_multirun_has_one_complete_directory_per_job_and_a_report(store,
     assert (sweep / "multirun.yaml").is_file()
     jobs = _jobs(sweep)
     assert len(jobs) == 2
-    for num, (job, head) in enumerate(zip(jobs, ("classification", "regression"))):
-        assert job.name.startswith(f"{num}_") and f"head={head}" in job.name
+    for num, (job, head) in enumerate(zip(jobs, ("classification", "regression"), strict=True)):
+        assert job.name.startswith(f"{num}_") and f"__head-{head}__" in job.name
+        assert "," not in job.name and "=" not in job.name and "network.channels-4+8" in job.name  # TINY's list
         assert "paths.root_dir" not in job.name and "data.store" not in job.name  # excluded from names
+        assert "workers" not in job.name
         config = _assert_complete_job(job, num)
         assert config["head"]["_target_"] == CODECS[head]
         assert f"head={head}" in OmegaConf.load(job / ".hydra" / "overrides.yaml")
+        # the job directory is one unquoted override, as `make evaluate RUN=<job dir>` passes it
+        assert compose_config("evaluate", ["policy=run", f"run_dir={job}"]).run_dir == str(job)
     _assert_report_lists(sweep, jobs)
-    assert "ClassCodec" in (sweep / "report.md").read_text() and "RegressionCodec" in (sweep / "report.md").read_text()
+    markdown = (sweep / "report.md").read_text()
+    for job, head in zip(jobs, ("classification", "regression"), strict=True):  # the config group's option
+        assert f"| {job.name} | {head} |" in markdown
     assert f"sweep report: {sweep / 'report.md'}" in done.stdout
 
 
@@ -170,16 +218,18 @@ def test_optuna_search_runs_its_trials_and_writes_the_best(optuna_sweeps):
         sampled = _sampled(job, space)
         assert set(sampled) == set(space) and sampled["train.batch_size"] == "8"  # fixed, not sampled
         assert 1e-4 <= float(sampled["optimizer.lr"]) <= 3e-3 and config["optimizer"]["lr"] == float(
-            sampled["optimizer.lr"])
+            sampled["optimizer.lr"]
+        )
         assert 0.0 <= float(sampled["network.dropout"]) <= 0.5
         assert int(sampled["env.frame_stack"]) in (1, 2, 4) and config["env"]["frame_stack"] == int(
-            sampled["env.frame_stack"])
+            sampled["env.frame_stack"]
+        )
         assert sampled["augmentation"] in ("none", "mirror", "mirror_colour_shift")
         scores.append(json.loads((job / "summary.json").read_text())["score"])
     results = OmegaConf.load(sweep / "optimization_results.yaml")
     assert set(results.best_params) == searched
     assert results.best_value == pytest.approx(max(scores))  # maximised: the score main returns
-    best = [_sampled(job, searched) for job, score in zip(jobs, scores) if score == results.best_value]
+    best = [_sampled(job, searched) for job, score in zip(jobs, scores, strict=False) if score == results.best_value]
     assert {k: str(v) for k, v in results.best_params.items()} in best  # the params of a best trial
     _assert_report_lists(sweep, jobs)
 
@@ -213,13 +263,14 @@ def test_cluster_local_launcher_runs_a_job_through_submitit(store, tmp_path):
 
 
 def test_parallel_launcher_runs_two_jobs_with_joblib(store, tmp_path):
-    done = _train(store, tmp_path, "hydra/launcher=parallel", "train.threads=1", "workers=1",
-                  "head=classification,regression")
+    done = _train(
+        store, tmp_path, "hydra/launcher=parallel", "train.threads=1", "workers=1", "head=classification,regression"
+    )
     assert "Joblib.Parallel(n_jobs=2" in done.stdout
     sweep = _sweep_dir(tmp_path, "train")
     jobs = _jobs(sweep)
     assert len(jobs) == 2
-    for num, (job, head) in enumerate(zip(jobs, ("classification", "regression"))):
+    for num, (job, head) in enumerate(zip(jobs, ("classification", "regression"), strict=False)):
         config = _assert_complete_job(job, num)
         assert config["head"]["_target_"] == CODECS[head] and config["train"]["threads"] == 1
         launcher = OmegaConf.load(job / ".hydra" / "hydra.yaml").hydra.launcher._target_

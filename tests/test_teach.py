@@ -103,7 +103,9 @@ def test_held_keys_make_the_recorded_actions_and_tab_saves_the_replayable_run(en
     assert store.manifest["ends"] == ["saved"] and store.manifest["controls"]["UP"].startswith("gas 0.5")
     episode = store.episode(0)
     assert np.allclose(episode["action"].numpy(), [a for _, a in script])  # step by step
-    assert episode["step"].tolist() == list(range(len(script))) and episode["done"][:, 0].tolist() == [False] * 9 + [True]
+    assert episode["step"].tolist() == list(range(len(script))) and episode["done"][:, 0].tolist() == [False] * 9 + [
+        True
+    ]
     assert_replays(episode, SEED)
 
     # a second TAB after more driving adds a second episode; the first is unchanged
@@ -211,7 +213,11 @@ def test_command_refuses_a_folder_that_is_not_a_store(tmp_path):
     (demos / "mine" / "data.txt").write_text("not a store")
     run = subprocess.run(
         [sys.executable, "-m", "carbc.teach", "name=mine", f"paths.root_dir={tmp_path}", "seed=700060"],
-        check=False, capture_output=True, text=True, timeout=120, env={**os.environ, **HEADLESS},
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, **HEADLESS},
     )
     assert run.returncode == 2
     errors = [line for line in run.stderr.splitlines() if line.startswith("error:")]

@@ -23,8 +23,14 @@ def _run(*args, cwd=None):
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("root")
-    done = _run("carbc.train", "experiment=fast_dev_run", f"paths.root_dir={root}", "env.frame_stack=2",
-                "head=classification", "data.balance=class_weights")
+    done = _run(
+        "carbc.train",
+        "experiment=fast_dev_run",
+        f"paths.root_dir={root}",
+        "env.frame_stack=2",
+        "head=classification",
+        "data.balance=class_weights",
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     assert "total score (fast_dev_run, 2 seeds, 30 steps)" in done.stdout
     runs = list((root / "experiments" / "fast_dev_run").iterdir())
@@ -59,10 +65,21 @@ def test_driver_matches_the_actor(run_dir):
 
 
 def test_evaluate_rebuilds_the_run_and_reproduces_its_scores(run_dir):
-    done = _run("carbc.evaluate", "policy=run", f"run_dir={run_dir}", f"paths.root_dir={run_dir.parents[2]}",
-                "protocol=leaderboard",
-                "protocol.name=again", "protocol.seeds=[1000,1001]", "protocol.max_steps=30", "workers=1",
-                "benchmark=null", "compare_expert=false", "plots=false", "video.episodes=[]")
+    done = _run(
+        "carbc.evaluate",
+        "policy=run",
+        f"run_dir={run_dir}",
+        f"paths.root_dir={run_dir.parents[2]}",
+        "protocol=leaderboard",
+        "protocol.name=again",
+        "protocol.seeds=[1000,1001]",
+        "protocol.max_steps=30",
+        "workers=1",
+        "benchmark=null",
+        "compare_expert=false",
+        "plots=false",
+        "video.episodes=[]",
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     first = json.loads((run_dir / "eval" / "fast_dev_run.json").read_text())["episodes"]
     again = json.loads((run_dir / "eval" / "again.json").read_text())["episodes"]

@@ -24,7 +24,8 @@ def test_every_head_trains_and_drives(store_path, tmp_path, head):
     checkpoint = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert {"network", "optimizer", "scheduler", "config", "versions", "data", "git"} <= set(checkpoint)
     assert checkpoint["config"]["head"]["_target_"].endswith(
-        {"classification": "ClassCodec", "multilabel": "MultiLabelCodec", "regression": "RegressionCodec"}[head])
+        {"classification": "ClassCodec", "multilabel": "MultiLabelCodec", "regression": "RegressionCodec"}[head]
+    )
     assert (tmp_path / "run_info.json").is_file()
 
 

@@ -36,7 +36,7 @@ def env_rollout(env_cfg):
     return cfg, td
 
 
-def _frames_of(td, episode=0) -> "TensorDict":  # noqa: F821
+def _frames_of(td, episode=0) -> TensorDict:  # noqa: F821
     return episode_frames(td["pixels"], td["action"], td["next", "reward"], episode)
 
 
@@ -63,7 +63,7 @@ def test_cached_images_equal_transforms_run_per_sample(env_rollout):
 
 
 def test_stacks_never_cross_episodes(env_rollout):
-    cfg, td = env_rollout
+    _cfg, td = env_rollout
     frames = torch.cat([_frames_of(td, 0), _frames_of(td, 1)])
     rows = build_rows(frames, [0, 1], [], frame_stack=3)
     first_of_second = int((rows["episode"] == 1).nonzero()[0])
@@ -72,7 +72,7 @@ def test_stacks_never_cross_episodes(env_rollout):
 
 
 def test_mirror_rows_are_tagged_and_audit_back_to_their_source(env_rollout):
-    cfg, td = env_rollout
+    _cfg, td = env_rollout
     frames = _frames_of(td)
     rows = build_rows(frames, [0], ["mirror"], frame_stack=1)
     mirrored = rows[rows["augmentation"] == AUGMENTATIONS["mirror"]]

@@ -11,9 +11,21 @@ from carbc.train import run_training
 
 __all__ = ["TINY", "tiny_store", "train_tiny"]
 
-TINY = ["train.steps=6", "train.eval_every=3", "train.log_every=2", "train.batch_size=8", "data.val_episodes=1",
-        "protocol.name=tiny", "protocol.seeds=[1000]", "protocol.max_steps=10", "workers=1",
-        "network.channels=[4,8]", "network.kernels=[5,3]", "network.strides=[4,4]", "network.hidden=[16]"]
+TINY = [
+    "train.steps=6",
+    "train.eval_every=3",
+    "train.log_every=2",
+    "train.batch_size=8",
+    "data.val_episodes=1",
+    "protocol.name=tiny",
+    "protocol.seeds=[1000]",
+    "protocol.max_steps=10",
+    "workers=1",
+    "network.channels=[4,8]",
+    "network.kernels=[5,3]",
+    "network.strides=[4,4]",
+    "network.hidden=[16]",
+]
 
 
 def tiny_store(path: Path) -> Path:

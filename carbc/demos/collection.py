@@ -33,8 +33,17 @@ from carbc.demos.store import (
 from carbc.sim.expert import expert_rollout
 from carbc.sim.workers import map_episodes
 
-__all__ = ["FRAME_ENV_KEYS", "StoreMismatch", "collect_expert", "collect_expert_store", "collect_or_reuse_expert_store",
-           "collection_lock", "lock_path", "obtain_store", "record_expert_episode"]
+__all__ = [
+    "FRAME_ENV_KEYS",
+    "StoreMismatch",
+    "collect_expert",
+    "collect_expert_store",
+    "collect_or_reuse_expert_store",
+    "collection_lock",
+    "lock_path",
+    "obtain_store",
+    "record_expert_episode",
+]
 
 
 def record_expert_episode(job: tuple[dict, dict, int, int, int, str | None]):
@@ -51,8 +60,9 @@ def record_expert_episode(job: tuple[dict, dict, int, int, int, str | None]):
     return frames
 
 
-def collect_expert(env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps: int, workers: int,
-                   partial: PartialStore | None = None):
+def collect_expert(
+    env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps: int, workers: int, partial: PartialStore | None = None
+):
     """Record one expert episode per seed (in seed order, whatever ``workers`` is).
 
     With ``partial``, every episode is saved there as it finishes, and the episodes an
@@ -63,8 +73,10 @@ def collect_expert(env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps:
         print(note)
     missing = [(index, seed) for index, seed in enumerate(seeds) if seed not in finished]
     if len(missing) < len(seeds):
-        print(f"continuing {partial.path}: {len(seeds) - len(missing)} of {len(seeds)} episodes already recorded, "
-              f"collecting the {len(missing)} missing (seeds {[seed for _, seed in missing]})")
+        print(
+            f"continuing {partial.path}: {len(seeds) - len(missing)} of {len(seeds)} episodes already recorded, "
+            f"collecting the {len(missing)} missing (seeds {[seed for _, seed in missing]})"
+        )
     save_to = str(partial.path) if partial is not None else None
     jobs = [(env_cfg, expert_cfg, seed, max_steps, index, save_to) for index, seed in missing]
     new = map_episodes(record_expert_episode, jobs, workers=workers, desc="expert demos", steps_of=len) if jobs else []
@@ -82,8 +94,13 @@ The store holds raw frames, so the observation settings (colour, score mask, fra
 stack) do not change it: a sweep over ``env.frame_stack`` shares one store.
 """
 
-_SETTINGS = {"source": "source", "expert": "expert config", "seeds": "seeds", "max_steps": "step limit",
-             "env": "env config"}
+_SETTINGS = {
+    "source": "source",
+    "expert": "expert config",
+    "seeds": "seeds",
+    "max_steps": "step limit",
+    "env": "env config",
+}
 
 
 class StoreMismatch(DemoDataError):
@@ -91,8 +108,10 @@ class StoreMismatch(DemoDataError):
 
     def __init__(self, path: Path, differences: list[str]):
         self.path, self.differences = Path(path), differences
-        super().__init__(f"{path} already exists, recorded with another {' and '.join(differences)}; "
-                         f"pass overwrite=true to replace it, or choose another name")
+        super().__init__(
+            f"{path} already exists, recorded with another {' and '.join(differences)}; "
+            f"pass overwrite=true to replace it, or choose another name"
+        )
 
 
 def lock_path(path: str | Path) -> Path:
@@ -124,8 +143,9 @@ def collection_lock(path: str | Path) -> Iterator[None]:
 def _recorded_settings(env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps: int) -> dict:
     """What an expert store's manifest records of the job that made it (as it reads back from JSON)."""
     env = {key: env_cfg.get(key) for key in FRAME_ENV_KEYS}
-    return json.loads(json.dumps({"source": "expert", "seeds": list(seeds), "max_steps": max_steps,
-                                  "expert": expert_cfg, "env": env}))
+    return json.loads(
+        json.dumps({"source": "expert", "seeds": list(seeds), "max_steps": max_steps, "expert": expert_cfg, "env": env})
+    )
 
 
 def _reuse(path: Path, settings: dict) -> DemoStore:
@@ -141,8 +161,15 @@ def _reuse(path: Path, settings: dict) -> DemoStore:
     return store
 
 
-def collect_or_reuse_expert_store(path: str | Path, env_cfg: dict, expert_cfg: dict, seeds: list[int],
-                                  max_steps: int, workers: int, overwrite: bool = False) -> tuple[DemoStore, bool]:
+def collect_or_reuse_expert_store(
+    path: str | Path,
+    env_cfg: dict,
+    expert_cfg: dict,
+    seeds: list[int],
+    max_steps: int,
+    workers: int,
+    overwrite: bool = False,
+) -> tuple[DemoStore, bool]:
     """:func:`collect_expert_store`, and whether this call collected it (``False``: it reused the existing one)."""
     path = Path(path)
     settings = _recorded_settings(env_cfg, expert_cfg, seeds, max_steps)
@@ -159,8 +186,15 @@ def collect_or_reuse_expert_store(path: str | Path, env_cfg: dict, expert_cfg: d
     return store, True
 
 
-def collect_expert_store(path: str | Path, env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps: int,
-                         workers: int, overwrite: bool = False) -> DemoStore:
+def collect_expert_store(
+    path: str | Path,
+    env_cfg: dict,
+    expert_cfg: dict,
+    seeds: list[int],
+    max_steps: int,
+    workers: int,
+    overwrite: bool = False,
+) -> DemoStore:
     """An expert store at ``path``, collected once however many processes ask for it, and safely under interruption.
 
     * Concurrency: collection holds the store's lock (:func:`collection_lock`, the file
@@ -188,9 +222,16 @@ def obtain_store(cfg: DictConfig) -> DemoStore:
     seeds = [int(data.first_seed) + i for i in range(int(data.episodes))]
     try:
         # finished episodes survive a kill; the same command then collects only the missing ones
-        return collect_expert_store(path, OmegaConf.to_container(cfg.env, resolve=True),
-                                    OmegaConf.to_container(cfg.expert, resolve=True), seeds, int(data.max_steps),
-                                    int(cfg.workers))
+        return collect_expert_store(
+            path,
+            OmegaConf.to_container(cfg.env, resolve=True),
+            OmegaConf.to_container(cfg.expert, resolve=True),
+            seeds,
+            int(data.max_steps),
+            int(cfg.workers),
+        )
     except StoreMismatch as error:
-        raise DemoDataError(f"{path} was recorded with another {' and '.join(error.differences)}; delete it, or set "
-                            f"data.store={path} to train on it anyway") from None
+        raise DemoDataError(
+            f"{path} was recorded with another {' and '.join(error.differences)}; delete it, or set "
+            f"data.store={path} to train on it anyway"
+        ) from None

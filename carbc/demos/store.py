@@ -38,8 +38,18 @@ from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
 from carbc.files import atomic_directory, atomic_path, write_json
 
-__all__ = ["DemoStore", "DemoDataError", "FRAME_KEYS", "MANIFEST", "package_versions", "episode_frames", "concat_episodes",
-           "PartialStore", "save_episode", "load_episode"]
+__all__ = [
+    "FRAME_KEYS",
+    "MANIFEST",
+    "DemoDataError",
+    "DemoStore",
+    "PartialStore",
+    "concat_episodes",
+    "episode_frames",
+    "load_episode",
+    "package_versions",
+    "save_episode",
+]
 
 FRAME_KEYS = ("pixels", "action", "reward", "episode", "step", "done")
 MANIFEST = "manifest.json"
@@ -99,7 +109,9 @@ def _content_hash(frames: TensorDict) -> str:
         tensor = frames[key].contiguous()
         digest.update(key.encode())
         digest.update(str(tuple(tensor.shape)).encode())
-        digest.update(tensor.view(torch.uint8).numpy().tobytes() if tensor.dtype != torch.bool else tensor.numpy().tobytes())
+        digest.update(
+            tensor.view(torch.uint8).numpy().tobytes() if tensor.dtype != torch.bool else tensor.numpy().tobytes()
+        )
     return digest.hexdigest()
 
 
@@ -114,7 +126,9 @@ def _check_files(storage_dir: Path, layout: dict, frames: int) -> None:
             dtype = getattr(torch, str(spec["dtype"]).removeprefix("torch."))
             expected = frames * math.prod(spec["shape"]) * dtype.itemsize
         except (AttributeError, KeyError, TypeError) as error:
-            raise DemoDataError(f"{storage_dir.parents[1] / MANIFEST}: bad layout for {key!r} ({error}); re-create the store") from None
+            raise DemoDataError(
+                f"{storage_dir.parents[1] / MANIFEST}: bad layout for {key!r} ({error}); re-create the store"
+            ) from None
         size = file.stat().st_size if file.is_file() else None
         if size != expected:
             problem = "is missing" if size is None else f"has {size} bytes, expected {expected}"
@@ -150,8 +164,9 @@ class DemoStore:
             raise DemoDataError(f"{path} already exists; pass overwrite=true or choose another name")
 
     @classmethod
-    def write(cls, path: str | os.PathLike, episodes: Sequence[TensorDict], info: dict | None = None,
-              overwrite: bool = False) -> DemoStore:
+    def write(
+        cls, path: str | os.PathLike, episodes: Sequence[TensorDict], info: dict | None = None, overwrite: bool = False
+    ) -> DemoStore:
         """Write ``episodes`` (each from :func:`episode_frames`) as a new store at ``path``.
 
         Args:
@@ -204,16 +219,22 @@ class DemoStore:
             expected_hash = str(manifest["content_sha256"])
             layout = {key: manifest["keys"][key] for key in FRAME_KEYS}
         except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as error:
-            raise DemoDataError(f"{manifest_path} is unreadable ({type(error).__name__}: {error}); re-create the store") from None
+            raise DemoDataError(
+                f"{manifest_path} is unreadable ({type(error).__name__}: {error}); re-create the store"
+            ) from None
         _check_files(path / BUFFER / "storage", layout, frames_expected)
         buffer = _make_buffer(frames_expected, path / BUFFER / "storage")
         try:
             buffer.loads(path / BUFFER)
         except Exception as error:  # a truncated or missing memmap file, a bad metadata file
-            raise DemoDataError(f"{path / BUFFER} is damaged ({type(error).__name__}: {error}); re-create the store") from None
+            raise DemoDataError(
+                f"{path / BUFFER} is damaged ({type(error).__name__}: {error}); re-create the store"
+            ) from None
         store = cls(path, buffer, manifest)
         if len(buffer) != frames_expected:
-            raise DemoDataError(f"{path} holds {len(buffer)} frames but its manifest says {frames_expected}; re-create the store")
+            raise DemoDataError(
+                f"{path} holds {len(buffer)} frames but its manifest says {frames_expected}; re-create the store"
+            )
         if verify and _content_hash(store.frames) != expected_hash:
             raise DemoDataError(f"{path}: content does not match the manifest's hash; re-create the store")
         return store
@@ -258,7 +279,7 @@ def load_episode(file: str | os.PathLike) -> TensorDict:
     try:
         data = torch.load(file, map_location="cpu", weights_only=True)
         frames = TensorDict({key: data[key] for key in FRAME_KEYS}, batch_size=[len(data["pixels"])])
-    except Exception as error:  # noqa: BLE001 - torch raises many kinds for a damaged file
+    except Exception as error:
         raise DemoDataError(f"{file} is not a readable episode ({type(error).__name__}); delete it") from None
     if not len(frames) or not bool(frames["done"][-1]) or bool(frames["done"][:-1].any()):
         raise DemoDataError(f"{file} does not hold one whole episode; delete it")

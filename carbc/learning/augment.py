@@ -30,7 +30,7 @@ from carbc.sim.transforms import (
     UNIT,
 )
 
-__all__ = ["AUGMENTATIONS", "mirror_frames", "mirror_actions", "RandomColour", "RandomShift", "RandomNoise"]
+__all__ = ["AUGMENTATIONS", "RandomColour", "RandomNoise", "RandomShift", "mirror_actions", "mirror_frames"]
 
 AUGMENTATIONS = {"none": 0, "mirror": 1}  # the ``augmentation`` tag of stored rows
 
@@ -96,7 +96,7 @@ class RandomColour(_ObservationAugmentation):
         self.brightness, self.contrast = brightness, contrast
 
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
-        batch = obs.shape[:-3] + (1, 1, 1)
+        batch = (*obs.shape[:-3], 1, 1, 1)
         b = self._uniform(batch, -self.brightness, self.brightness, obs)
         c = self._uniform(batch, 1 - self.contrast, 1 + self.contrast, obs)
         mean = obs.mean(dim=(-3, -2, -1), keepdim=True)

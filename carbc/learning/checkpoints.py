@@ -19,7 +19,7 @@ import torch
 from carbc.files import atomic_path
 from carbc.learning import registry
 
-__all__ = ["CHECKPOINT", "LAST", "CheckpointError", "save_checkpoint", "read_checkpoint"]
+__all__ = ["CHECKPOINT", "LAST", "CheckpointError", "read_checkpoint", "save_checkpoint"]
 
 CHECKPOINT = "checkpoint.pt"  # the best validation state: what evaluation drives
 LAST = "last.pt"  # the latest state (weights, optimiser, RNG) for resume=true
@@ -40,11 +40,13 @@ def _load_failure(file: Path, error: Exception) -> str:
     if isinstance(error, pickle.UnpicklingError):  # torch's refusal of anything but tensors and plain data
         return "it holds pickled code or objects, which torch.load(weights_only=True) refuses to run"
     first = " ".join(str(error).split()).split(". ")[0]
-    return f"it is truncated or damaged ({file.stat().st_size} bytes; {type(error).__name__}{': ' + first if first else ''})"
+    what = f"{type(error).__name__}: {first}" if first else type(error).__name__
+    return f"it is truncated or damaged ({file.stat().st_size} bytes; {what})"
 
 
-def read_checkpoint(run_dir, key: str = "run_dir", advice: str = "re-train or pick another run",
-                    mmap: bool = False) -> dict:
+def read_checkpoint(
+    run_dir, key: str = "run_dir", advice: str = "re-train or pick another run", mmap: bool = False
+) -> dict:
     """The checkpoint of a run directory (or a checkpoint file), checked; :class:`CheckpointError` if unusable.
 
     Args:
@@ -59,13 +61,15 @@ def read_checkpoint(run_dir, key: str = "run_dir", advice: str = "re-train or pi
         raise CheckpointError(f"{file} does not exist; give {key}=<a training run directory with {CHECKPOINT}>")
     try:
         checkpoint = torch.load(file, map_location="cpu", weights_only=True, mmap=mmap)
-    except Exception as error:  # noqa: BLE001 - torch raises many kinds (OSError, RuntimeError, EOFError, ...)
-        raise CheckpointError(f"{file} is not a readable carbc checkpoint: {_load_failure(file, error)}; "
-                              f"{advice}") from None
+    except Exception as error:
+        raise CheckpointError(
+            f"{file} is not a readable carbc checkpoint: {_load_failure(file, error)}; {advice}"
+        ) from None
     config = checkpoint.get("config") if isinstance(checkpoint, dict) else None
     if not (isinstance(config, dict) and "network" in checkpoint and "env" in config):  # what every load needs
-        raise CheckpointError(f"{file} is not a readable carbc checkpoint: it lacks the network weights or the "
-                              f"resolved config; {advice}")
+        raise CheckpointError(
+            f"{file} is not a readable carbc checkpoint: it lacks the network weights or the resolved config; {advice}"
+        )
     for group in registry.GROUPS:
         try:
             registry.check(group, config.get(group))

@@ -32,8 +32,17 @@ from torch.distributions import Categorical, Independent, MixtureSameFamily, Nor
 from carbc.learning import registry
 from carbc.sim.actions import ACTION_HIGH, ACTION_LOW, ACTION_NAMES
 
-__all__ = ["action_flags", "ActionCodec", "ClassCodec", "MultiLabelCodec", "RegressionCodec", "MixtureCodec",
-           "KEYBOARD_CLASSES", "FLAG_NAMES", "BALANCE_MODES"]
+__all__ = [
+    "BALANCE_MODES",
+    "FLAG_NAMES",
+    "KEYBOARD_CLASSES",
+    "ActionCodec",
+    "ClassCodec",
+    "MixtureCodec",
+    "MultiLabelCodec",
+    "RegressionCodec",
+    "action_flags",
+]
 
 FLAG_NAMES = ("left", "right", "gas", "brake")  # the binary flags of an action (action_flags)
 BALANCE_MODES = ("none", "class_weights", "sampler")  # data.balance
@@ -52,8 +61,9 @@ KEYBOARD_CLASSES = {
 }
 
 
-def action_flags(actions: torch.Tensor, steer_threshold: float, gas_threshold: float,
-                 brake_threshold: float) -> torch.Tensor:
+def action_flags(
+    actions: torch.Tensor, steer_threshold: float, gas_threshold: float, brake_threshold: float
+) -> torch.Tensor:
     """Binary flags ``[left, right, gas, brake]`` (float) of actions ``[..., 3]``."""
     steer, gas, brake = actions.unbind(-1)
     return torch.stack(
@@ -141,12 +151,20 @@ class ClassCodec(ActionCodec):
     kind = "classification"
     loss_key = "loss_ce"
 
-    def __init__(self, classes: dict[str, Sequence[float]] | None = None, steer_threshold: float = 0.1,
-                 gas_threshold: float = 0.05, brake_threshold: float = 0.05, decode: str = "argmax"):
+    def __init__(
+        self,
+        classes: dict[str, Sequence[float]] | None = None,
+        steer_threshold: float = 0.1,
+        gas_threshold: float = 0.05,
+        brake_threshold: float = 0.05,
+        decode: str = "argmax",
+    ):
         classes = dict(classes or KEYBOARD_CLASSES)
         if len(classes) < 2:
-            raise ValueError(f"head.classes has {list(classes)}, but a classification head needs at least 2 classes; "
-                             f"add classes or pick another head")
+            raise ValueError(
+                f"head.classes has {list(classes)}, but a classification head needs at least 2 classes; "
+                f"add classes or pick another head"
+            )
         if decode not in ("argmax", "expectation"):
             raise ValueError(f"head.decode={decode!r} is not one of argmax, expectation")
         self.names = list(classes)
@@ -177,9 +195,11 @@ class ClassCodec(ActionCodec):
             name, earlier = next(iter(shadowed.items()))
             k = self.names.index(name)
             flags = "+".join(f for f, on in zip(FLAG_NAMES, self.class_flags[k].tolist(), strict=True) if on)
-            raise ValueError(f"head.classes.{name}={self.class_actions[k].tolist()} has the same flags "
-                             f"({flags or 'none set'}) as head.classes.{earlier} under the head's thresholds, so no "
-                             f"demonstration could ever be its target; give it another action or remove it")
+            raise ValueError(
+                f"head.classes.{name}={self.class_actions[k].tolist()} has the same flags "
+                f"({flags or 'none set'}) as head.classes.{earlier} under the head's thresholds, so no "
+                f"demonstration could ever be its target; give it another action or remove it"
+            )
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         """Class index (int64 ``[...]``) of each action ``[..., 3]`` (module doc's rule)."""
@@ -198,8 +218,9 @@ class ClassCodec(ActionCodec):
 
     def loss(self, scores, targets, weight=None):
         """Cross-entropy per sample (``weight``: per-class weights)."""
-        return F.cross_entropy(scores.flatten(0, -2), targets.flatten(), weight=weight,
-                               reduction="none").reshape(targets.shape)
+        return F.cross_entropy(scores.flatten(0, -2), targets.flatten(), weight=weight, reduction="none").reshape(
+            targets.shape
+        )
 
     def metrics(self, scores, targets):
         return {"accuracy": (scores.argmax(-1) == targets).float().mean()}
@@ -238,9 +259,18 @@ class MultiLabelCodec(ActionCodec):
     names = FLAG_NAMES
     DECODINGS = ("threshold", "expectation", "expectation_threshold_brake")
 
-    def __init__(self, steer_threshold: float = 0.1, gas_threshold: float = 0.05, brake_threshold: float = 0.05,
-                 thresholds: Sequence[float] = (0.5, 0.5, 0.5, 0.5), steer: float = 1.0, gas: float = 0.5,
-                 brake: float = 0.8, decode: str = "threshold", targets: str = "hard"):
+    def __init__(
+        self,
+        steer_threshold: float = 0.1,
+        gas_threshold: float = 0.05,
+        brake_threshold: float = 0.05,
+        thresholds: Sequence[float] = (0.5, 0.5, 0.5, 0.5),
+        steer: float = 1.0,
+        gas: float = 0.5,
+        brake: float = 0.8,
+        decode: str = "threshold",
+        targets: str = "hard",
+    ):
         if decode not in self.DECODINGS:
             raise ValueError(f"head.decode={decode!r} is not one of {', '.join(self.DECODINGS)}")
         if targets not in ("hard", "soft"):
@@ -263,8 +293,9 @@ class MultiLabelCodec(ActionCodec):
             return action_flags(actions, *self.flag_thresholds)
         steer, gas, brake = actions.float().unbind(-1)
         steer_value, gas_value, brake_value = self.values
-        return torch.stack([-steer / steer_value, steer / steer_value, gas / gas_value, brake / brake_value],
-                           dim=-1).clamp(0.0, 1.0)
+        return torch.stack(
+            [-steer / steer_value, steer / steer_value, gas / gas_value, brake / brake_value], dim=-1
+        ).clamp(0.0, 1.0)
 
     def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
         """Logits ``[..., 4]`` -> actions ``[..., 3]`` (left and right together cancel)."""
@@ -347,8 +378,9 @@ class MixtureCodec(ActionCodec):
         min_std: the smallest standard deviation (keeps the likelihood of the
             expert's deterministic actions finite).
         decode: ``mode`` (of the components' means, the one where the mixture's density
-            is highest: one of the demonstrated behaviours), ``sample`` (draw from the mixture, clipped to the action box)
-            or ``mean`` (the mixture's mean: what MSE regression would give).
+            is highest: one of the demonstrated behaviours), ``sample`` (draw from the
+            mixture, clipped to the action box) or ``mean`` (the mixture's mean: what MSE
+            regression would give).
         logit_scale: mixing logit per unit of raw score (see above).
     """
 
@@ -396,16 +428,17 @@ class MixtureCodec(ActionCodec):
         logits, means, _ = self.parameters(scores)
         if self.decode == "mode":
             # Of the K means, the one where the mixture's density is highest. Not the heaviest
-            # component's mean: measured, one wide in steering but tight on gas and brake took
-            # the most weight, and its mean (full lock) drove off the road at once.
+            # component's mean: a component wide in steering but tight on gas and brake can
+            # take the most weight, and its mean (full lock) drives off the road at once.
             density = self.distribution(scores).log_prob(means.movedim(-2, 0)).movedim(0, -1)  # [..., K]
             best = density.argmax(-1, keepdim=True)[..., None].expand(*logits.shape[:-1], 1, 3)
             return means.gather(-2, best).squeeze(-2)
         if self.decode == "mean":
             return (logits.softmax(-1)[..., None] * means).sum(-2)
         sample = self.distribution(scores).sample()
-        return torch.maximum(torch.minimum(sample, torch.tensor(ACTION_HIGH).to(sample)),
-                             torch.tensor(ACTION_LOW).to(sample))
+        return torch.maximum(
+            torch.minimum(sample, torch.tensor(ACTION_HIGH).to(sample)), torch.tensor(ACTION_LOW).to(sample)
+        )
 
     def loss(self, scores, targets, weight=None):
         """Negative log-likelihood of the demonstrated action under the predicted mixture."""

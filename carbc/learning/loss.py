@@ -59,8 +59,14 @@ class CloningLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
 
-    def __init__(self, network: TensorDictModule, codec: ActionCodec, *, weight: torch.Tensor | None = None,
-                 reduction: str = "mean"):
+    def __init__(
+        self,
+        network: TensorDictModule,
+        codec: ActionCodec,
+        *,
+        weight: torch.Tensor | None = None,
+        reduction: str = "mean",
+    ):
         if reduction not in ("mean", "sum", "none"):
             raise ValueError(f"reduction={reduction!r} is not one of mean, sum, none")
         super().__init__()

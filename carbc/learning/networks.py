@@ -24,7 +24,7 @@ from torchrl.modules import GRUModule
 
 from carbc.learning import registry
 
-__all__ = ["ConvPolicyNet", "RecurrentPolicyNet", "RECURRENT_STATE"]
+__all__ = ["RECURRENT_STATE", "ConvPolicyNet", "RecurrentPolicyNet"]
 
 RECURRENT_STATE = "recurrent_state"  # the GRU's hidden state in rollouts: [num_layers, hidden_size]
 
@@ -47,14 +47,26 @@ class ConvPolicyNet(nn.Module):
 
     recurrent = False  # no state across steps: any batch of frames, in any order
 
-    def __init__(self, in_channels: int, num_outputs: int, channels: Sequence[int] = (16, 32, 32),
-                 kernels: Sequence[int] = (5, 5, 3), strides: Sequence[int] = (2, 2, 2),
-                 hidden: Sequence[int] = (256, 64), batch_norm: bool = False, dropout: float = 0.0,
-                 use_sensors: bool = False, image_size: int = 96, num_sensors: int = 7):
+    def __init__(
+        self,
+        in_channels: int,
+        num_outputs: int,
+        channels: Sequence[int] = (16, 32, 32),
+        kernels: Sequence[int] = (5, 5, 3),
+        strides: Sequence[int] = (2, 2, 2),
+        hidden: Sequence[int] = (256, 64),
+        batch_norm: bool = False,
+        dropout: float = 0.0,
+        use_sensors: bool = False,
+        image_size: int = 96,
+        num_sensors: int = 7,
+    ):
         super().__init__()
         if not len(channels) == len(kernels) == len(strides):
-            raise ValueError(f"network channels {list(channels)}, kernels {list(kernels)} and strides "
-                             f"{list(strides)} must have the same length")
+            raise ValueError(
+                f"network channels {list(channels)}, kernels {list(kernels)} and strides "
+                f"{list(strides)} must have the same length"
+            )
         layers: list[nn.Module] = []
         previous = in_channels
         for out, kernel, stride in zip(channels, kernels, strides, strict=True):
@@ -115,18 +127,29 @@ class RecurrentPolicyNet(nn.Module):
 
     recurrent = True
 
-    def __init__(self, in_channels: int, num_outputs: int, hidden_size: int = 128, num_layers: int = 1,
-                 embedding: int = 128, **encoder):
+    def __init__(
+        self,
+        in_channels: int,
+        num_outputs: int,
+        hidden_size: int = 128,
+        num_layers: int = 1,
+        embedding: int = 128,
+        **encoder,
+    ):
         super().__init__()
         self.encoder = ConvPolicyNet(in_channels, embedding, **encoder)
-        # The GRU's gates saturate on large inputs: unnormalised, the conv features grew
-        # to ~18 in magnitude and every output became the same constant (measured:
-        # leaderboard -3.1). A layer norm keeps each frame's features at scale 1.
+        # The GRU's gates saturate on large inputs: unnormalised, the conv features grow
+        # until every output is the same constant (experiments/README.md, history).
+        # A layer norm keeps each frame's features at scale 1.
         self.encoder.head.append(nn.LayerNorm(embedding))
         self.use_sensors = self.encoder.use_sensors
-        self.gru = GRUModule(input_size=embedding, hidden_size=hidden_size, num_layers=num_layers,
-                             in_keys=["embedding", RECURRENT_STATE, "is_init"],
-                             out_keys=["memory", ("next", RECURRENT_STATE)])
+        self.gru = GRUModule(
+            input_size=embedding,
+            hidden_size=hidden_size,
+            num_layers=num_layers,
+            in_keys=["embedding", RECURRENT_STATE, "is_init"],
+            out_keys=["memory", ("next", RECURRENT_STATE)],
+        )
         self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size, num_outputs))
 
     def tensordict_module(self, in_keys: list[str]) -> TensorDictSequential:

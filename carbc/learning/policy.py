@@ -30,7 +30,7 @@ from carbc.learning.networks import RECURRENT_STATE
 from carbc.sim.env import observation_channels, observation_transforms
 from carbc.sim.history import FrameHistory
 
-__all__ = ["Policy", "build_codec", "build_policy", "make_policy", "load_policy", "Driver", "load_driver"]
+__all__ = ["Driver", "Policy", "build_codec", "build_policy", "load_driver", "load_policy", "make_policy"]
 
 
 @dataclass
@@ -60,8 +60,9 @@ def build_codec(head_cfg):
 def build_policy(env_cfg, network_cfg, head_cfg) -> Policy:
     """Codec and network from their configs; input channels follow the env config."""
     codec = build_codec(head_cfg)
-    network = registry.build("network", network_cfg, in_channels=observation_channels(env_cfg),
-                             num_outputs=codec.num_outputs)
+    network = registry.build(
+        "network", network_cfg, in_channels=observation_channels(env_cfg), num_outputs=codec.num_outputs
+    )
     scores_module = network.tensordict_module(["observation", "sensors"] if network.use_sensors else ["observation"])
     decode = TensorDictModule(codec.scores_to_action, in_keys=["scores"], out_keys=["action"])
     return Policy(codec, network, scores_module, TensorDictSequential(scores_module, decode))
@@ -75,8 +76,10 @@ def make_policy(cfg) -> Policy:
         try:
             policy.network.load_state_dict(init["network"])
         except RuntimeError as error:
-            raise CheckpointError(f"train.init_from={cfg.train.init_from}: its weights do not fit this network "
-                                  f"config ({' '.join(str(error).split())}); give a run of the same network") from None
+            raise CheckpointError(
+                f"train.init_from={cfg.train.init_from}: its weights do not fit this network "
+                f"config ({' '.join(str(error).split())}); give a run of the same network"
+            ) from None
     return policy
 
 

@@ -16,7 +16,7 @@ from collections.abc import Callable, Mapping
 
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["GROUPS", "register", "registered", "check", "build"]
+__all__ = ["GROUPS", "build", "check", "register", "registered"]
 
 GROUPS = ("head", "network")
 _CLASSES: dict[str, dict[str, type]] = {group: {} for group in GROUPS}
@@ -81,10 +81,16 @@ def check(group: str, cfg) -> type:
     target = _target(group, cfg)
     cls = _CLASSES[group].get(target)
     if cls is None:
-        raise ValueError(f"{group}._target_={cfg.get('_target_')!r} is refused: only carbc's own {group} classes "
-                         f"can be built ({', '.join(registered(group))})")
+        raise ValueError(
+            f"{group}._target_={cfg.get('_target_')!r} is refused: only carbc's own {group} classes "
+            f"can be built ({', '.join(registered(group))})"
+        )
     for key, value in cfg.items():
-        flag = f"{group}.{key}" if key != "_target_" and str(key).startswith("_") else _nested_target(value, f"{group}.{key}")
+        flag = (
+            f"{group}.{key}"
+            if key != "_target_" and str(key).startswith("_")
+            else _nested_target(value, f"{group}.{key}")
+        )
         if flag:
             raise ValueError(f"{flag} is refused: a {group} config names plain options of {target}, nothing to build")
     return cls

@@ -26,13 +26,20 @@ from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_c
 from carbc.learning.policy import Policy, build_codec
 from carbc.sim.env import observation_channels
 
-__all__ = ["check_config", "make_optimizer", "git_state", "RunState", "StopAfterStep", "TrainingInterrupted"]
+__all__ = ["RunState", "StopAfterStep", "TrainingInterrupted", "check_config", "git_state", "make_optimizer"]
 
 
 def check_config(cfg: DictConfig) -> None:
     """Refuse a bad configuration with one sentence (``ValueError``) before any data is collected or file written."""
-    for key in ("train.steps", "train.batch_size", "train.eval_every", "train.log_every", "train.threads",
-                "train.sequence_length", "workers"):
+    for key in (
+        "train.steps",
+        "train.batch_size",
+        "train.eval_every",
+        "train.log_every",
+        "train.threads",
+        "train.sequence_length",
+        "workers",
+    ):
         value = OmegaConf.select(cfg, key)
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{key}={value} must be a whole number >= 1")
@@ -73,16 +80,23 @@ class RunState:
     RNG states and the best validation value so far.
     """
 
-    def __init__(self, run_dir: Path, policy: Policy, optimizer, scheduler, generator: torch.Generator,
-                 config: dict, info: dict):
+    def __init__(
+        self, run_dir: Path, policy: Policy, optimizer, scheduler, generator: torch.Generator, config: dict, info: dict
+    ):
         self.run_dir, self.policy, self.optimizer, self.scheduler = Path(run_dir), policy, optimizer, scheduler
         self.generator, self.config, self.info = generator, config, info
         self.best = float("inf")
 
     def _state(self, step: int, **more) -> dict:
-        return {"network": self.policy.network.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "scheduler": self.scheduler.state_dict() if self.scheduler is not None else {},
-                "config": self.config, "step": step, **self.info, **more}
+        return {
+            "network": self.policy.network.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict() if self.scheduler is not None else {},
+            "config": self.config,
+            "step": step,
+            **self.info,
+            **more,
+        }
 
     def save(self, step: int, metrics: dict, value: float) -> None:
         """After a validation: ``checkpoint.pt`` if ``value`` is the best so far, and ``last.pt``."""
@@ -99,8 +113,10 @@ class RunState:
         """Restore ``last.pt`` if there is one; returns the first step to train (1 without one)."""
         file = self.run_dir / LAST
         if not file.is_file():  # e.g. the first start of a job that a cluster may requeue
-            print(f"resume=true: {self.run_dir} has no {LAST} yet, so training starts at step 1 "
-                  f"(give hydra.run.dir=<the run directory> to continue a run)")
+            print(
+                f"resume=true: {self.run_dir} has no {LAST} yet, so training starts at step 1 "
+                f"(give hydra.run.dir=<the run directory> to continue a run)"
+            )
             return 1
         advice = f"delete it to train {self.run_dir} again from step 1"
         last = read_checkpoint(file, key="hydra.run.dir", advice=advice)
@@ -115,8 +131,10 @@ class RunState:
             torch.set_rng_state(last["rng"]["torch"])
             self.generator.set_state(last["rng"]["generator"])
         except (RuntimeError, ValueError, KeyError, TypeError) as error:
-            raise CheckpointError(f"{file} does not fit this config ({' '.join(str(error).split())[:300]}); resume "
-                                  f"with the overrides that started the run, or {advice}") from None
+            raise CheckpointError(
+                f"{file} does not fit this config ({' '.join(str(error).split())[:300]}); resume "
+                f"with the overrides that started the run, or {advice}"
+            ) from None
         done, self.best = int(last["step"]), float(last["best"])
         _trim_metrics(logger, done)
         print(f"resuming {self.run_dir} after step {done}")
@@ -143,7 +161,7 @@ def _trim_metrics(logger, last_step: int) -> None:
 
 
 class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C (or SIGTERM: ``signum``) stopped training after ``step``, whose whole state is in ``run_dir / last.pt``."""
+    """Ctrl-C (or SIGTERM: ``signum``) stopped training after ``step``; ``run_dir / last.pt`` holds its whole state."""
 
     def __init__(self, run_dir: Path, step: int, signum: int = signal.SIGINT):
         super().__init__(f"training stopped after step {step}; {Path(run_dir) / LAST} holds it")
@@ -170,8 +188,12 @@ class StopAfterStep:
         if self.requested:
             raise KeyboardInterrupt
         self.requested = signum
-        print(f"\ninterrupt ({signal.Signals(signum).name}): stopping after this step and saving it "
-              "(Ctrl-C again to stop at once, unsaved)", file=sys.stderr, flush=True)
+        print(
+            f"\ninterrupt ({signal.Signals(signum).name}): stopping after this step and saving it "
+            "(Ctrl-C again to stop at once, unsaved)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     def __enter__(self) -> StopAfterStep:
         if threading.current_thread() is threading.main_thread():

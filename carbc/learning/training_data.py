@@ -49,8 +49,18 @@ from carbc.learning.augment import (
 from carbc.sim.env import observation_transforms
 from carbc.sim.history import history_rows, observe_history, stack_images
 
-__all__ = ["split_episodes", "build_rows", "StackedObservation", "WeightedSampler", "make_buffer",
-           "trajectories", "RANDOM_AUGMENTATIONS", "Validation", "TrainingData", "make_training_data"]
+__all__ = [
+    "RANDOM_AUGMENTATIONS",
+    "StackedObservation",
+    "TrainingData",
+    "Validation",
+    "WeightedSampler",
+    "build_rows",
+    "make_buffer",
+    "make_training_data",
+    "split_episodes",
+    "trajectories",
+]
 
 RANDOM_AUGMENTATIONS = {"colour": RandomColour, "shift": RandomShift, "noise": RandomNoise}
 
@@ -59,8 +69,10 @@ def split_episodes(episodes: Sequence[int], val_episodes: int) -> tuple[list[int
     """(train, validation) episode ids: the last ``val_episodes`` episodes validate."""
     episodes = sorted(int(e) for e in episodes)
     if not 0 <= val_episodes < len(episodes):
-        raise ValueError(f"data.val_episodes={val_episodes} must be from 0 to {len(episodes) - 1}, leaving at least "
-                         f"one of the {len(episodes)} episodes for training")
+        raise ValueError(
+            f"data.val_episodes={val_episodes} must be from 0 to {len(episodes) - 1}, leaving at least "
+            f"one of the {len(episodes)} episodes for training"
+        )
     cut = len(episodes) - val_episodes
     return episodes[:cut], episodes[cut:]
 
@@ -76,12 +88,19 @@ def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequenc
     """
     unknown = sorted(set(materialise) - (set(AUGMENTATIONS) - {"none"}))
     if unknown:
-        raise ValueError(f"cannot materialise augmentation(s) {unknown}; known: {sorted(set(AUGMENTATIONS) - {'none'})}")
+        raise ValueError(
+            f"cannot materialise augmentation(s) {unknown}; known: {sorted(set(AUGMENTATIONS) - {'none'})}"
+        )
     mask = torch.isin(frames["episode"], torch.as_tensor(list(episodes), dtype=frames["episode"].dtype))
     source = mask.nonzero().squeeze(-1)
     base = TensorDict(
-        {"pixels": frames["pixels"][source], "action": frames["action"][source],
-         "episode": frames["episode"][source], "step": frames["step"][source], "source": source},
+        {
+            "pixels": frames["pixels"][source],
+            "action": frames["action"][source],
+            "episode": frames["episode"][source],
+            "step": frames["step"][source],
+            "source": source,
+        },
         batch_size=[len(source)],
     )
     blocks = [base.set("augmentation", torch.full((len(source),), AUGMENTATIONS["none"]))]
@@ -114,10 +133,10 @@ class StackedObservation(Transform):
     is built (every frame in the table is seen by some sample, most by N of them);
     a sample then gathers its ``history`` rows' images and concatenates them on the
     channel axis (oldest first) — what ``CatFrames`` gives in the env. ``sensors``
-    are the newest frame's. The images take 4 bytes per value (gray: 36,864 B a
-    row, 1.33x the raw frame; rgb: 4x); ``cache=False`` keeps only the raw table
-    and runs the transforms on every sample instead (about a quarter of a default
-    training step: see ``make bench``). Either way the values are the env's, bit for bit.
+    are the newest frame's. The images take 4 bytes per value (gray: 4/3 of the raw
+    frame; rgb: 4 times); ``cache=False`` keeps only the raw table and runs the
+    transforms on every sample instead, which costs training time (``make bench``).
+    Either way the values are the env's, bit for bit.
     """
 
     CHUNK = 1024  # rows per transform call while building the cache
@@ -193,8 +212,9 @@ class WeightedSampler(Sampler):
         self.load_state_dict(torch.load(f"{path}.pt", weights_only=True))
 
 
-def random_augmentations(names: Sequence[str], options: Mapping | None = None,
-                         generator: torch.Generator | None = None) -> list[Transform]:
+def random_augmentations(
+    names: Sequence[str], options: Mapping | None = None, generator: torch.Generator | None = None
+) -> list[Transform]:
     """Sample-time augmentation transforms by name (``colour``, ``shift``, ``noise``)."""
     unknown = sorted(set(names) - set(RANDOM_AUGMENTATIONS))
     if unknown:
@@ -203,9 +223,16 @@ def random_augmentations(names: Sequence[str], options: Mapping | None = None,
     return [RANDOM_AUGMENTATIONS[n](**dict(options.get(n, {})), generator=generator) for n in names]
 
 
-def make_buffer(rows: TensorDict, env_cfg: Mapping, batch_size: int, random: Sequence[str] = (),
-                random_options: Mapping | None = None, weights: torch.Tensor | None = None,
-                generator: torch.Generator | None = None, sequence_length: int | None = None) -> TensorDictReplayBuffer:
+def make_buffer(
+    rows: TensorDict,
+    env_cfg: Mapping,
+    batch_size: int,
+    random: Sequence[str] = (),
+    random_options: Mapping | None = None,
+    weights: torch.Tensor | None = None,
+    generator: torch.Generator | None = None,
+    sequence_length: int | None = None,
+) -> TensorDictReplayBuffer:
     """A replay buffer over ``rows`` whose samples carry ``observation`` and ``sensors``.
 
     Args:
@@ -221,20 +248,25 @@ def make_buffer(rows: TensorDict, env_cfg: Mapping, batch_size: int, random: Seq
     storage = LazyTensorStorage(len(rows))
     if sequence_length is not None:
         if weights is not None:
-            raise ValueError("weighted sampling (data.balance=sampler) draws single rows; it cannot be combined "
-                             "with sequences for a recurrent network: use data.balance=class_weights or none")
+            raise ValueError(
+                "weighted sampling (data.balance=sampler) draws single rows; it cannot be combined "
+                "with sequences for a recurrent network: use data.balance=class_weights or none"
+            )
         if batch_size % sequence_length:
-            raise ValueError(f"train.batch_size={batch_size} must be a multiple of train.sequence_length="
-                             f"{sequence_length} (a batch is whole sequences)")
+            raise ValueError(
+                f"train.batch_size={batch_size} must be a multiple of train.sequence_length="
+                f"{sequence_length} (a batch is whole sequences)"
+            )
         # is_init marks each slice's first step: the recurrent state starts from zero there
-        sampler = SliceSampler(slice_len=sequence_length, traj_key="trajectory", strict_length=True,
-                               cache_values=True, init_key="is_init")
+        sampler = SliceSampler(
+            slice_len=sequence_length, traj_key="trajectory", strict_length=True, cache_values=True, init_key="is_init"
+        )
     else:
         sampler = RandomSampler() if weights is None else WeightedSampler(weights, generator)
-    transforms = [StackedObservation(rows["pixels"], env_cfg),
-                  *random_augmentations(random, random_options, generator)]
-    buffer = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size,
-                                    transform=Compose(*transforms))
+    transforms = [StackedObservation(rows["pixels"], env_cfg), *random_augmentations(random, random_options, generator)]
+    buffer = TensorDictReplayBuffer(
+        storage=storage, sampler=sampler, batch_size=batch_size, transform=Compose(*transforms)
+    )
     buffer.extend(rows.exclude("pixels"))
     return buffer
 
@@ -284,27 +316,43 @@ class TrainingData:
         """What ``run_info.json`` records of the data: stores, their hashes, the episode split."""
         main, *extra = self.stores
         keys = ("episodes", "frames", "content_sha256")
-        return {"store": str(main.path), **{k: main.manifest[k] for k in keys if k in main.manifest},
-                "extra_stores": [{"store": str(s.path), **{k: s.manifest[k] for k in ("source", *keys)
-                                                           if k in s.manifest}} for s in extra],
-                "train_episodes": self.train_episodes, "val_episodes": self.val_episodes,
-                "augmented_rows": self.augmented_rows}
+        return {
+            "store": str(main.path),
+            **{k: main.manifest[k] for k in keys if k in main.manifest},
+            "extra_stores": [
+                {"store": str(s.path), **{k: s.manifest[k] for k in ("source", *keys) if k in s.manifest}}
+                for s in extra
+            ],
+            "train_episodes": self.train_episodes,
+            "val_episodes": self.val_episodes,
+            "augmented_rows": self.augmented_rows,
+        }
 
 
 def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
-    """Stores -> rows -> the training buffer and the validation set, as ``cfg`` (data, env, augmentation, train) says."""
+    """Stores -> rows -> the training buffer and the validation set (``cfg``: data, env, augmentation, train)."""
     stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]
     frames = concat_episodes([store.frames for store in stores])  # into RAM: histories are gathered at random
     train_eps, val_eps = split_episodes(range(int(frames["episode"].max()) + 1), int(cfg.data.val_episodes))
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     aug = cfg.augmentation
     rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
-    validation = Validation(build_rows(frames, val_eps, [], int(cfg.env.frame_stack)), env_cfg,
-                            policy.recurrent) if val_eps else None
+    validation = (
+        Validation(build_rows(frames, val_eps, [], int(cfg.env.frame_stack)), env_cfg, policy.recurrent)
+        if val_eps
+        else None
+    )
     loss_weight, sample_weights = policy.codec.balance(rows["action"], cfg.data.balance)
-    buffer = make_buffer(rows, env_cfg, int(cfg.train.batch_size), random=list(aug.random),
-                         random_options=OmegaConf.to_container(aug.options, resolve=True), weights=sample_weights,
-                         generator=generator,
-                         sequence_length=int(cfg.train.sequence_length) if policy.recurrent else None)
-    return TrainingData(stores, train_eps, val_eps, buffer, validation, loss_weight,
-                        int((rows["augmentation"] != 0).sum()))
+    buffer = make_buffer(
+        rows,
+        env_cfg,
+        int(cfg.train.batch_size),
+        random=list(aug.random),
+        random_options=OmegaConf.to_container(aug.options, resolve=True),
+        weights=sample_weights,
+        generator=generator,
+        sequence_length=int(cfg.train.sequence_length) if policy.recurrent else None,
+    )
+    return TrainingData(
+        stores, train_eps, val_eps, buffer, validation, loss_weight, int((rows["augmentation"] != 0).sum())
+    )

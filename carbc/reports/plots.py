@@ -219,21 +219,28 @@ def learning_curves(run_dir: str | os.PathLike, out: str | os.PathLike | None = 
     nrows = math.ceil(len(names) / ncols)
     with _drawing(4.2 * ncols, 3.0 * nrows + 0.4, out) as fig:
         axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
-        for ax, name in zip(axes, names):
+        for ax, name in zip(axes, names, strict=False):
             for split, series in scalars.items():
                 if name not in series:
                     continue
                 steps, values = series[name]
                 few = len(steps) <= 20
-                ax.plot(steps, values, label=split, marker="o" if few else None, markersize=3,
-                        linewidth=1.2, **_SPLIT_STYLE.get(split, {}))
+                ax.plot(
+                    steps,
+                    values,
+                    label=split,
+                    marker="o" if few else None,
+                    markersize=3,
+                    linewidth=1.2,
+                    **_SPLIT_STYLE.get(split, {}),
+                )
             if name == "lr" and all(np.all(s[name][1] > 0) for s in scalars.values() if name in s):
                 ax.set_yscale("log")
             ax.set_title(name)
             ax.set_xlabel("optimizer step")
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize="small")
-        for ax in axes[len(names):]:
+        for ax in axes[len(names) :]:
             ax.set_visible(False)
         fig.suptitle(f"learning curves: {run_dir.name or run_dir}")
     return out
@@ -321,9 +328,11 @@ def confusion_counts(true: Any, predicted: Any, n: int) -> np.ndarray:
     if t.shape != p.shape:
         raise ValueError(f"true and predicted classes differ in length ({t.size} vs {p.size})")
     for label, a in (("true", t), ("predicted", p)):
-        if a.size and not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.bool_)
-                           or (np.issubdtype(a.dtype, np.floating) and np.all(np.isfinite(a))
-                               and np.all(a == np.round(a)))):
+        if a.size and not (
+            np.issubdtype(a.dtype, np.integer)
+            or np.issubdtype(a.dtype, np.bool_)
+            or (np.issubdtype(a.dtype, np.floating) and np.all(np.isfinite(a)) and np.all(a == np.round(a)))
+        ):
             raise ValueError(f"{label} classes must be integer class indices, got dtype {a.dtype}")
         if a.size and (a.min() < 0 or a.max() >= n):
             raise ValueError(f"{label} classes must lie in [0, {n}), got values in [{a.min()}, {a.max()}]")
@@ -370,8 +379,15 @@ def confusion_matrix(
         fontsize = "small" if n <= 10 else "x-small"
         for i in range(n):
             for j in range(n):
-                ax.text(j, i, str(counts[i, j]), ha="center", va="center", fontsize=fontsize,
-                        color="white" if share[i, j] > 0.5 else "black")
+                ax.text(
+                    j,
+                    i,
+                    str(counts[i, j]),
+                    ha="center",
+                    va="center",
+                    fontsize=fontsize,
+                    color="white" if share[i, j] > 0.5 else "black",
+                )
         ax.set_xticks(np.arange(n), names, rotation=45 if n > 4 else 0, ha="right" if n > 4 else "center")
         ax.set_yticks(np.arange(n), names)
         ax.set_xlabel("policy class")
@@ -410,13 +426,23 @@ def action_histograms(policy_actions: Any, expert_actions: Any, out: str | os.Pa
     expert = _actions(expert_actions, "expert")
     with _drawing(12.0, 3.6, out) as fig:
         axes = fig.subplots(1, 3)
-        for k, (ax, name, (lo, hi)) in enumerate(zip(axes, ACTION_NAMES, ACTION_BOUNDS)):
+        for k, (ax, name, (lo, hi)) in enumerate(zip(axes, ACTION_NAMES, ACTION_BOUNDS, strict=False)):
             edges = np.linspace(lo, hi, bins + 1)
-            for data, label, color in ((expert, f"expert (N={len(expert)})", "tab:gray"),
-                                       (policy, f"policy (N={len(policy)})", "tab:blue")):
+            for data, label, color in (
+                (expert, f"expert (N={len(expert)})", "tab:gray"),
+                (policy, f"policy (N={len(policy)})", "tab:blue"),
+            ):
                 values = np.clip(data[:, k], lo, hi)
-                ax.hist(values, bins=edges, weights=np.full(len(values), 1.0 / len(values)),
-                        histtype="stepfilled", alpha=0.45, color=color, edgecolor=color, label=label)
+                ax.hist(
+                    values,
+                    bins=edges,
+                    weights=np.full(len(values), 1.0 / len(values)),
+                    histtype="stepfilled",
+                    alpha=0.45,
+                    color=color,
+                    edgecolor=color,
+                    label=label,
+                )
             ax.set_xlim(lo, hi)
             ax.set_title(name)
             ax.set_xlabel(name)
@@ -469,15 +495,27 @@ def score_comparison(
         ax = fig.subplots()
         ax.barh(y, mean, height=0.6, color="tab:blue")
         if has_std.any():
-            ax.errorbar(mean[has_std], y[has_std], xerr=std[has_std], fmt="none", ecolor="black",
-                        capsize=3, linewidth=1.0)
-        for yi, m, s in zip(y, mean, std):
-            ax.annotate(f"{m:.1f}", (m + s if m >= 0 else m - s, yi), xytext=(4 if m >= 0 else -4, 0),
-                        textcoords="offset points", va="center", ha="left" if m >= 0 else "right",
-                        fontsize="small")
+            ax.errorbar(
+                mean[has_std], y[has_std], xerr=std[has_std], fmt="none", ecolor="black", capsize=3, linewidth=1.0
+            )
+        for yi, m, s in zip(y, mean, std, strict=False):
+            ax.annotate(
+                f"{m:.1f}",
+                (m + s if m >= 0 else m - s, yi),
+                xytext=(4 if m >= 0 else -4, 0),
+                textcoords="offset points",
+                va="center",
+                ha="left" if m >= 0 else "right",
+                fontsize="small",
+            )
         if expert_mean is not None:
-            ax.axvline(float(expert_mean), color="black", linestyle="--", linewidth=1.2,
-                       label=f"expert mean {float(expert_mean):.1f}")
+            ax.axvline(
+                float(expert_mean),
+                color="black",
+                linestyle="--",
+                linewidth=1.2,
+                label=f"expert mean {float(expert_mean):.1f}",
+            )
             ax.legend(fontsize="small", loc="lower right")
         ax.axvline(0.0, color="black", linewidth=0.6)
         ax.set_yticks(y, labels)
@@ -522,7 +560,6 @@ def dagger_curve(record: Mapping[str, Any], out: str | os.PathLike) -> Path:
     return Path(out)
 
 
-
 def style_disagreement(frames: Sequence[Mapping[str, Any]], out: str | os.PathLike) -> Path:
     """Frames where the demonstrators' styles disagree: what they did, what regression and the mixture do.
 
@@ -546,14 +583,24 @@ def style_disagreement(frames: Sequence[Mapping[str, Any]], out: str | os.PathLi
             mixture = frame.get("mixture")
             if mixture is not None:
                 weights, means, stds = (_array(mixture[k], float) for k in ("weights", "means", "stds"))
-                density = (weights[:, None] * np.exp(-0.5 * ((steer[None] - means[:, None]) / stds[:, None]) ** 2)
-                           / (stds[:, None] * math.sqrt(2 * math.pi))).sum(0)
-                ax.fill_between(steer, density / density.max(), color="tab:red", alpha=0.15,
-                                label="mixture density (scaled)")
+                density = (
+                    weights[:, None]
+                    * np.exp(-0.5 * ((steer[None] - means[:, None]) / stds[:, None]) ** 2)
+                    / (stds[:, None] * math.sqrt(2 * math.pi))
+                ).sum(0)
+                ax.fill_between(
+                    steer, density / density.max(), color="tab:red", alpha=0.15, label="mixture density (scaled)"
+                )
                 ax.errorbar(means, 0.5 * np.ones_like(means), xerr=stds, fmt="none", ecolor="tab:red", alpha=0.6)
-                ax.scatter(means, 0.5 * np.ones_like(means), s=20 + 300 * weights, color="tab:red",
-                           label="mixture components (size = weight)", zorder=3)
-            for colour, (name, value) in zip(colours, frame["styles"].items()):
+                ax.scatter(
+                    means,
+                    0.5 * np.ones_like(means),
+                    s=20 + 300 * weights,
+                    color="tab:red",
+                    label="mixture components (size = weight)",
+                    zorder=3,
+                )
+            for colour, (name, value) in zip(colours, frame["styles"].items(), strict=False):
                 ax.axvline(float(value), color=colour, linewidth=2, label=f"demonstrated: {name}")
             if frame.get("regression") is not None:
                 ax.axvline(float(frame["regression"]), color="black", linestyle="--", label="regression (MSE)")

@@ -20,19 +20,21 @@ from pathlib import Path
 from carbc.files import atomic_write_text, write_json
 from carbc.reports.scoring import Episode, EpisodeScore, protocol_seeds, run_episodes, summarise
 
-__all__ = ["expert_reference", "evaluate_protocol", "write_report", "CSV_FIELDS"]
+__all__ = ["CSV_FIELDS", "evaluate_protocol", "expert_reference", "write_report"]
 
 CSV_FIELDS = ["seed", "reward", "steps", "terminated", "lap_finished", "grass_steps", "expert_reward"]
 
 
 def _cache_file(cache_dir: Path, protocol: dict, expert_cfg: dict) -> Path:
-    key = json.dumps({"expert": expert_cfg, "seeds": protocol_seeds(protocol), "max_steps": protocol["max_steps"]},
-                     sort_keys=True)
+    key = json.dumps(
+        {"expert": expert_cfg, "seeds": protocol_seeds(protocol), "max_steps": protocol["max_steps"]}, sort_keys=True
+    )
     return Path(cache_dir) / f"{protocol['name']}-{hashlib.sha256(key.encode()).hexdigest()[:12]}.json"
 
 
-def expert_reference(protocol: dict, env_cfg: dict, expert_cfg: dict, workers: int,
-                     cache_dir: Path | None) -> list[EpisodeScore]:
+def expert_reference(
+    protocol: dict, env_cfg: dict, expert_cfg: dict, workers: int, cache_dir: Path | None
+) -> list[EpisodeScore]:
     """The expert's scores on the protocol's seeds, from the cache when it has them."""
     file = _cache_file(cache_dir, protocol, expert_cfg) if cache_dir is not None else None
     if file is not None and file.is_file():
@@ -41,18 +43,33 @@ def expert_reference(protocol: dict, env_cfg: dict, expert_cfg: dict, workers: i
         except (ValueError, KeyError, TypeError):
             print(f"warning: ignoring the unreadable expert cache {file}; scoring the expert again", file=sys.stderr)
     driver = {"kind": "expert", "env": env_cfg, "expert": expert_cfg}
-    scores = [e.score for e in run_episodes(driver, protocol_seeds(protocol), protocol["max_steps"], workers,
-                                            desc=f"expert reference ({protocol['name']})")]
+    scores = [
+        e.score
+        for e in run_episodes(
+            driver,
+            protocol_seeds(protocol),
+            protocol["max_steps"],
+            workers,
+            desc=f"expert reference ({protocol['name']})",
+        )
+    ]
     if file is not None:
         write_json(file, {"protocol": protocol, "expert": expert_cfg, "episodes": [asdict(s) for s in scores]})
     return scores
 
 
-def evaluate_protocol(driver: dict, protocol: dict, workers: int, reference: list[EpisodeScore] | None = None,
-                      keep: tuple[str, ...] = ()) -> tuple[dict, list[Episode]]:
+def evaluate_protocol(
+    driver: dict, protocol: dict, workers: int, reference: list[EpisodeScore] | None = None, keep: tuple[str, ...] = ()
+) -> tuple[dict, list[Episode]]:
     """Run ``driver`` on ``protocol``; returns the report (see :func:`write_report`) and the episodes."""
-    episodes = run_episodes(driver, protocol_seeds(protocol), protocol["max_steps"], workers, keep=keep,
-                            desc=f"{driver['kind']} episodes ({protocol['name']})")
+    episodes = run_episodes(
+        driver,
+        protocol_seeds(protocol),
+        protocol["max_steps"],
+        workers,
+        keep=keep,
+        desc=f"{driver['kind']} episodes ({protocol['name']})",
+    )
     scores = [e.score for e in episodes]
     expert = None
     if reference is not None:
@@ -61,8 +78,15 @@ def evaluate_protocol(driver: dict, protocol: dict, workers: int, reference: lis
         expert = {"summary": summarise(reference)}
     summary = summarise(scores)
     ratio = summary["mean"] / expert["summary"]["mean"] if expert and expert["summary"]["mean"] else None
-    report = {"protocol": protocol, "policy": driver["kind"], "run_dir": driver.get("run_dir"), "summary": summary,
-              "expert": expert, "ratio": ratio, "episodes": [asdict(s) for s in scores]}
+    report = {
+        "protocol": protocol,
+        "policy": driver["kind"],
+        "run_dir": driver.get("run_dir"),
+        "summary": summary,
+        "expert": expert,
+        "ratio": ratio,
+        "episodes": [asdict(s) for s in scores],
+    }
     return report, episodes
 
 

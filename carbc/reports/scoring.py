@@ -33,8 +33,19 @@ from carbc.sim.env import make_env
 from carbc.sim.expert import ExpertAction, expert_policy
 from carbc.sim.workers import map_episodes
 
-__all__ = ["TRACE_KEYS", "EvaluationError", "WheelsOnGrass", "EpisodeScore", "Episode", "protocol_seeds", "run_episode",
-           "run_episodes", "score", "summarise", "print_scores"]
+__all__ = [
+    "TRACE_KEYS",
+    "Episode",
+    "EpisodeScore",
+    "EvaluationError",
+    "WheelsOnGrass",
+    "print_scores",
+    "protocol_seeds",
+    "run_episode",
+    "run_episodes",
+    "score",
+    "summarise",
+]
 
 
 TRACE_KEYS = ("action", "scores", "expert_action", "pixels")
@@ -128,16 +139,21 @@ class _Guarded:
         try:
             tensordict = self.policy(tensordict)
         except Exception as error:
-            raise EvaluationError(f"the policy crashed at seed {self.seed}, step {step}: "
-                                  f"{type(error).__name__}: {error}") from error
+            raise EvaluationError(
+                f"the policy crashed at seed {self.seed}, step {step}: {type(error).__name__}: {error}"
+            ) from error
         scores = tensordict.get("scores", None)
         if scores is not None and not torch.isfinite(scores).all():
-            raise EvaluationError(f"the policy's network returned non-finite scores at seed {self.seed}, step {step}; "
-                                  f"check the run's weights (NaN) or its input")
+            raise EvaluationError(
+                f"the policy's network returned non-finite scores at seed {self.seed}, step {step}; "
+                f"check the run's weights (NaN) or its input"
+            )
         action = tensordict["action"]
         if not torch.isfinite(action).all():
-            raise EvaluationError(f"the policy returned a non-finite action {action.tolist()} at seed {self.seed}, "
-                                  f"step {step}; check the run's weights (NaN) or its input")
+            raise EvaluationError(
+                f"the policy returned a non-finite action {action.tolist()} at seed {self.seed}, "
+                f"step {step}; check the run's weights (NaN) or its input"
+            )
         return tensordict
 
 
@@ -163,28 +179,36 @@ def run_episode(job: tuple) -> Episode:
     env = make_env({**env_cfg, "max_steps": max_steps}, extra_transforms=extra)
     try:
         with torch.no_grad():
-            rollout = env.rollout(max_steps, policy, auto_reset=False, tensordict=env.reset(seed=seed),
-                                  break_when_any_done=True)
+            rollout = env.rollout(
+                max_steps, policy, auto_reset=False, tensordict=env.reset(seed=seed), break_when_any_done=True
+            )
         simulator = env.base_env._env.unwrapped
         lap_finished = bool(simulator.new_lap or simulator.tile_visited_count == len(simulator.track))
     finally:
         env.close()
-    result = EpisodeScore(seed=seed, reward=float(rollout["next", "reward"].sum()), steps=rollout.shape[0],
-                          terminated=bool(rollout["next", "terminated"][-1]), lap_finished=lap_finished,
-                          grass_steps=int(rollout["next", "on_grass"].sum()))
+    result = EpisodeScore(
+        seed=seed,
+        reward=float(rollout["next", "reward"].sum()),
+        steps=rollout.shape[0],
+        terminated=bool(rollout["next", "terminated"][-1]),
+        lap_finished=lap_finished,
+        grass_steps=int(rollout["next", "on_grass"].sum()),
+    )
     trace = {k: rollout[k].numpy() for k in keep if k in rollout.keys()} if keep else None
     return Episode(result, trace)
 
 
-def run_episodes(driver: dict, seeds: Sequence[int], max_steps: int, workers: int, keep: Sequence[str] = (),
-                 desc: str = "episodes") -> list[Episode]:
+def run_episodes(
+    driver: dict, seeds: Sequence[int], max_steps: int, workers: int, keep: Sequence[str] = (), desc: str = "episodes"
+) -> list[Episode]:
     """Run ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is)."""
     jobs = [(driver, int(seed), int(max_steps), tuple(keep)) for seed in seeds]
     return map_episodes(run_episode, jobs, workers=workers, desc=desc, steps_of=lambda e: e.score.steps)
 
 
-def score(driver: dict, seeds: Sequence[int], max_steps: int, workers: int,
-          desc: str = "episodes") -> list[EpisodeScore]:
+def score(
+    driver: dict, seeds: Sequence[int], max_steps: int, workers: int, desc: str = "episodes"
+) -> list[EpisodeScore]:
     """The :class:`EpisodeScore` of each seed (see :func:`run_episodes`)."""
     return [episode.score for episode in run_episodes(driver, seeds, max_steps, workers, desc=desc)]
 
@@ -193,11 +217,17 @@ def summarise(scores: Sequence[EpisodeScore]) -> dict:
     """Mean, std (population), min, median, max of the rewards; lap and grass shares."""
     rewards = [s.reward for s in scores]
     steps = sum(s.steps for s in scores)
-    return {"mean": statistics.fmean(rewards), "std": statistics.pstdev(rewards), "min": min(rewards),
-            "median": statistics.median(rewards), "max": max(rewards),
-            "lap_share": sum(s.lap_finished for s in scores) / len(scores),
-            "grass_share": sum(s.grass_steps for s in scores) / max(steps, 1),
-            "episodes": len(scores), "steps": steps}
+    return {
+        "mean": statistics.fmean(rewards),
+        "std": statistics.pstdev(rewards),
+        "min": min(rewards),
+        "median": statistics.median(rewards),
+        "max": max(rewards),
+        "lap_share": sum(s.lap_finished for s in scores) / len(scores),
+        "grass_share": sum(s.grass_steps for s in scores) / max(steps, 1),
+        "episodes": len(scores),
+        "steps": steps,
+    }
 
 
 def print_scores(scores: Sequence[EpisodeScore], label: str) -> float:

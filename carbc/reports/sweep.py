@@ -1,12 +1,18 @@
 """Hydra multirun support: job directory names, and a report when the last job ends.
 
-* ``${carbc_job_dir:${hydra:job.num},${hydra:job.override_dirname}}`` (registered on
-  ``import carbc``) names each job's directory ``<job number>_<its overrides>``, made
-  safe for the file system and shortened (with a hash of the rest) when very long.
+* Job directories are named by Hydra's own ``hydra.job.override_dirname``, with the
+  separators set in ``conf/hydra/default.yaml`` (``hydra.job.config.override_dirname``):
+  ``item_sep: __``, ``kv_sep: '-'`` and bookkeeping keys excluded, so
+  ``head=multilabel_fine augmentation=mirror`` is job ``<n>_augmentation-mirror__head-multilabel_fine``.
+  ``${carbc_job_dir:${hydra:job.num},${hydra:job.override_dirname}}`` (registered on
+  ``import carbc``) only prefixes the job number, cleans the overrides' *values* (a list
+  ``[shift,noise]``, a path ``a/b``, quotes) and caps the length (with a hash of the
+  rest): Hydra copies values as typed, and a comma, ``=`` or bracket in a name would need
+  quoting in a Hydra override (``run_dir=<job dir>``), a ``/`` would nest directories.
 * :class:`SweepReport`, configured in ``conf/hydra/default.yaml``
   (``hydra.callbacks.sweep_report``): every ``-m`` run of training (basic sweeper,
   Optuna, any launcher) ends with ``report.md`` and ``report.png``
-  (:mod:`carbc.report`) in its sweep directory.
+  (:mod:`carbc.reports.tables`) in its sweep directory.
 """
 
 from __future__ import annotations
@@ -20,17 +26,21 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["job_dir_name", "register_resolvers", "SweepReport"]
+__all__ = ["SweepReport", "job_dir_name", "register_resolvers"]
 
-MAX_NAME = 120  # characters of a job directory name (file systems allow 255 bytes)
+MAX_NAME = 120  # characters of a job directory name after "<num>_" (file systems allow 255 bytes)
+# Kept in names: what a shell word and an unquoted Hydra override value both take as they are.
+UNSAFE = re.compile(r"[^A-Za-z0-9._+%@-]")
 
 
 def job_dir_name(num: int | str, override_dirname: str) -> str:
-    """``<num>_<overrides>``: path separators replaced, long names cut and hashed."""
-    name = re.sub(r"[/\\\0]", "_", str(override_dirname)) or "defaults"
+    """``<num>_<overrides>``: list commas as ``+``, brackets and quotes dropped, any other unsafe character
+    (``/``, spaces, ``=``, ...) as ``_``; a name over :data:`MAX_NAME` characters is cut and ends in a hash."""
+    name = re.sub(r"[\[\](){}'\"]", "", str(override_dirname).replace(",", "+"))
+    name = UNSAFE.sub("_", name) or "defaults"
     if len(name) > MAX_NAME:
         digest = hashlib.sha256(name.encode()).hexdigest()[:8]
-        name = f"{name[:MAX_NAME - 9]}~{digest}"
+        name = f"{name[: MAX_NAME - 9]}@{digest}"
     return f"{num}_{name}"
 
 
@@ -54,7 +64,7 @@ class SweepReport(Callback):
         self.name = name
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        from carbc.report import ReportError, find_runs, write_report
+        from carbc.reports.tables import ReportError, find_runs, write_report
 
         sweep_dir = Path(config.hydra.sweep.dir)
         runs = find_runs([sweep_dir]) if sweep_dir.is_dir() else []

@@ -22,7 +22,7 @@ import numpy as np
 from carbc.files import atomic_path
 from carbc.sim.actions import ACTION_NAMES
 
-__all__ = ["EXPERT_COLOUR", "POLICY_COLOUR", "overlay", "write_video", "record_episode"]
+__all__ = ["EXPERT_COLOUR", "POLICY_COLOUR", "overlay", "record_episode", "write_video"]
 
 POLICY_COLOUR = (64, 160, 255)  # bars of the action being shown (the policy's)
 EXPERT_COLOUR = (255, 160, 32)  # bars of the expert's action, when given
@@ -257,8 +257,15 @@ def _write_gif(path: Path, images: Sequence[np.ndarray], fps: int) -> None:
     iio.imwrite(path, np.stack(frames), plugin="pillow", extension=".gif", duration=duration_ms, loop=0)
 
 
-def record_episode(driver: dict, seed: int, max_steps: int, path: str | os.PathLike[str], fps: int = 50,
-                   scale: int = 4, expert_overlay: bool = False) -> float:
+def record_episode(
+    driver: dict,
+    seed: int,
+    max_steps: int,
+    path: str | os.PathLike[str],
+    fps: int = 50,
+    scale: int = 4,
+    expert_overlay: bool = False,
+) -> float:
     """Drive the episode of ``seed`` (a :mod:`carbc.reports.scoring` driver) and write it as a video.
 
     Each image shows the frame the driver saw and the action it took on it; with
@@ -271,8 +278,9 @@ def record_episode(driver: dict, seed: int, max_steps: int, path: str | os.PathL
     episode = run_episode((driver, int(seed), int(max_steps), keep))
     trace = episode.trace
     experts = trace.get("expert_action", trace["action"] if expert_overlay else None)
-    images = [overlay(frame, action, None if experts is None else experts[t], scale=scale)
-              for t, (frame, action) in enumerate(zip(trace["pixels"], trace["action"], strict=True))]
+    images = [
+        overlay(frame, action, None if experts is None else experts[t], scale=scale)
+        for t, (frame, action) in enumerate(zip(trace["pixels"], trace["action"], strict=True))
+    ]
     write_video(path, images, fps=fps)
     return episode.score.reward
-

@@ -6,7 +6,7 @@ folder importer, plots and videos all take the names and bounds from here.
 
 from __future__ import annotations
 
-__all__ = ["ACTION_NAMES", "ACTION_LOW", "ACTION_HIGH"]
+__all__ = ["ACTION_HIGH", "ACTION_LOW", "ACTION_NAMES"]
 
 ACTION_NAMES = ("steer", "gas", "brake")
 ACTION_LOW = (-1.0, 0.0, 0.0)

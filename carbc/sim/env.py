@@ -26,8 +26,7 @@ from torchrl.envs import CatFrames, Compose, GymEnv, TransformedEnv
 
 from carbc.sim.transforms import FrameImage, SensorStrip
 
-__all__ = ["make_env", "CarRacingEnv", "torch_threads", "observation_transforms", "observation_channels",
-           "COLORS"]
+__all__ = ["COLORS", "CarRacingEnv", "make_env", "observation_channels", "observation_transforms", "torch_threads"]
 
 COLORS = ("rgb", "gray")
 
@@ -58,8 +57,9 @@ def observation_transforms(cfg: Mapping, stack: bool = True) -> Compose:
     _check(cfg)
     transforms = [
         SensorStrip(in_keys=["pixels"], out_keys=["sensors"]),
-        FrameImage(gray=cfg["color"] == "gray", mask_score=cfg["mask_score"], in_keys=["pixels"],
-                   out_keys=["observation"]),
+        FrameImage(
+            gray=cfg["color"] == "gray", mask_score=cfg["mask_score"], in_keys=["pixels"], out_keys=["observation"]
+        ),
     ]
     if stack and int(cfg["frame_stack"]) > 1:
         transforms.append(CatFrames(N=int(cfg["frame_stack"]), dim=-3, in_keys=["observation"]))

@@ -47,7 +47,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
-__all__ = ["ExpertConfig", "ScriptedExpert", "ExpertAction", "expert_policy", "expert_rollout"]
+__all__ = ["ExpertAction", "ExpertConfig", "ScriptedExpert", "expert_policy", "expert_rollout"]
 
 WHEELBASE = 3.24  # front-to-rear axle distance of CarRacing's car (car_dynamics WHEELPOS)
 REAR_AXLE = 1.64  # rear axle behind the hull's origin
@@ -255,8 +255,15 @@ class ScriptedExpert:
         steering_hard = abs(self._steer) > c.steer_gas_cut and speed > c.steer_gas_cut_speed
         cornering = abs(speed * wanted_yaw_rate) > c.gas_grip_fraction * c.lateral_accel  # grip spent turning
         velocity = np.array(hull.linearVelocity)
-        slip = math.degrees(math.atan2(abs(forward[0] * velocity[1] - forward[1] * velocity[0]),
-                                       max(float(forward @ velocity), 1e-6))) if speed > 5.0 else 0.0
+        slip = (
+            math.degrees(
+                math.atan2(
+                    abs(forward[0] * velocity[1] - forward[1] * velocity[0]), max(float(forward @ velocity), 1e-6)
+                )
+            )
+            if speed > 5.0
+            else 0.0
+        )
         sliding = slip > c.slip_gas_cut  # traction control: lift off while the car slides
         if speed < target - c.speed_band and not (steering_hard or cornering or sliding):
             gas = c.gas

@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.transforms import Compose
 
-__all__ = ["history_rows", "stack_images", "observe_history", "FrameHistory"]
+__all__ = ["FrameHistory", "history_rows", "observe_history", "stack_images"]
 
 
 def history_rows(rows: torch.Tensor, steps: torch.Tensor, frame_stack: int) -> torch.Tensor:

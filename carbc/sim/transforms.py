@@ -33,7 +33,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import GrayScale, ToTensorImage, Transform
 from torchrl.envs.transforms.functional import rgb_to_grayscale
 
-__all__ = ["SensorStrip", "FrameImage", "SENSOR_NAMES"]
+__all__ = ["SENSOR_NAMES", "FrameImage", "SensorStrip"]
 
 SENSOR_NAMES = ("speed", "abs_0", "abs_1", "abs_2", "abs_3", "steering", "gyroscope")
 
@@ -79,8 +79,9 @@ def _sensor_sums() -> tuple[np.ndarray, np.ndarray]:
         weights[:below, column, channel, 5 + k] = -1
         weights[below:, column, channel, 5 + k] = 1
     row = HORIZONTAL_ROW - STRIP_TOP
-    for k, (origin, window, channel) in enumerate(((STEERING_ORIGIN, STEERING_WINDOW, 1),
-                                                    (GYRO_ORIGIN, GYRO_WINDOW, 0))):
+    for k, (origin, window, channel) in enumerate(
+        ((STEERING_ORIGIN, STEERING_WINDOW, 1), (GYRO_ORIGIN, GYRO_WINDOW, 0))
+    ):
         weights[row, window.start : origin, channel, 10 + k] = -1
         weights[row, origin : window.stop, channel, 10 + k] = 1
     weights = weights.reshape(-1, 12)
@@ -109,9 +110,7 @@ def read_sensors(pixels: torch.Tensor) -> torch.Tensor:
     same alone or in any batch.
     """
     if pixels.shape[-3:] != (96, 96, 3):
-        raise ValueError(
-            f"SensorStrip expects CarRacing frames of shape [..., 96, 96, 3], got {tuple(pixels.shape)}"
-        )
+        raise ValueError(f"SensorStrip expects CarRacing frames of shape [..., 96, 96, 3], got {tuple(pixels.shape)}")
     strip = pixels[..., STRIP_TOP:, :, :].cpu().numpy()  # uint8 [..., 12, 96, 3]: all that is read
     values = strip.reshape(*strip.shape[:-3], -1)[..., SENSOR_PIXELS].astype(np.float32)
     sums = np.einsum("...i,ij->...j", values, SENSOR_SUMS)  # numpy's own loop: no BLAS threads woken per step
@@ -144,7 +143,7 @@ class SensorStrip(Transform):
         for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             pixel_spec = observation_spec[in_key]
             observation_spec[out_key] = Unbounded(
-                shape=pixel_spec.shape[:-3] + (len(SENSOR_NAMES),),
+                shape=(*pixel_spec.shape[:-3], len(SENSOR_NAMES)),
                 dtype=torch.float32,
                 device=pixel_spec.device,
             )

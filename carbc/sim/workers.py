@@ -1,10 +1,9 @@
 """Whole episodes spread over worker processes.
 
 Collection and evaluation work in whole episodes, each named by its seed. Running
-one episode per task in a pool of processes scales with cores (measured here: two
-gymnasium processes 222 steps/s vs 119 for one), where TorchRL's ``ParallelEnv``
-synchronises every step (93 steps/s for two). Results come back in job order, so
-they do not depend on the number of workers.
+one episode per task in a pool of processes scales with cores, where TorchRL's
+``ParallelEnv`` synchronises every step (``experiments/README.md`` compares them).
+Results come back in job order, so they do not depend on the number of workers.
 
 Workers are forked from a ``forkserver`` that has imported the work function's module
 once (with it torch, TorchRL, gymnasium: seconds per process with ``spawn``); forking
@@ -54,6 +53,7 @@ def map_episodes(
     results: list = [None] * len(jobs)
     steps = 0
     with tqdm(total=len(jobs), desc=desc, unit="ep", dynamic_ncols=True) as bar:
+
         def record(index: int, result) -> None:
             nonlocal steps
             results[index] = result
@@ -82,4 +82,3 @@ def map_episodes(
 def _indexed(task: tuple[Callable, int, object]) -> tuple[int, object]:
     work, index, job = task
     return index, work(job)
-
