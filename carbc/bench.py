@@ -56,7 +56,7 @@ from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, save_checkpoint
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import build_policy, load_driver
-from carbc.learning.training_data import StackedObservation, build_rows, make_buffer
+from carbc.learning.training_data import StackedObservation, build_rows, configured_buffer
 from carbc.reports.scoring import score
 from carbc.sim.env import make_env, observation_channels, torch_threads
 from carbc.sim.expert import ScriptedExpert
@@ -420,14 +420,7 @@ def _real_training(cfg: DictConfig, frames) -> tuple[Callable[[int], int], Tenso
     rows = build_rows(frames, episodes, list(aug.materialise), int(cfg.env.frame_stack))
     policy = build_policy(env_cfg, cfg.network, cfg.head)
     loss = CloningLoss(policy.scores_module, policy.codec)
-    buffer = make_buffer(
-        rows,
-        env_cfg,
-        int(cfg.train.batch_size),
-        random=list(aug.random),
-        random_options=OmegaConf.to_container(aug.options, resolve=True),
-        generator=torch.Generator().manual_seed(0),
-    )
+    buffer = configured_buffer(rows, cfg, torch.Generator().manual_seed(0))
     optimizer = instantiate(cfg.optimizer)(policy.network.parameters())
     scheduler = instantiate(cfg.train.scheduler)(optimizer) if cfg.train.scheduler else None
 

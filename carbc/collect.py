@@ -21,9 +21,9 @@ import sys
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from carbc.demos.collection import collect_or_reuse_expert_store
+from carbc.demos.collection import collect_configured
 from carbc.demos.course_format import read_folder, write_folder
 from carbc.demos.store import (
     DemoDataError,
@@ -38,16 +38,7 @@ def _build(cfg: DictConfig) -> tuple[DemoStore, bool]:
     store_path = Path(cfg.store)
     written = True
     if cfg.source == "expert":
-        seeds = [int(cfg.first_seed) + i for i in range(int(cfg.episodes))]
-        store, written = collect_or_reuse_expert_store(
-            store_path,
-            OmegaConf.to_container(cfg.env, resolve=True),
-            OmegaConf.to_container(cfg.expert, resolve=True),
-            seeds,
-            int(cfg.max_steps),
-            int(cfg.workers),
-            overwrite=bool(cfg.overwrite),
-        )
+        store, written = collect_configured(store_path, cfg, cfg, overwrite=bool(cfg.overwrite))
     elif cfg.source == "folder":
         if not cfg.path:
             raise DemoDataError("source=folder needs path=<folder of observation_%05d.npy / action_%05d.npy>")

@@ -24,20 +24,17 @@ def test_same_frames_for_one_and_two_workers(env_cfg, expert_cfg):
 
 
 def test_make_demos_command_writes_a_store(tmp_path):
+    command = [
+        sys.executable,
+        "-m",
+        "carbc.collect",
+        "episodes=2",
+        "max_steps=30",
+        "name=tiny",
+        f"paths.root_dir={tmp_path}",
+    ]
     run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "carbc.collect",
-            "episodes=2",
-            "max_steps=30",
-            "name=tiny",
-            f"paths.root_dir={tmp_path}",
-            f"export_folder={tmp_path / 'course'}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
+        [*command, f"export_folder={tmp_path / 'course'}"], capture_output=True, text=True, timeout=300
     )
     assert run.returncode == 0, run.stderr
     store = DemoStore.load(tmp_path / "experiments" / "demos" / "tiny", verify=True)
@@ -48,15 +45,6 @@ def test_make_demos_command_writes_a_store(tmp_path):
     # the stored action of each frame is what the expert did in it: steering starts near 0, gas on
     assert torch.all(store.frames["action"][:5, 1] > 0)
     # a second run of the same collection reuses the store and says so
-    command = [
-        sys.executable,
-        "-m",
-        "carbc.collect",
-        "episodes=2",
-        "max_steps=30",
-        "name=tiny",
-        f"paths.root_dir={tmp_path}",
-    ]
     again = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]
     assert f"reusing demonstrations {store.path} (60 frames, recorded with the same settings)" in again.stdout

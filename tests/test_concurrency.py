@@ -39,7 +39,7 @@ def single(tmp_path_factory) -> DemoStore:
     """The same two episodes collected by one process alone: what every concurrent collection must write."""
     cfg = compose_config("collect")
     path = tmp_path_factory.mktemp("single") / "two"
-    return collect_expert_store(path, group_dict(cfg, "env"), group_dict(cfg, "expert"), SEEDS, 30, workers=1)
+    return collect_expert_store(path, group_dict(cfg, "env"), group_dict(cfg, "expert"), SEEDS, 30, workers=1)[0]
 
 
 def _assert_one_store_like(demos: Path, single: DemoStore) -> None:

@@ -48,7 +48,7 @@ def test_optimizers_are_partials(optimizer):
 
 @pytest.mark.parametrize("augmentation", _options("augmentation"))
 def test_augmentations_compose(augmentation):
-    from carbc.learning.training_data import RANDOM_AUGMENTATIONS, random_augmentations
+    from carbc.learning.augment import RANDOM_AUGMENTATIONS, random_augmentations
 
     cfg = compose_config("train", [f"augmentation={augmentation}"])
     assert set(cfg.augmentation.materialise) <= {"mirror"}

@@ -36,9 +36,9 @@ from carbc.sim.workers import map_episodes
 __all__ = [
     "FRAME_ENV_KEYS",
     "StoreMismatch",
+    "collect_configured",
     "collect_expert",
     "collect_expert_store",
-    "collect_or_reuse_expert_store",
     "collection_lock",
     "lock_path",
     "obtain_store",
@@ -161,7 +161,7 @@ def _reuse(path: Path, settings: dict) -> DemoStore:
     return store
 
 
-def collect_or_reuse_expert_store(
+def collect_expert_store(
     path: str | Path,
     env_cfg: dict,
     expert_cfg: dict,
@@ -170,7 +170,20 @@ def collect_or_reuse_expert_store(
     workers: int,
     overwrite: bool = False,
 ) -> tuple[DemoStore, bool]:
-    """:func:`collect_expert_store`, and whether this call collected it (``False``: it reused the existing one)."""
+    """An expert store at ``path``, collected once however many processes ask for it, and safely under interruption.
+
+    Returns the store and whether this call collected it (``False``: it reused an existing one).
+
+    * Concurrency: collection holds the store's lock (:func:`collection_lock`, the file
+      ``<parent>/.<name>.lock``). A process that finds it held waits, saying so, and
+      then reuses the store the other one wrote.
+    * An existing store recorded with the same settings (expert config, seeds, step
+      limit, the env settings of :data:`FRAME_ENV_KEYS`) is reused; one recorded with
+      other settings is refused (:class:`StoreMismatch`) unless ``overwrite``.
+    * Interruption: finished episodes wait in a :class:`~carbc.demos.store.PartialStore`
+      beside ``path`` (kept if this call fails or is killed); the same call made again
+      collects only the missing seeds, and the store it writes equals an uninterrupted one.
+    """
     path = Path(path)
     settings = _recorded_settings(env_cfg, expert_cfg, seeds, max_steps)
     if path.exists() and not overwrite:  # no lock needed to read it: a store is written atomically, so it is whole
@@ -186,28 +199,19 @@ def collect_or_reuse_expert_store(
     return store, True
 
 
-def collect_expert_store(
-    path: str | Path,
-    env_cfg: dict,
-    expert_cfg: dict,
-    seeds: list[int],
-    max_steps: int,
-    workers: int,
-    overwrite: bool = False,
-) -> DemoStore:
-    """An expert store at ``path``, collected once however many processes ask for it, and safely under interruption.
-
-    * Concurrency: collection holds the store's lock (:func:`collection_lock`, the file
-      ``<parent>/.<name>.lock``). A process that finds it held waits, saying so, and
-      then reuses the store the other one wrote.
-    * An existing store recorded with the same settings (expert config, seeds, step
-      limit, the env settings of :data:`FRAME_ENV_KEYS`) is reused; one recorded with
-      other settings is refused (:class:`StoreMismatch`) unless ``overwrite``.
-    * Interruption: finished episodes wait in a :class:`~carbc.demos.store.PartialStore`
-      beside ``path`` (kept if this call fails or is killed); the same call made again
-      collects only the missing seeds, and the store it writes equals an uninterrupted one.
-    """
-    return collect_or_reuse_expert_store(path, env_cfg, expert_cfg, seeds, max_steps, workers, overwrite)[0]
+def collect_configured(path: str | Path, cfg: DictConfig, episodes: DictConfig, overwrite: bool = False):
+    """:func:`collect_expert_store` with ``cfg``'s env, expert and workers, and the seeds and step limit of
+    ``episodes`` (a node with ``first_seed``, ``episodes``, ``max_steps``: the ``data`` group or ``collect.yaml``)."""
+    seeds = [int(episodes.first_seed) + i for i in range(int(episodes.episodes))]
+    return collect_expert_store(
+        path,
+        OmegaConf.to_container(cfg.env, resolve=True),
+        OmegaConf.to_container(cfg.expert, resolve=True),
+        seeds,
+        int(episodes.max_steps),
+        int(cfg.workers),
+        overwrite=overwrite,
+    )
 
 
 def obtain_store(cfg: DictConfig) -> DemoStore:
@@ -217,19 +221,9 @@ def obtain_store(cfg: DictConfig) -> DemoStore:
     """
     if cfg.data.store:
         return DemoStore.load(cfg.data.store)
-    data = cfg.data
-    path = Path(cfg.paths.demos_dir) / data.name
-    seeds = [int(data.first_seed) + i for i in range(int(data.episodes))]
-    try:
-        # finished episodes survive a kill; the same command then collects only the missing ones
-        return collect_expert_store(
-            path,
-            OmegaConf.to_container(cfg.env, resolve=True),
-            OmegaConf.to_container(cfg.expert, resolve=True),
-            seeds,
-            int(data.max_steps),
-            int(cfg.workers),
-        )
+    path = Path(cfg.paths.demos_dir) / cfg.data.name
+    try:  # finished episodes survive a kill; the same command then collects only the missing ones
+        return collect_configured(path, cfg, cfg.data)[0]
     except StoreMismatch as error:
         raise DemoDataError(
             f"{path} was recorded with another {' and '.join(error.differences)}; delete it, or set "

@@ -17,6 +17,8 @@ Two kinds (``conf/augmentation/``):
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
@@ -30,7 +32,16 @@ from carbc.sim.transforms import (
     UNIT,
 )
 
-__all__ = ["AUGMENTATIONS", "RandomColour", "RandomNoise", "RandomShift", "mirror_actions", "mirror_frames"]
+__all__ = [
+    "AUGMENTATIONS",
+    "RANDOM_AUGMENTATIONS",
+    "RandomColour",
+    "RandomNoise",
+    "RandomShift",
+    "mirror_actions",
+    "mirror_frames",
+    "random_augmentations",
+]
 
 AUGMENTATIONS = {"none": 0, "mirror": 1}  # the ``augmentation`` tag of stored rows
 
@@ -137,3 +148,17 @@ class RandomNoise(_ObservationAugmentation):
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
         noise = torch.randn(obs.shape, generator=self.generator, dtype=obs.dtype).to(obs.device)
         return (obs + self.std * noise).clamp(0, 1)
+
+
+RANDOM_AUGMENTATIONS = {"colour": RandomColour, "shift": RandomShift, "noise": RandomNoise}
+
+
+def random_augmentations(
+    names: Sequence[str], options: Mapping | None = None, generator: torch.Generator | None = None
+) -> list[Transform]:
+    """Sample-time augmentation transforms by name (``colour``, ``shift``, ``noise``)."""
+    unknown = sorted(set(names) - set(RANDOM_AUGMENTATIONS))
+    if unknown:
+        raise ValueError(f"unknown random augmentation(s) {unknown}; known: {sorted(RANDOM_AUGMENTATIONS)}")
+    options = dict(options or {})
+    return [RANDOM_AUGMENTATIONS[n](**dict(options.get(n, {})), generator=generator) for n in names]

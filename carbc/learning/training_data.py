@@ -38,31 +38,22 @@ from torchrl.modules import set_recurrent_mode
 
 from carbc.demos.collection import obtain_store
 from carbc.demos.store import DemoStore, concat_episodes
-from carbc.learning.augment import (
-    AUGMENTATIONS,
-    RandomColour,
-    RandomNoise,
-    RandomShift,
-    mirror_actions,
-    mirror_frames,
-)
+from carbc.learning.augment import AUGMENTATIONS, mirror_actions, mirror_frames, random_augmentations
 from carbc.sim.env import observation_transforms
 from carbc.sim.history import history_rows, observe_history, stack_images
 
 __all__ = [
-    "RANDOM_AUGMENTATIONS",
     "StackedObservation",
     "TrainingData",
     "Validation",
     "WeightedSampler",
     "build_rows",
+    "configured_buffer",
     "make_buffer",
     "make_training_data",
     "split_episodes",
     "trajectories",
 ]
-
-RANDOM_AUGMENTATIONS = {"colour": RandomColour, "shift": RandomShift, "noise": RandomNoise}
 
 
 def split_episodes(episodes: Sequence[int], val_episodes: int) -> tuple[list[int], list[int]]:
@@ -212,17 +203,6 @@ class WeightedSampler(Sampler):
         self.load_state_dict(torch.load(f"{path}.pt", weights_only=True))
 
 
-def random_augmentations(
-    names: Sequence[str], options: Mapping | None = None, generator: torch.Generator | None = None
-) -> list[Transform]:
-    """Sample-time augmentation transforms by name (``colour``, ``shift``, ``noise``)."""
-    unknown = sorted(set(names) - set(RANDOM_AUGMENTATIONS))
-    if unknown:
-        raise ValueError(f"unknown random augmentation(s) {unknown}; known: {sorted(RANDOM_AUGMENTATIONS)}")
-    options = dict(options or {})
-    return [RANDOM_AUGMENTATIONS[n](**dict(options.get(n, {})), generator=generator) for n in names]
-
-
 def make_buffer(
     rows: TensorDict,
     env_cfg: Mapping,
@@ -329,6 +309,23 @@ class TrainingData:
         }
 
 
+def configured_buffer(
+    rows: TensorDict, cfg, generator: torch.Generator, weights: torch.Tensor | None = None, recurrent: bool = False
+) -> TensorDictReplayBuffer:
+    """:func:`make_buffer` as ``cfg`` sets it: env, batch size, sample-time augmentation, sequences if ``recurrent``."""
+    aug = cfg.augmentation
+    return make_buffer(
+        rows,
+        OmegaConf.to_container(cfg.env, resolve=True),
+        int(cfg.train.batch_size),
+        random=list(aug.random),
+        random_options=OmegaConf.to_container(aug.options, resolve=True),
+        weights=weights,
+        generator=generator,
+        sequence_length=int(cfg.train.sequence_length) if recurrent else None,
+    )
+
+
 def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
     """Stores -> rows -> the training buffer and the validation set (``cfg``: data, env, augmentation, train)."""
     stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]
@@ -343,16 +340,7 @@ def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
         else None
     )
     loss_weight, sample_weights = policy.codec.balance(rows["action"], cfg.data.balance)
-    buffer = make_buffer(
-        rows,
-        env_cfg,
-        int(cfg.train.batch_size),
-        random=list(aug.random),
-        random_options=OmegaConf.to_container(aug.options, resolve=True),
-        weights=sample_weights,
-        generator=generator,
-        sequence_length=int(cfg.train.sequence_length) if policy.recurrent else None,
-    )
+    buffer = configured_buffer(rows, cfg, generator, sample_weights, policy.recurrent)
     return TrainingData(
         stores, train_eps, val_eps, buffer, validation, loss_weight, int((rows["augmentation"] != 0).sum())
     )
