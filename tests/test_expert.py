@@ -63,3 +63,39 @@ def test_racing_line_stays_on_the_road_and_is_smoother():
 
     assert bending(line) < 0.8 * bending(centre)
     assert np.array_equal(racing_line(centre, 4.0, 0), centre)
+
+
+NOISE = {"steer": 0.3, "correlation": 0.9}
+
+
+def test_dart_recording_executes_noisy_steering_and_keeps_the_experts_clean_labels(env_cfg, expert_cfg):
+    """DART: the executed steering carries correlated noise; each label is what the expert says in that state."""
+    import gymnasium as gym
+
+    from carbc.sim.expert import ScriptedExpert
+
+    rollout = expert_rollout(env_cfg, expert_cfg, VALIDATION_SEED, 80, NOISE)
+    executed, labels = rollout["action"], rollout["expert_action"]
+    assert (executed[:, 0] - labels[:, 0]).abs().max() > 0.1 and torch.equal(executed[:, 1:], labels[:, 1:])
+    assert ((executed[:, 0] >= -1) & (executed[:, 0] <= 1)).all()
+    env = gym.make("CarRacing-v3")  # replay the executed actions on plain gymnasium, asking a fresh expert
+    env.reset(seed=VALIDATION_SEED)
+    expert = ScriptedExpert(expert_cfg)
+    for label, action in zip(labels.numpy(), executed.numpy(), strict=True):
+        np.testing.assert_allclose(expert.act(env.unwrapped), label, atol=1e-6)
+        env.step(action)
+    env.close()
+    again = expert_rollout(env_cfg, expert_cfg, VALIDATION_SEED, 80, NOISE)
+    assert torch.equal(again["action"], executed)  # seeded by the episode
+
+
+def test_dart_stores_record_their_noise_and_are_not_mixed_up_with_clean_ones(env_cfg, expert_cfg, tmp_path):
+    from carbc.demos.collection import StoreMismatch, collect_expert_store
+
+    clean = collect_expert_store(tmp_path / "clean", env_cfg, expert_cfg, [100000], 30, workers=1)[0]
+    noisy = collect_expert_store(tmp_path / "noisy", env_cfg, expert_cfg, [100000], 30, workers=1, noise=NOISE)[0]
+    assert "noise" not in clean.manifest and noisy.manifest["noise"] == NOISE
+    assert not torch.equal(clean.frames["pixels"], noisy.frames["pixels"])  # other states were visited
+    with pytest.raises(StoreMismatch, match="recording noise"):
+        collect_expert_store(tmp_path / "clean", env_cfg, expert_cfg, [100000], 30, workers=1, noise=NOISE)
+    assert collect_expert_store(tmp_path / "noisy", env_cfg, expert_cfg, [100000], 30, 1, noise=NOISE)[1] is False

@@ -43,30 +43,40 @@ __all__ = [
     "lock_path",
     "obtain_store",
     "record_expert_episode",
+    "recording_noise",
 ]
 
 
-def record_expert_episode(job: tuple[dict, dict, int, int, int, str | None]):
-    """One expert episode as store frames: ``job = (env_cfg, expert_cfg, seed, max_steps, index, save_to)``.
+def record_expert_episode(job: tuple[dict, dict, int, int, int, str | None, dict | None]):
+    """One expert episode as store frames: ``job = (env_cfg, expert_cfg, seed, max_steps, index, save_to, noise)``.
 
-    With ``save_to`` (a :class:`~carbc.demos.store.PartialStore` directory) the finished
+    Each frame's action is the expert's clean label for it; with ``noise`` the executed
+    steering carries DART's noise (:class:`~carbc.sim.expert.NoisySteering`). With
+    ``save_to`` (a :class:`~carbc.demos.store.PartialStore` directory) the finished
     episode is also saved there, atomically, as soon as it ends.
     """
-    env_cfg, expert_cfg, seed, max_steps, index, save_to = job
-    rollout = expert_rollout(env_cfg, expert_cfg, seed, max_steps)
-    frames = episode_frames(rollout["pixels"], rollout["action"], rollout["next", "reward"], index)
+    env_cfg, expert_cfg, seed, max_steps, index, save_to, noise = job
+    rollout = expert_rollout(env_cfg, expert_cfg, seed, max_steps, noise)
+    frames = episode_frames(rollout["pixels"], rollout["expert_action"], rollout["next", "reward"], index)
     if save_to is not None:
         save_episode(save_to, seed, frames)
     return frames
 
 
 def collect_expert(
-    env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps: int, workers: int, partial: PartialStore | None = None
+    env_cfg: dict,
+    expert_cfg: dict,
+    seeds: list[int],
+    max_steps: int,
+    workers: int,
+    partial: PartialStore | None = None,
+    noise: dict | None = None,
 ):
     """Record one expert episode per seed (in seed order, whatever ``workers`` is).
 
     With ``partial``, every episode is saved there as it finishes, and the episodes an
     earlier, interrupted call left there are reused: only the missing seeds are driven.
+    ``noise``: DART's noise on the executed steering (:func:`recording_noise`).
     """
     finished = partial.start() if partial is not None else {}
     for note in partial.discarded if partial is not None else []:
@@ -78,7 +88,7 @@ def collect_expert(
             f"collecting the {len(missing)} missing (seeds {[seed for _, seed in missing]})"
         )
     save_to = str(partial.path) if partial is not None else None
-    jobs = [(env_cfg, expert_cfg, seed, max_steps, index, save_to) for index, seed in missing]
+    jobs = [(env_cfg, expert_cfg, seed, max_steps, index, save_to, noise) for index, seed in missing]
     new = map_episodes(record_expert_episode, jobs, workers=workers, desc="expert demos", steps_of=len) if jobs else []
     recorded = finished | {seed: frames for (_, seed), frames in zip(missing, new, strict=True)}
     episodes = [recorded[seed] for seed in seeds]
@@ -100,6 +110,7 @@ _SETTINGS = {
     "seeds": "seeds",
     "max_steps": "step limit",
     "env": "env config",
+    "noise": "recording noise",
 }
 
 
@@ -140,21 +151,32 @@ def collection_lock(path: str | Path) -> Iterator[None]:
         lock.release()
 
 
-def _recorded_settings(env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps: int) -> dict:
-    """What an expert store's manifest records of the job that made it (as it reads back from JSON)."""
+def recording_noise(noise) -> dict | None:
+    """DART's recording noise of a ``noise`` config node (``steer``, ``correlation``), or ``None`` for none."""
+    noise = OmegaConf.to_container(noise, resolve=True) if isinstance(noise, DictConfig) else dict(noise or {})
+    if not noise or not float(noise.get("steer", 0.0)):
+        return None
+    return {"steer": float(noise["steer"]), "correlation": float(noise.get("correlation", 0.0))}
+
+
+def _recorded_settings(env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps: int, noise: dict | None) -> dict:
+    """What an expert store's manifest records of the job that made it (as it reads back from JSON).
+
+    ``noise`` is recorded only when there is some, so stores without it keep their manifest.
+    """
     env = {key: env_cfg.get(key) for key in FRAME_ENV_KEYS}
-    return json.loads(
-        json.dumps({"source": "expert", "seeds": list(seeds), "max_steps": max_steps, "expert": expert_cfg, "env": env})
-    )
+    settings = {"source": "expert", "seeds": list(seeds), "max_steps": max_steps, "expert": expert_cfg, "env": env}
+    return json.loads(json.dumps({**settings, **({"noise": noise} if noise else {})}))
 
 
 def _reuse(path: Path, settings: dict) -> DemoStore:
     """The store at ``path`` if it was recorded with ``settings``, else :class:`StoreMismatch`."""
     store = DemoStore.load(path)
-    recorded = {key: store.manifest.get(key) for key in settings}
+    recorded = {key: store.manifest.get(key) for key in (*settings, "noise")}
     if "env" not in store.manifest:  # a store from before the env settings were recorded
         recorded["env"] = settings["env"]
-    differences = [_SETTINGS[key] for key, value in settings.items() if recorded[key] != value]
+    wanted = {**settings, "noise": settings.get("noise")}
+    differences = [_SETTINGS[key] for key, value in wanted.items() if recorded[key] != value]
     if differences:
         raise StoreMismatch(path, differences)
     print(f"reusing demonstrations {path} ({len(store)} frames, recorded with the same settings)", flush=True)
@@ -169,6 +191,7 @@ def collect_expert_store(
     max_steps: int,
     workers: int,
     overwrite: bool = False,
+    noise: dict | None = None,
 ) -> tuple[DemoStore, bool]:
     """An expert store at ``path``, collected once however many processes ask for it, and safely under interruption.
 
@@ -183,25 +206,28 @@ def collect_expert_store(
     * Interruption: finished episodes wait in a :class:`~carbc.demos.store.PartialStore`
       beside ``path`` (kept if this call fails or is killed); the same call made again
       collects only the missing seeds, and the store it writes equals an uninterrupted one.
+    * ``noise``: DART's noise on the executed steering (:func:`recording_noise`); the
+      stored labels are the expert's clean actions.
     """
     path = Path(path)
-    settings = _recorded_settings(env_cfg, expert_cfg, seeds, max_steps)
+    noise = recording_noise(noise)
+    settings = _recorded_settings(env_cfg, expert_cfg, seeds, max_steps, noise)
     if path.exists() and not overwrite:  # no lock needed to read it: a store is written atomically, so it is whole
         return _reuse(path, settings), False
     with collection_lock(path):
         if path.exists() and not overwrite:  # another process wrote it while this one waited
             return _reuse(path, settings), False
         job = {"env": settings["env"], "expert": expert_cfg, "max_steps": max_steps, "versions": package_versions()}
-        partial = PartialStore(path, job)
-        episodes = collect_expert(env_cfg, expert_cfg, seeds, max_steps, workers, partial)
+        partial = PartialStore(path, {**job, **({"noise": noise} if noise else {})})
+        episodes = collect_expert(env_cfg, expert_cfg, seeds, max_steps, workers, partial, noise)
         store = DemoStore.write(path, episodes, info=settings, overwrite=overwrite)
         partial.remove()
     return store, True
 
 
 def collect_configured(path: str | Path, cfg: DictConfig, episodes: DictConfig, overwrite: bool = False):
-    """:func:`collect_expert_store` with ``cfg``'s env, expert and workers, and the seeds and step limit of
-    ``episodes`` (a node with ``first_seed``, ``episodes``, ``max_steps``: the ``data`` group or ``collect.yaml``)."""
+    """:func:`collect_expert_store` with ``cfg``'s env, expert and workers, and the seeds, step limit and recording
+    noise of ``episodes`` (``first_seed``, ``episodes``, ``max_steps``, ``noise``: the ``data`` group or ``collect.yaml``)."""
     seeds = [int(episodes.first_seed) + i for i in range(int(episodes.episodes))]
     return collect_expert_store(
         path,
@@ -211,6 +237,7 @@ def collect_configured(path: str | Path, cfg: DictConfig, episodes: DictConfig, 
         int(episodes.max_steps),
         int(cfg.workers),
         overwrite=overwrite,
+        noise=episodes.get("noise"),
     )
 
 

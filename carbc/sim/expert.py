@@ -47,7 +47,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
-__all__ = ["ExpertAction", "ExpertConfig", "ScriptedExpert", "expert_policy", "expert_rollout"]
+__all__ = ["ExpertAction", "ExpertConfig", "NoisySteering", "ScriptedExpert", "expert_policy", "expert_rollout"]
 
 WHEELBASE = 3.24  # front-to-rear axle distance of CarRacing's car (car_dynamics WHEELPOS)
 REAR_AXLE = 1.64  # rear axle behind the hull's origin
@@ -312,22 +312,56 @@ class ExpertAction(Transform):
         return observation_spec
 
 
-def expert_policy(in_key: str = "expert_action") -> TensorDictModule:
-    """A TorchRL policy that drives with the label :class:`ExpertAction` wrote."""
-    return TensorDictModule(lambda action: action.clone(), in_keys=[in_key], out_keys=["action"])
+class NoisySteering:
+    """The expert's label with Gaussian noise on its steering, clipped to the action box (DART's recording).
+
+    DART (Laskey et al., 2017) records while the *executed* action carries noise and
+    the stored label is the expert's clean action, so the demonstrations show the
+    states a slightly wrong learner drifts into, and the way back. Successive noise
+    values are correlated (``correlation`` rho: ``n_t = rho n_(t-1) + sqrt(1 - rho^2) std e_t``),
+    so the car really drifts instead of jittering about the line. Seeded per episode.
+    """
+
+    def __init__(self, std: float, correlation: float = 0.0, seed: int = 0):
+        if not (std >= 0 and 0 <= correlation < 1):
+            raise ValueError(f"noise.steer={std} must be >= 0 and noise.correlation={correlation} in [0, 1)")
+        self.std, self.correlation = float(std), float(correlation)
+        self.rng = np.random.default_rng(int(seed))
+        self.noise = 0.0
+
+    def __call__(self, label: torch.Tensor) -> torch.Tensor:
+        innovation = self.rng.normal(0.0, self.std) * math.sqrt(1.0 - self.correlation**2)
+        self.noise = self.correlation * self.noise + innovation
+        action = label.clone()
+        action[..., 0] = (action[..., 0] + self.noise).clamp(-1.0, 1.0)
+        return action
 
 
-def expert_rollout(env_cfg: Mapping, expert_cfg: Mapping | None, seed: int, max_steps: int) -> TensorDictBase:
+def expert_policy(in_key: str = "expert_action", noise: Mapping | None = None, seed: int = 0) -> TensorDictModule:
+    """A TorchRL policy that drives with the label :class:`ExpertAction` wrote (plus ``noise``: :class:`NoisySteering`)."""
+    drive = NoisySteering(noise["steer"], noise.get("correlation", 0.0), seed) if noise else (lambda a: a.clone())
+    return TensorDictModule(drive, in_keys=[in_key], out_keys=["action"])
+
+
+def expert_rollout(
+    env_cfg: Mapping, expert_cfg: Mapping | None, seed: int, max_steps: int, noise: Mapping | None = None
+) -> TensorDictBase:
     """One episode (``env.reset(seed=seed)``) driven by the expert, as a TorchRL rollout.
 
     It stops after ``max_steps`` or when the episode ends (lap done, off the playfield).
+    With ``noise`` (``{"steer": std, "correlation": rho}``) the executed steering carries
+    :class:`NoisySteering`'s noise; ``expert_action`` stays the expert's clean label.
     """
     from carbc.sim.env import make_env  # envs does not depend on the expert
 
     env = make_env(env_cfg, extra_transforms=[ExpertAction(expert_cfg)])
     try:
         return env.rollout(
-            max_steps, expert_policy(), auto_reset=False, tensordict=env.reset(seed=seed), break_when_any_done=True
+            max_steps,
+            expert_policy(noise=noise, seed=seed),
+            auto_reset=False,
+            tensordict=env.reset(seed=seed),
+            break_when_any_done=True,
         )
     finally:
         env.close()
