@@ -227,7 +227,7 @@ def collect_expert_store(
 
 def collect_configured(path: str | Path, cfg: DictConfig, episodes: DictConfig, overwrite: bool = False):
     """:func:`collect_expert_store` with ``cfg``'s env, expert and workers, and the seeds, step limit and recording
-    noise of ``episodes`` (``first_seed``, ``episodes``, ``max_steps``, ``noise``: the ``data`` group or ``collect.yaml``)."""
+    noise of ``episodes`` (``first_seed``, ``episodes``, ``max_steps``, ``noise``: the ``data`` group, collect.yaml)."""
     seeds = [int(episodes.first_seed) + i for i in range(int(episodes.episodes))]
     return collect_expert_store(
         path,

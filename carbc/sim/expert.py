@@ -338,7 +338,7 @@ class NoisySteering:
 
 
 def expert_policy(in_key: str = "expert_action", noise: Mapping | None = None, seed: int = 0) -> TensorDictModule:
-    """A TorchRL policy that drives with the label :class:`ExpertAction` wrote (plus ``noise``: :class:`NoisySteering`)."""
+    """A TorchRL policy that drives with the label :class:`ExpertAction` wrote (plus :class:`NoisySteering`'s)."""
     drive = NoisySteering(noise["steer"], noise.get("correlation", 0.0), seed) if noise else (lambda a: a.clone())
     return TensorDictModule(drive, in_keys=[in_key], out_keys=["action"])
 
