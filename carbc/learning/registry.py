@@ -70,8 +70,9 @@ def _nested_target(value, path: str) -> str | None:
 def check(group: str, cfg) -> type:
     """The registered class ``cfg`` names; ``ValueError`` (one sentence) for anything else.
 
-    Nothing is imported or called: the target is looked up by name, and options that
-    could make Hydra build more (a nested ``_target_``, ``_args_``, ``_partial_``, ...) are refused.
+    Nothing the config names is imported or called: the target is looked up by name among
+    carbc's own classes, and options that could make Hydra build more (a nested
+    ``_target_``, ``_args_``, ``_partial_``, ...) are refused.
     """
     registered(group)  # fills the registry
     if isinstance(cfg, DictConfig):
