@@ -43,7 +43,6 @@ import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -56,6 +55,7 @@ from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, save_checkpoint
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import build_policy, load_driver
+from carbc.learning.trainer import make_optimizer
 from carbc.learning.training_data import StackedObservation, build_rows, configured_buffer
 from carbc.reports.scoring import score
 from carbc.sim.env import make_env, observation_channels, torch_threads
@@ -421,8 +421,7 @@ def _real_training(cfg: DictConfig, frames) -> tuple[Callable[[int], int], Tenso
     policy = build_policy(env_cfg, cfg.network, cfg.head)
     loss = CloningLoss(policy.scores_module, policy.codec)
     buffer = configured_buffer(rows, cfg, torch.Generator().manual_seed(0))
-    optimizer = instantiate(cfg.optimizer)(policy.network.parameters())
-    scheduler = instantiate(cfg.train.scheduler)(optimizer) if cfg.train.scheduler else None
+    optimizer, scheduler = make_optimizer(cfg, policy.network)
 
     def steps(n: int) -> int:
         for _ in range(n):

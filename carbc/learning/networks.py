@@ -1,4 +1,4 @@
-"""Pixel policies' networks (instantiated by Hydra from ``conf/network/``).
+"""Pixel policies' networks (built from ``conf/network/`` through :mod:`carbc.learning.registry`).
 
 Each network maps ``observation`` ``[B, C, 96, 96]`` (and optionally ``sensors``
 ``[B, 7]``) to raw scores ``[B, num_outputs]``; what the scores mean is the head's
