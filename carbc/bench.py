@@ -15,12 +15,17 @@ row                     measured                                         baselin
 ``evaluate``            :func:`carbc.reports.scoring.score` on 2 workers         the same on 1 worker             >= 1.8
 ``training``            samples/s through the real path (``build_rows``  plain PyTorch loop, same net,    >= 0.85
                         + ``make_buffer`` + ``CloningLoss`` + optimiser)  pre-built tensors in RAM
+``image_cache``         the same real path (images built per sample)     the real path with              >= 0.85
+                                                                         ``data.image_cache=true``
+``memory``              growth of training's peak memory per             one RGB frame, 27,648 B          <= 1.2
+                        demonstration frame, between two store sizes
+``memory_cache``        the same with ``data.image_cache=true``          one RGB frame                    (info)
 ``storage``             bytes on disk per stored step (``DemoStore``)    one RGB frame, 27,648 B          <= 1.1
 ``inference``           ``Driver.act`` per step (batch 1, one thread)    one plain gymnasium step         <= 0.10
 ``network``             the network's forward alone, same conditions     one plain gymnasium step         (info)
 ======================  ===============================================  ===============================  =========
 
-For ``storage``, ``inference`` and ``network`` the ratio is a cost: lower is better. Everything
+For ``memory``, ``storage``, ``inference`` and ``network`` the ratio is a cost: lower is better. Everything
 runs with one config (``conf/train.yaml`` with ``env.color=gray env.frame_stack=4``:
 the default network, head and augmentation); the untrained policies' speed does
 not depend on their weights. Seeds are ``400000+i``.
@@ -30,7 +35,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
 import platform
+import resource
 import sys
 import tempfile
 import time
@@ -50,13 +57,13 @@ from torchrl.envs import GymEnv
 
 from carbc.config import compose_config, group_dict
 from carbc.demos.collection import collect_expert
-from carbc.demos.store import DemoStore, concat_episodes, package_versions
+from carbc.demos.store import DemoStore, package_versions
 from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, save_checkpoint
 from carbc.learning.loss import CloningLoss
-from carbc.learning.policy import build_policy, load_driver
+from carbc.learning.policy import build_policy, load_driver, make_policy
 from carbc.learning.trainer import make_optimizer
-from carbc.learning.training_data import StackedObservation, build_rows, configured_buffer
+from carbc.learning.training_data import StackedObservation, build_rows, configured_buffer, make_training_data
 from carbc.reports.scoring import score
 from carbc.sim.env import make_env, observation_channels, torch_threads
 from carbc.sim.expert import ScriptedExpert
@@ -71,6 +78,7 @@ __all__ = [
     "bench_env",
     "bench_evaluate",
     "bench_inference",
+    "bench_memory",
     "bench_storage",
     "bench_training",
     "main",
@@ -94,10 +102,22 @@ class Sizes:
     train_block: int = 10  # training row: gradient steps per block
     evaluate_rounds: int = 2  # evaluate row: alternations of the 1- and 2-worker measurement
     evaluate_episodes: int = 4  # evaluate row: episodes per measurement (even: 2 workers get equal shares)
+    memory_frames: tuple[int, int] = (2000, 8000)  # memory rows: the two store sizes (frames)
+    memory_steps: int = 20  # memory rows: gradient steps after the data is built
 
 
 DEFAULT = Sizes()
-QUICK = Sizes(rounds=2, env_steps=10, block=5, episode_steps=12, train_block=2, evaluate_rounds=1, evaluate_episodes=2)
+QUICK = Sizes(
+    rounds=2,
+    env_steps=10,
+    block=5,
+    episode_steps=12,
+    train_block=2,
+    evaluate_rounds=1,
+    evaluate_episodes=2,
+    memory_frames=(240, 960),
+    memory_steps=2,
+)
 
 
 @dataclass
@@ -409,19 +429,8 @@ def bench_evaluate(run_dir: Path, sizes: Sizes) -> Row:
 
 
 # ------------------------------------------------------------------------- training
-def _real_training(cfg: DictConfig, frames) -> tuple[Callable[[int], int], TensorDictBase]:
-    """``carbc.train.run_training``'s loop as ``steps(n) -> samples``, and the training rows it samples.
-
-    Rows with the configured materialised augmentation and frame stack, the
-    sample-time buffer transforms, ``CloningLoss``, the optimiser and LR schedule.
-    """
-    env_cfg, aug = group_dict(cfg, "env"), cfg.augmentation
-    episodes = sorted(int(e) for e in frames["episode"].unique())
-    rows = build_rows(frames, episodes, list(aug.materialise), int(cfg.env.frame_stack))
-    policy = build_policy(env_cfg, cfg.network, cfg.head)
-    loss = CloningLoss(policy.scores_module, policy.codec)
-    buffer = configured_buffer(rows, cfg, torch.Generator().manual_seed(0))
-    optimizer, scheduler = make_optimizer(cfg, policy.network)
+def _train_steps(loss: CloningLoss, buffer, optimizer, scheduler, batch_size: int) -> Callable[[int], int]:
+    """``run_training``'s inner loop as ``steps(n) -> samples``."""
 
     def steps(n: int) -> int:
         for _ in range(n):
@@ -431,16 +440,33 @@ def _real_training(cfg: DictConfig, frames) -> tuple[Callable[[int], int], Tenso
             optimizer.step()
             if scheduler is not None:
                 scheduler.step()
-        return n * int(cfg.train.batch_size)
+        return n * batch_size
 
-    return steps, rows
+    return steps
 
 
-def _plain_training(cfg: DictConfig, rows) -> Callable[[int], int]:
+def _real_training(cfg: DictConfig, frames, image_cache: bool) -> tuple[Callable[[int], int], TensorDictBase]:
+    """``carbc.train.run_training``'s loop as ``steps(n) -> samples``, and the training rows it samples.
+
+    Rows with the configured materialised augmentation and frame stack, the
+    sample-time buffer transforms (images built per sample, or once with
+    ``image_cache``), ``CloningLoss``, the optimiser and LR schedule.
+    """
+    env_cfg, aug = group_dict(cfg, "env"), cfg.augmentation
+    episodes = sorted(int(e) for e in frames["episode"].unique())
+    rows = build_rows(frames, episodes, list(aug.materialise), int(cfg.env.frame_stack))
+    policy = build_policy(env_cfg, cfg.network, cfg.head)
+    loss = CloningLoss(policy.scores_module, policy.codec)
+    cfg = OmegaConf.merge(cfg, {"data": {"image_cache": image_cache}})
+    buffer = configured_buffer(rows, frames["pixels"], cfg, torch.Generator().manual_seed(0))
+    optimizer, scheduler = make_optimizer(cfg, policy.network)
+    return _train_steps(loss, buffer, optimizer, scheduler, int(cfg.train.batch_size)), rows
+
+
+def _plain_training(cfg: DictConfig, rows, pixels) -> Callable[[int], int]:
     """The same network in a plain PyTorch loop over pre-built observation and target tensors in RAM."""
     env_cfg = group_dict(cfg, "env")
-    stack = StackedObservation(rows["pixels"], env_cfg)
-    observations = torch.cat([stack(chunk)["observation"] for chunk in rows.exclude("pixels").split(256)])
+    observations = StackedObservation(pixels, rows, env_cfg, cache=True)(rows.clone())["observation"]
     policy = build_policy(env_cfg, cfg.network, cfg.head)
     targets = policy.codec.targets(rows["action"])
     network, batch = policy.network, int(cfg.train.batch_size)
@@ -458,26 +484,109 @@ def _plain_training(cfg: DictConfig, rows) -> Callable[[int], int]:
     return steps
 
 
-def bench_training(cfg: DictConfig, frames, sizes: Sizes) -> Row:
-    """Row ``training``: samples/s of the real training path over a plain PyTorch loop (same network, threads)."""
+def bench_training(cfg: DictConfig, frames, sizes: Sizes) -> tuple[Row, Row]:
+    """Rows ``training``: samples/s of the real training path over a plain PyTorch loop (same network,
+    threads), and ``image_cache``: the real path over itself with every image built once in RAM."""
     with torch_threads(int(cfg.train.threads)):
         torch.manual_seed(0)
-        real, rows = _real_training(cfg, frames)
-        plain = _plain_training(cfg, rows)
-        contenders = {"real": lambda: real(sizes.train_block), "plain": lambda: plain(sizes.train_block)}
+        real, rows = _real_training(cfg, frames, image_cache=False)
+        cached, _ = _real_training(cfg, frames, image_cache=True)
+        plain = _plain_training(cfg, rows, frames["pixels"])
+        contenders = {
+            "real": lambda: real(sizes.train_block),
+            "cached": lambda: cached(sizes.train_block),
+            "plain": lambda: plain(sizes.train_block),
+        }
         Stopwatch().alternate(contenders, 0)  # warm-up: first calls allocate and pick kernels
         watch = Stopwatch()
         for turn in range(sizes.rounds):
             watch.alternate(contenders, turn)
-    return Row(
-        "training",
-        "build_rows + make_buffer + CloningLoss + optimizer",
-        watch.rate("real"),
-        "plain PyTorch loop, pre-built tensors",
-        watch.rate("plain"),
-        "samples/s",
-        0.85,
+    real_path = "build_rows + make_buffer + CloningLoss + optimizer"
+    return (
+        Row(
+            "training",
+            real_path,
+            watch.rate("real"),
+            "plain PyTorch loop, pre-built tensors",
+            watch.rate("plain"),
+            "samples/s",
+            0.85,
+        ),
+        Row(
+            "image_cache",
+            f"{real_path}, images built per sample",
+            watch.rate("real"),
+            "the same with data.image_cache=true",
+            watch.rate("cached"),
+            "samples/s",
+            0.85,
+        ),
     )
+
+
+# --------------------------------------------------------------------------- memory
+def _training_peak_bytes(store: str, overrides: list[str], steps: int) -> int:
+    """Peak resident memory of a fresh process that builds a run's training data from ``store`` and trains.
+
+    Before training it reads every stored frame once, as a long run does, so the
+    peak includes the page cache of the whole memory-mapped store.
+    """
+    torch.set_num_threads(1)
+    cfg = compose_config("train", [*overrides, f"data.store={store}"])
+    policy = make_policy(cfg)
+    data = make_training_data(cfg, policy, torch.Generator().manual_seed(0))
+    for stored in data.stores:
+        pixels = stored.frames["pixels"]
+        for start in range(0, len(pixels), 1024):
+            pixels[start : start + 1024].sum()
+    loss = CloningLoss(policy.scores_module, policy.codec)
+    optimizer, scheduler = make_optimizer(cfg, policy.network)
+    _train_steps(loss, data.buffer, optimizer, scheduler, int(cfg.train.batch_size))(steps)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: KiB
+
+
+def _peak_in_fresh_process(store: Path, overrides: list[str], steps: int) -> int:
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(_training_peak_bytes, (str(store), overrides, steps))
+
+
+def repeated_store(path: Path, episodes: list, frames: int) -> DemoStore:
+    """A store of about ``frames`` frames: the given episodes repeated (memory depends on counts, not content)."""
+    copies, total = [], 0
+    while total < frames:
+        episode = episodes[len(copies) % len(episodes)].clone()
+        episode["episode"] = torch.full_like(episode["episode"], len(copies))
+        copies.append(episode)
+        total += len(episode)
+    return DemoStore.write(path, copies, info={"source": "bench"})
+
+
+def bench_memory(tmp: Path, episodes: list, overrides: list[str], sizes: Sizes) -> tuple[Row, Row, dict]:
+    """Rows ``memory`` and ``memory_cache``: how much training's peak memory grows per demonstration frame.
+
+    Each of two stores (``sizes.memory_frames``) is trained on in a fresh process
+    (:func:`_training_peak_bytes`); the growth is the difference of the peaks over
+    the difference of the frames, over one raw RGB frame. Also returns the peaks.
+    """
+    small, large = (repeated_store(tmp / f"memory-{n}", episodes, n) for n in sizes.memory_frames)
+    peaks, rows = {}, []
+    for name, cache in (("memory", False), ("memory_cache", True)):
+        args = [*overrides, f"data.image_cache={cache}"]
+        low, high = (_peak_in_fresh_process(store.path, args, sizes.memory_steps) for store in (small, large))
+        peaks[name] = {"frames": [len(small), len(large)], "peak_bytes": [low, high]}
+        rows.append(
+            Row(
+                name,
+                f"peak memory growth per frame{' (data.image_cache=true)' if cache else ''}",
+                (high - low) / (len(large) - len(small)),
+                "one RGB frame 96x96x3",
+                RGB_FRAME_BYTES,
+                "B/frame",
+                1.2 if not cache else None,
+                better="lower",
+            )
+        )
+    return rows[0], rows[1], peaks
 
 
 def bench_storage(store: DemoStore) -> Row:
@@ -496,7 +605,19 @@ def bench_storage(store: DemoStore) -> Row:
 
 
 # ---------------------------------------------------------------------- the table
-ROW_ORDER = ("env", "gymenv", "collect", "evaluate", "training", "storage", "inference", "network")
+ROW_ORDER = (
+    "env",
+    "gymenv",
+    "collect",
+    "evaluate",
+    "training",
+    "image_cache",
+    "memory",
+    "memory_cache",
+    "storage",
+    "inference",
+    "network",
+)
 
 
 def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
@@ -510,7 +631,8 @@ def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
         rows["collect"], episodes = bench_collect(env_cfg, expert_cfg, sizes)
         store = DemoStore.write(tmp / "store", episodes, info={"source": "bench"})
         rows["storage"] = bench_storage(store)
-        rows["training"] = bench_training(cfg, concat_episodes([store.frames]), sizes)
+        rows["training"], rows["image_cache"] = bench_training(cfg, store.frames, sizes)
+        rows["memory"], rows["memory_cache"], peaks = bench_memory(tmp, episodes, [*BENCH_OVERRIDES, *overrides], sizes)
         run_dir = untrained_run(tmp, cfg)
         rows["inference"], rows["network"] = bench_inference(run_dir, env_cfg, sizes)
         rows["evaluate"] = bench_evaluate(run_dir, sizes)
@@ -523,6 +645,7 @@ def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
         "augmentation": OmegaConf.to_container(cfg.augmentation, resolve=True),
         "batch_size": int(cfg.train.batch_size),
         "train_threads": int(cfg.train.threads),
+        "memory_peaks": peaks,
         "machine": {"cpus": torch.get_num_threads(), "platform": platform.platform(), "python": sys.version.split()[0]},
         "versions": package_versions(),
     }
@@ -575,7 +698,7 @@ def main(argv=None) -> list[Row]:
     print(format_table(rows))
     print(
         "ratio = measured / baseline, both measured in this run in alternating blocks; "
-        "for storage and inference (costs) lower is better"
+        "for memory, storage and inference (costs) lower is better"
     )
     failed = [row.name for row in rows if row.passed is False]
     write_json(args.out, {"rows": [row.as_dict() for row in rows], "failed": failed, "settings": settings})

@@ -21,6 +21,7 @@ from carbc.demos.store import (
     FRAME_KEYS,
     DemoDataError,
     DemoStore,
+    PixelTable,
     concat_episodes,
     episode_frames,
 )
@@ -360,3 +361,19 @@ def test_concat_episodes_renumbers_in_order():
     both = concat_episodes([a, b])
     assert both["episode"].tolist() == [0, 0, 1, 2, 2]
     assert torch.equal(both["pixels"][3:], b["pixels"]) and b["episode"].tolist() == [5, 5]  # inputs untouched
+
+
+def test_pixel_table_reads_rows_across_stores_in_concat_order(tmp_path):
+    """Row i of a table over several stores is frame i of concat_episodes, read from the memory maps."""
+    a = DemoStore.write(
+        tmp_path / "a", [episode_frames(torch.randint(0, 255, (3, 96, 96, 3)), torch.zeros(3, 3), torch.zeros(3), 0)]
+    )
+    b = DemoStore.write(
+        tmp_path / "b", [episode_frames(torch.randint(0, 255, (4, 96, 96, 3)), torch.zeros(4, 3), torch.zeros(4), 0)]
+    )
+    table = PixelTable([a.frames["pixels"], b.frames["pixels"]])
+    everything = concat_episodes([a.frames, b.frames])["pixels"]
+    rows = torch.tensor([[6, 0], [3, 2], [5, 5]])
+    assert len(table) == 7 and torch.equal(table[rows], everything[rows])
+    with pytest.raises(IndexError, match=r"0\.\.6"):
+        table[torch.tensor([7])]

@@ -88,14 +88,15 @@ def test_bad_option_is_one_clear_error(env_cfg, change):
 
 @pytest.mark.parametrize("color,mask_score", list(itertools.product(["rgb", "gray"], [True, False])))
 def test_frame_image_equals_torchrls_transforms_chained(env_cfg, color, mask_score):
-    """FrameImage = ToTensorImage -> GrayScale -> score mask, to the bit, on one frame and on a batch."""
+    """FrameImage = ToTensorImage -> GrayScale -> score mask, to the bit: one frame, a batch, every pixel value."""
     env = make_env(env_cfg)
     frames = env.rollout(5, auto_reset=False, tensordict=env.reset(seed=SEEDS[1]))["next", "pixels"]
     chain = [ToTensorImage(in_keys=["pixels"], out_keys=["observation"], from_int=True)]
     if color == "gray":
         chain.append(GrayScale(in_keys=["observation"]))
     fused = FrameImage(gray=color == "gray", mask_score=mask_score)
-    for pixels in (frames, frames[0]):
+    every_value = torch.randint(0, 256, (3, 2, 96, 96, 3), generator=torch.Generator().manual_seed(0)).to(torch.uint8)
+    for pixels in (frames, frames[0], every_value):
         expected = Compose(*chain)(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))["observation"].clone()
         if mask_score:
             expected[..., 84:96, 0:12] = 0

@@ -34,7 +34,7 @@ def test_sequences_stay_inside_one_episode_copy(store_path, env_cfg):
     rows = build_rows(frames, [0, 1], ["mirror"], frame_stack=1)  # 4 trajectories: 2 episodes x (plain, mirror)
     assert rows["trajectory"].unique().tolist() == [0, 1, 2, 3]
     assert [len(t) for t in trajectories(rows)] == [40, 40, 40, 40]
-    buffer = make_buffer(rows, env_cfg, batch_size=48, sequence_length=8)
+    buffer = make_buffer(rows, frames["pixels"], env_cfg, batch_size=48, sequence_length=8)
     torch.manual_seed(0)
     starts = set()
     for _ in range(30):
@@ -51,11 +51,12 @@ def test_sequences_stay_inside_one_episode_copy(store_path, env_cfg):
 
 
 def test_sequences_need_whole_slices_and_no_weighted_sampler(store_path, env_cfg):
-    rows = build_rows(DemoStore.load(store_path).frames, [0], [], frame_stack=1)
+    frames = DemoStore.load(store_path).frames
+    rows = build_rows(frames, [0], [], frame_stack=1)
     with pytest.raises(ValueError, match=r"multiple of train\.sequence_length"):
-        make_buffer(rows, env_cfg, batch_size=10, sequence_length=4)
+        make_buffer(rows, frames["pixels"], env_cfg, batch_size=10, sequence_length=4)
     with pytest.raises(ValueError, match=r"data\.balance=sampler"):
-        make_buffer(rows, env_cfg, batch_size=8, sequence_length=4, weights=torch.ones(len(rows)))
+        make_buffer(rows, frames["pixels"], env_cfg, batch_size=8, sequence_length=4, weights=torch.ones(len(rows)))
 
 
 def _steps(module, observations, is_init, state=None):

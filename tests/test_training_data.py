@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
 from carbc.demos.store import episode_frames
 from carbc.learning.augment import (
@@ -21,7 +22,7 @@ from carbc.learning.training_data import (
     make_buffer,
     split_episodes,
 )
-from carbc.sim.env import make_env
+from carbc.sim.env import make_env, observation_transforms
 from carbc.sim.transforms import read_sensors
 from tests.conftest import VALIDATION_SEED
 
@@ -36,7 +37,7 @@ def env_rollout(env_cfg):
     return cfg, td
 
 
-def _frames_of(td, episode=0) -> TensorDict:  # noqa: F821
+def _frames_of(td, episode=0) -> TensorDict:
     return episode_frames(td["pixels"], td["action"], td["next", "reward"], episode)
 
 
@@ -44,7 +45,8 @@ def test_buffer_observations_equal_the_envs(env_rollout):
     cfg, td = env_rollout
     frames = _frames_of(td)
     rows = build_rows(frames, [0], [], frame_stack=3)
-    buffer = make_buffer(rows, cfg, batch_size=8)
+    assert "pixels" not in rows.keys()  # rows point at frames; no image is copied
+    buffer = make_buffer(rows, frames["pixels"], cfg, batch_size=8)
     sample = buffer.sample()
     index = sample["index"]
     assert torch.equal(sample["observation"], td["observation"][index])  # the stack CatFrames built
@@ -54,10 +56,12 @@ def test_buffer_observations_equal_the_envs(env_rollout):
 
 def test_cached_images_equal_transforms_run_per_sample(env_rollout):
     cfg, td = env_rollout
-    rows = build_rows(_frames_of(td), [0], ["mirror"], frame_stack=3)
-    cached, per_sample = StackedObservation(rows["pixels"], cfg), StackedObservation(rows["pixels"], cfg, cache=False)
+    frames = _frames_of(td)
+    rows = build_rows(frames, [0], ["mirror"], frame_stack=3)
+    cached = StackedObservation(frames["pixels"], rows, cfg, cache=True)
+    per_sample = StackedObservation(frames["pixels"], rows, cfg)
     assert cached.images is not None and per_sample.images is None
-    batch = rows.exclude("pixels")[torch.tensor([0, 1, 5, 29, 30, 31, 59])]
+    batch = rows[torch.tensor([0, 1, 5, 29, 30, 31, 59])]
     a, b = cached(batch.clone()), per_sample(batch.clone())
     assert torch.equal(a["observation"], b["observation"]) and torch.equal(a["sensors"], b["sensors"])
 
@@ -72,12 +76,19 @@ def test_stacks_never_cross_episodes(env_rollout):
 
 
 def test_mirror_rows_are_tagged_and_audit_back_to_their_source(env_rollout):
-    _cfg, td = env_rollout
+    cfg, td = env_rollout
+    cfg = {**cfg, "frame_stack": 1}
     frames = _frames_of(td)
     rows = build_rows(frames, [0], ["mirror"], frame_stack=1)
     mirrored = rows[rows["augmentation"] == AUGMENTATIONS["mirror"]]
     assert len(mirrored) == len(frames) == (rows["augmentation"] == 0).sum()
-    assert torch.equal(mirrored["pixels"], mirror_frames(frames["pixels"][mirrored["source"]]))
+    # a mirrored row's sample is the env's observation of the mirrored frame
+    observed = StackedObservation(frames["pixels"], rows, cfg)(mirrored.clone())
+    expected = observation_transforms(cfg, stack=False)(
+        TensorDict(pixels=mirror_frames(frames["pixels"][mirrored["source"]]), batch_size=[len(mirrored)])
+    )
+    assert torch.equal(observed["observation"], expected["observation"])
+    assert torch.equal(observed["sensors"], expected["sensors"])
     assert torch.equal(mirrored["action"][:, 0], -frames["action"][mirrored["source"], 0])
     assert torch.equal(mirrored["action"][:, 1:], frames["action"][mirrored["source"], 1:])
 
@@ -118,8 +129,6 @@ def test_mirror_actions_only_negate_steering():
 
 @pytest.mark.parametrize("transform", [RandomColour(), RandomShift(pixels=3), RandomNoise(std=0.05)])
 def test_random_augmentations_change_samples_and_stay_in_range(transform):
-    from tensordict import TensorDict
-
     obs = torch.rand(6, 2, 96, 96)
     out = transform(TensorDict(observation=obs.clone(), batch_size=[6]))["observation"]
     assert out.shape == obs.shape and out.min() >= 0 and out.max() <= 1
@@ -130,8 +139,6 @@ def test_random_augmentations_change_samples_and_stay_in_range(transform):
 
 
 def test_shift_keeps_the_dashboard():
-    from tensordict import TensorDict
-
     obs = torch.rand(4, 1, 96, 96)
     out = RandomShift(pixels=4)(TensorDict(observation=obs.clone(), batch_size=[4]))["observation"]
     assert torch.equal(out[..., 84:, :], obs[..., 84:, :])
@@ -146,18 +153,16 @@ def test_split_is_by_episode():
 
 def test_weighted_sampler_prefers_heavy_rows(env_rollout):
     cfg, td = env_rollout
-    rows = build_rows(_frames_of(td), [0], [], frame_stack=1)
+    frames = _frames_of(td)
+    rows = build_rows(frames, [0], [], frame_stack=1)
     weights = torch.full((len(rows),), 1e-3)
     weights[:3] = 1.0
-    buffer = make_buffer(rows, {**cfg, "frame_stack": 1}, batch_size=64, weights=weights)
+    buffer = make_buffer(rows, frames["pixels"], {**cfg, "frame_stack": 1}, batch_size=64, weights=weights)
     assert (buffer.sample()["index"] < 3).float().mean() > 0.8
 
 
 def test_the_drivers_frame_history_equals_the_envs_stacks(env_rollout):
     """``FrameHistory`` (the driver's, frame by frame) gives ``CatFrames``' stacks, also after a reset."""
-    from tensordict import TensorDict
-
-    from carbc.sim.env import observation_transforms
     from carbc.sim.history import FrameHistory
 
     cfg, td = env_rollout

@@ -44,6 +44,7 @@ __all__ = [
     "DemoDataError",
     "DemoStore",
     "PartialStore",
+    "PixelTable",
     "concat_episodes",
     "episode_frames",
     "load_episode",
@@ -101,6 +102,42 @@ def concat_episodes(frame_sets: Sequence[TensorDict]) -> TensorDict:
             offset = int(frames["episode"].max()) + 1
         parts.append(frames)
     return torch.cat(parts, 0)
+
+
+class PixelTable:
+    """The raw frames (``pixels``) of several stores as one table, left where they are.
+
+    Row ``i`` is the ``i``-th frame of the stores taken in order, as
+    :func:`concat_episodes` numbers them. Indexing with a tensor of rows gathers just
+    those frames (a new tensor of the index's shape + ``[96, 96, 3]``); nothing else is
+    read, so a table over memory-mapped stores costs no RAM beyond the pages read.
+    """
+
+    def __init__(self, parts: Sequence[torch.Tensor]):
+        self.parts = [part for part in parts if len(part)]
+        if not self.parts:
+            raise DemoDataError("no frames: every store given is empty")
+        shapes = {(tuple(part.shape[1:]), part.dtype) for part in self.parts}
+        if len(shapes) != 1:
+            raise DemoDataError(f"the stores' frames differ in shape or dtype: {sorted(map(str, shapes))}")
+        sizes = torch.tensor([len(part) for part in self.parts])
+        self.starts = torch.cat([torch.zeros(1, dtype=torch.long), sizes.cumsum(0)])  # part k: rows starts[k]..
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def __getitem__(self, rows: torch.Tensor) -> torch.Tensor:
+        rows = torch.as_tensor(rows, dtype=torch.long)
+        if len(self.parts) == 1:
+            return torch.as_tensor(self.parts[0][rows])
+        if rows.numel() and (rows.min() < 0 or rows.max() >= len(self)):
+            raise IndexError(f"frame rows must be in 0..{len(self) - 1}")
+        part = torch.bucketize(rows, self.starts[1:], right=True)
+        out = torch.empty((*rows.shape, *self.parts[0].shape[1:]), dtype=self.parts[0].dtype)
+        for k in part.unique().tolist():
+            where = part == k
+            out[where] = self.parts[k][rows[where] - self.starts[k]]
+        return out
 
 
 def _content_hash(frames: TensorDict) -> str:

@@ -2,9 +2,10 @@
 
 Two kinds (``conf/augmentation/``):
 
-* **materialised** — :func:`mirror_frames` makes a mirrored copy of every demonstration
-  frame once, stored in the training buffer beside the originals and tagged with its
-  ``augmentation`` kind and ``source`` row, so a user can count and audit them. The
+* **materialised** — every demonstration frame gets a mirrored copy: a row of its own in
+  the training buffer beside the originals, tagged with its ``augmentation`` kind and
+  ``source`` frame, so a user can count and audit them. Its image is made by
+  :func:`mirror_frames` from the stored frame whenever the row is sampled. The
   road (rows 0-83) is flipped left-right and steering negated; the dashboard is *not*
   flipped but redrawn as the mirrored car would show it: steering and gyroscope bars
   reflected about their origins (their sensors change sign), left and right ABS bars

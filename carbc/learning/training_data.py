@@ -1,21 +1,26 @@
 """Training and validation replay buffers built from a demonstration store.
 
-The buffer's storage holds raw rows (``pixels`` uint8 + ``action`` + bookkeeping):
-the demonstrations of the chosen episodes plus materialised augmented copies,
-each row tagged with ``augmentation`` (:data:`carbc.learning.augment.AUGMENTATIONS`) and
-``source`` (its row in the demonstration store), ``history``: the rows of its
-frame stack (oldest first, the episode's first frame repeated at its start, as
-``CatFrames`` does in the env), ``trajectory`` (which episode copy it belongs to)
-and ``is_init`` (the episode's first step, as the env's ``InitTracker`` marks it).
+The buffer's storage holds one small row per training sample (``action`` +
+bookkeeping, no image): the demonstrations of the chosen episodes plus their
+augmented copies, each row tagged with ``augmentation``
+(:data:`carbc.learning.augment.AUGMENTATIONS`) and ``source`` (its frame in the
+demonstration stores, a :class:`~carbc.demos.store.PixelTable`), ``history``: the
+rows of its frame stack (oldest first, the episode's first frame repeated at its
+start, as ``CatFrames`` does in the env), ``trajectory`` (which episode copy it
+belongs to) and ``is_init`` (the episode's first step, as the env's ``InitTracker``
+marks it).
 
 Feed-forward policies train on random rows; recurrent ones on ``[B, T]`` sequences
 that TorchRL's ``SliceSampler`` cuts out of single trajectories (never across an
 episode boundary).
 
-:class:`StackedObservation` runs the env's own observation transforms
-(:func:`carbc.sim.env.observation_transforms`) over every row once; at sample time it
-gathers each sample's history of images, so training sees exactly what the driving
-policy will see; then the random augmentations run. Validation is split by episode, never by frame.
+:class:`StackedObservation` builds each sample's observation when it is drawn: it
+reads the raw frames of the sample's history from the stores (memory-mapped),
+mirrors those of a mirrored copy, and runs the env's own observation transforms
+(:func:`carbc.sim.env.observation_transforms`) on them, so training sees exactly what
+the driving policy will see; then the random augmentations run. Nothing per frame
+is kept in RAM but the row, so the data a run can use is bounded by the disk, not
+the memory (``make bench``, memory row). Validation is split by episode, never by frame.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from torchrl.envs.transforms import Compose, Transform
 from torchrl.modules import set_recurrent_mode
 
 from carbc.demos.collection import obtain_store
-from carbc.demos.store import DemoStore, concat_episodes
+from carbc.demos.store import DemoStore, PixelTable, concat_episodes
 from carbc.learning.augment import AUGMENTATIONS, mirror_actions, mirror_frames, random_augmentations
 from carbc.sim.env import observation_transforms
 from carbc.sim.history import history_rows, observe_history, stack_images
@@ -69,12 +74,14 @@ def split_episodes(episodes: Sequence[int], val_episodes: int) -> tuple[list[int
 
 
 def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequence[str], frame_stack: int) -> TensorDict:
-    """Rows for a training buffer: the given episodes' frames plus materialised copies.
+    """Rows for a training buffer: the given episodes' frames plus augmented copies (no images).
 
     Args:
-        frames: the store's frames (``DemoStore.frames``), in episode order.
+        frames: the stores' frames (``DemoStore.frames`` or :func:`concat_episodes`), in
+            episode order; ``pixels`` may be absent (rows only point at frames, ``source``).
         episodes: which episodes to take.
-        materialise: augmentation kinds to store as copies (``"mirror"``).
+        materialise: augmentation kinds to add as tagged copies of every row (``"mirror"``:
+            the action is mirrored here, the image when the row is sampled).
         frame_stack: N of the frame stack (1 = single frames).
     """
     unknown = sorted(set(materialise) - (set(AUGMENTATIONS) - {"none"}))
@@ -86,7 +93,6 @@ def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequenc
     source = mask.nonzero().squeeze(-1)
     base = TensorDict(
         {
-            "pixels": frames["pixels"][source],
             "action": frames["action"][source],
             "episode": frames["episode"][source],
             "step": frames["step"][source],
@@ -97,7 +103,6 @@ def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequenc
     blocks = [base.set("augmentation", torch.full((len(source),), AUGMENTATIONS["none"]))]
     for kind in materialise:
         copy = base.clone()
-        copy["pixels"] = mirror_frames(base["pixels"])
         copy["action"] = mirror_actions(base["action"])
         copy["augmentation"] = torch.full((len(source),), AUGMENTATIONS[kind])
         blocks.append(copy)
@@ -118,45 +123,57 @@ def trajectories(rows: TensorDictBase) -> list[TensorDictBase]:
 
 
 class StackedObservation(Transform):
-    """Rebuild ``observation`` and ``sensors`` of sampled rows from their raw history.
+    """Build ``observation`` and ``sensors`` of sampled rows from the raw frames of their history.
 
-    The env's observation transforms run once per row of ``pixels_table`` when this
-    is built (every frame in the table is seen by some sample, most by N of them);
-    a sample then gathers its ``history`` rows' images and concatenates them on the
-    channel axis (oldest first) — what ``CatFrames`` gives in the env. ``sensors``
-    are the newest frame's. The images take 4 bytes per value (gray: 4/3 of the raw
-    frame; rgb: 4 times); ``cache=False`` keeps only the raw table and runs the
-    transforms on every sample instead, which costs training time (``make bench``).
-    Either way the values are the env's, bit for bit.
+    For a batch of rows it gathers the raw frames of every row's ``history`` from
+    ``pixels`` (the rows' ``source`` frames), mirrors those of mirrored copies
+    (:func:`~carbc.learning.augment.mirror_frames`), runs the env's observation
+    transforms on them and concatenates each stack on the channel axis (oldest
+    first): what ``CatFrames`` gives in the env; ``sensors`` are the newest frame's.
+    The values are the env's, bit for bit.
+
+    ``cache=True`` instead builds every row's image once (4 bytes per value: 4/3 of
+    the raw frame per row in gray, 4 times in rgb, a mirrored row as much again) and
+    only gathers at sample time: faster, at a memory cost that grows with the data
+    (``make bench``, training and memory rows). Validation sets, a fixed few
+    episodes, use it.
     """
 
     CHUNK = 1024  # rows per transform call while building the cache
 
-    def __init__(self, pixels_table: torch.Tensor, env_cfg: Mapping, cache: bool = True):
+    def __init__(self, pixels: PixelTable | torch.Tensor, rows: TensorDictBase, env_cfg: Mapping, cache: bool = False):
         super().__init__(in_keys=["history"], out_keys=["observation", "sensors"])
         self.observe = observation_transforms(env_cfg, stack=False)
-        self.pixels_table, self.images, self.sensors = pixels_table, None, None
-        if cache and len(pixels_table):
-            self.images, self.sensors = self._observe_table(pixels_table)
-            self.pixels_table = None
+        self.pixels, self.source, self.kind = pixels, rows["source"].long(), rows["augmentation"]
+        self.images = self.sensors = None
+        if cache and len(rows):
+            self.images, self.sensors = self._observe_rows(torch.arange(len(rows)))
+            self.pixels = None
 
-    def _observe_table(self, pixels_table: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Every row's image ``[R, C, 96, 96]`` and sensors ``[R, 7]``, filled chunk by chunk."""
+    def _observe_rows(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every row's own image ``[R, C, 96, 96]`` and sensors ``[R, 7]``, chunk by chunk."""
         images = sensors = None
-        for start in range(0, len(pixels_table), self.CHUNK):
-            chunk = pixels_table[start : start + self.CHUNK]
-            frames = self.observe(TensorDict(pixels=chunk, batch_size=chunk.shape[:1]))
+        for start in range(0, len(rows), self.CHUNK):
+            chunk = rows[start : start + self.CHUNK]
+            observation, sensor = self._observe_stacks(chunk[:, None])
             if images is None:
-                images = torch.empty((len(pixels_table), *frames["observation"].shape[1:]))
-                sensors = torch.empty((len(pixels_table), *frames["sensors"].shape[1:]))
-            images[start : start + len(chunk)] = frames["observation"]
-            sensors[start : start + len(chunk)] = frames["sensors"]
+                images = torch.empty((len(rows), *observation.shape[1:]))
+                sensors = torch.empty((len(rows), *sensor.shape[1:]))
+            images[start : start + len(chunk)], sensors[start : start + len(chunk)] = observation, sensor
         return images, sensors
+
+    def _observe_stacks(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(observation, sensors)`` of the stacks of rows ``history`` ``[..., N]``, from the raw frames."""
+        pixels = self.pixels[self.source[history]]
+        mirrored = self.kind[history] == AUGMENTATIONS["mirror"]
+        if mirrored.any():
+            pixels[mirrored] = mirror_frames(pixels[mirrored])
+        return observe_history(self.observe, pixels)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         history = tensordict["history"]
         if self.images is None:
-            observation, sensors = observe_history(self.observe, self.pixels_table[history])
+            observation, sensors = self._observe_stacks(history)
         else:
             observation, sensors = stack_images(self.images, history), self.sensors[history[..., -1]]
         tensordict["observation"], tensordict["sensors"] = observation, sensors
@@ -205,6 +222,7 @@ class WeightedSampler(Sampler):
 
 def make_buffer(
     rows: TensorDict,
+    pixels: PixelTable | torch.Tensor,
     env_cfg: Mapping,
     batch_size: int,
     random: Sequence[str] = (),
@@ -212,11 +230,13 @@ def make_buffer(
     weights: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
     sequence_length: int | None = None,
+    image_cache: bool = False,
 ) -> TensorDictReplayBuffer:
     """A replay buffer over ``rows`` whose samples carry ``observation`` and ``sensors``.
 
     Args:
-        rows: from :func:`build_rows` (kept in RAM; pixels are gathered at sample time).
+        rows: from :func:`build_rows` (kept in RAM: a few bytes each, no image).
+        pixels: the raw frames the rows' ``source`` indexes (read at sample time).
         batch_size: default sample size (frames).
         random: sample-time augmentations (``colour``, ``shift``, ``noise``).
         weights: optional per-row sampling weights (a balanced sampler: e.g. inverse
@@ -224,6 +244,7 @@ def make_buffer(
         sequence_length: sample ``batch_size / T`` slices of ``T`` consecutive steps of
             one trajectory each, back to back (for recurrent policies:
             ``sample().reshape(-1, T)`` gives ``[B, T]`` sequences); ``None``: single rows.
+        image_cache: build every row's image once, in RAM (:class:`StackedObservation`).
     """
     storage = LazyTensorStorage(len(rows))
     if sequence_length is not None:
@@ -243,11 +264,14 @@ def make_buffer(
         )
     else:
         sampler = RandomSampler() if weights is None else WeightedSampler(weights, generator)
-    transforms = [StackedObservation(rows["pixels"], env_cfg), *random_augmentations(random, random_options, generator)]
+    transforms = [
+        StackedObservation(pixels, rows, env_cfg, cache=image_cache),
+        *random_augmentations(random, random_options, generator),
+    ]
     buffer = TensorDictReplayBuffer(
         storage=storage, sampler=sampler, batch_size=batch_size, transform=Compose(*transforms)
     )
-    buffer.extend(rows.exclude("pixels"))
+    buffer.extend(rows)
     return buffer
 
 
@@ -258,9 +282,16 @@ class Validation:
     validation reuses them. A recurrent policy runs each episode as one sequence from its first step.
     """
 
-    def __init__(self, rows: TensorDict, env_cfg: Mapping, recurrent: bool, batch_size: int = 256):
-        self.stack = StackedObservation(rows["pixels"], env_cfg)
-        self.rows = rows.exclude("pixels")
+    def __init__(
+        self,
+        rows: TensorDict,
+        pixels: PixelTable | torch.Tensor,
+        env_cfg: Mapping,
+        recurrent: bool,
+        batch_size: int = 256,
+    ):
+        self.stack = StackedObservation(pixels, rows, env_cfg, cache=True)
+        self.rows = rows
         if recurrent:
             self.chunks = trajectories(self.rows)
         else:
@@ -310,12 +341,18 @@ class TrainingData:
 
 
 def configured_buffer(
-    rows: TensorDict, cfg, generator: torch.Generator, weights: torch.Tensor | None = None, recurrent: bool = False
+    rows: TensorDict,
+    pixels: PixelTable | torch.Tensor,
+    cfg,
+    generator: torch.Generator,
+    weights: torch.Tensor | None = None,
+    recurrent: bool = False,
 ) -> TensorDictReplayBuffer:
     """:func:`make_buffer` as ``cfg`` sets it: env, batch size, sample-time augmentation, sequences if ``recurrent``."""
     aug = cfg.augmentation
     return make_buffer(
         rows,
+        pixels,
         OmegaConf.to_container(cfg.env, resolve=True),
         int(cfg.train.batch_size),
         random=list(aug.random),
@@ -323,24 +360,26 @@ def configured_buffer(
         weights=weights,
         generator=generator,
         sequence_length=int(cfg.train.sequence_length) if recurrent else None,
+        image_cache=bool(cfg.data.get("image_cache", False)),
     )
 
 
 def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
     """Stores -> rows -> the training buffer and the validation set (``cfg``: data, env, augmentation, train)."""
     stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]
-    frames = concat_episodes([store.frames for store in stores])  # into RAM: histories are gathered at random
+    frames = concat_episodes([store.frames.exclude("pixels") for store in stores])  # small: no images
+    pixels = PixelTable([store.frames["pixels"] for store in stores])  # stays memory-mapped
     train_eps, val_eps = split_episodes(range(int(frames["episode"].max()) + 1), int(cfg.data.val_episodes))
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     aug = cfg.augmentation
     rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
     validation = (
-        Validation(build_rows(frames, val_eps, [], int(cfg.env.frame_stack)), env_cfg, policy.recurrent)
+        Validation(build_rows(frames, val_eps, [], int(cfg.env.frame_stack)), pixels, env_cfg, policy.recurrent)
         if val_eps
         else None
     )
     loss_weight, sample_weights = policy.codec.balance(rows["action"], cfg.data.balance)
-    buffer = configured_buffer(rows, cfg, generator, sample_weights, policy.recurrent)
+    buffer = configured_buffer(rows, pixels, cfg, generator, sample_weights, policy.recurrent)
     return TrainingData(
         stores, train_eps, val_eps, buffer, validation, loss_weight, int((rows["augmentation"] != 0).sum())
     )

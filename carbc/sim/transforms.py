@@ -173,12 +173,25 @@ class FrameImage(ToTensorImage):
         self.gray, self.mask_score = bool(gray), bool(mask_score)
 
     def _apply_transform(self, pixels: torch.Tensor) -> torch.Tensor:
-        image = super()._apply_transform(pixels)  # a new tensor (the division), safe to change in place
-        if self.gray:
-            image = rgb_to_grayscale(image)
+        if self.gray and pixels.dtype == torch.uint8:
+            image = self._gray(pixels)
+        else:
+            image = super()._apply_transform(pixels)  # a new tensor (the division), safe to change in place
+            if self.gray:
+                image = rgb_to_grayscale(image)
         if self.mask_score:
             image[..., self.SCORE_ROWS, self.SCORE_COLS] = 0
         return image
+
+    @staticmethod
+    def _gray(pixels: torch.Tensor) -> torch.Tensor:
+        """``rgb_to_grayscale(ToTensorImage(pixels))``, the same float operations in the same order,
+        done in place on contiguous channel planes (about twice as fast on a batch)."""
+        image = torch.empty((*pixels.shape[:-3], 3, *pixels.shape[-3:-1]), dtype=torch.float32, device=pixels.device)
+        image.copy_(pixels.movedim(-1, -3)).div_(255)
+        red, green, blue = image.unbind(-3)
+        gray = red.mul_(0.2989).add_(green.mul_(0.587)).add_(blue.mul_(0.114))
+        return gray.unsqueeze(-3)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec = super().transform_observation_spec(observation_spec)

@@ -1,3 +1,4 @@
-# Mirrored copies of every demonstration frame (road flipped, steering negated).
+# A mirrored copy of every demonstration frame (road flipped, steering negated): one more
+# training row each, whose image is mirrored when the row is sampled.
 defaults: [none]
 materialise: [mirror]

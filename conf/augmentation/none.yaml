@@ -1,5 +1,5 @@
 # No augmentation.
-materialise: []         # copies stored in the training buffer: mirror
+materialise: []         # copies added to the training rows: mirror
 random: []              # drawn at sample time: colour, shift, noise
 options:
   colour: {brightness: 0.1, contrast: 0.2}

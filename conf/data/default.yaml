@@ -12,3 +12,4 @@ noise:                  # DART: noise on the executed steering while recording; 
 extra_stores: []        # more stores appended to the training set, e.g. human runs (make teach)
 val_episodes: 2         # the last episodes (of all stores) validate: split by episode, never by frame
 balance: none           # none | class_weights | sampler  (classification / multilabel heads)
+image_cache: false      # true: every training row's image built once, in RAM (faster sampling; 4 B per value per row)
