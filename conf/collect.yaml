@@ -12,11 +12,11 @@ path: null              # source=folder: the folder of observation_%05d.npy / ac
 episodes: 20            # source=expert: number of episodes
 first_seed: 100000      # episode i has seed first_seed + i (disjoint from course and benchmark seeds)
 max_steps: 1000         # per episode (it also ends at lap completion or leaving the playfield)
-noise:                  # DART: noise on the executed steering while recording; labels stay the expert's clean actions
-  steer: 0.0            # its standard deviation (0: none)
-  correlation: 0.0      # of successive values (e.g. 0.95: slow drifts that the expert corrects)
+noise:                  # source=expert, DART: noise on the executed steering while recording; labels stay the expert's clean actions
+  steer: 0.1            # its standard deviation (0: none, clean demonstrations); the default is what `make train` records
+  correlation: 0.9      # of successive values: slow drifts that the expert corrects
 workers: 2              # episode worker processes
-name: ${source}-${episodes}x${max_steps}-seed${first_seed}
+name: ${source}${carbc_dart_tag:${noise.steer},${noise.correlation},${source}}-${episodes}x${max_steps}-seed${first_seed}
 task_name: collect
 store: ${paths.demos_dir}/${name}
 overwrite: false        # replace an existing store of the same name

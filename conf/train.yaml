@@ -5,7 +5,7 @@ defaults:
   - env: default
   - expert: default
   - data: default
-  - network: small
+  - network: fast
   - head: regression
   - optimizer: adam
   - augmentation: mirror

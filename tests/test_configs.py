@@ -63,10 +63,14 @@ def test_experiment_recipes_compose(experiment):
     build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
 
 
-def test_dagger_headline_recipe_is_the_measured_default():
-    """experiment=dagger_headline pins the defaults of `make dagger` (the run measured in experiments/README.md)."""
-    default, recipe = compose_config("dagger"), compose_config("dagger", ["experiment=dagger_headline"])
+def test_dagger_headline_recipe_is_the_measured_run():
+    """experiment=dagger_headline pins the run measured in experiments/README.md: the rounds of `make dagger`
+    on top of the default of its time (the small net, clean demonstrations)."""
+    measured = ["network=small", "data.noise.steer=0.0", "data.noise.correlation=0.0"]
+    default = compose_config("dagger", measured)
+    recipe = compose_config("dagger", ["experiment=dagger_headline"])
     assert default.task_name == "dagger" and recipe.task_name == "dagger_headline"
+    assert recipe.data.name == "expert-20x1000-seed100000"  # the clean store's name, as before DART
     assert OmegaConf.to_container(default) == {**OmegaConf.to_container(recipe), "task_name": "dagger"}
     # recipes and command-line overrides win over the dagger group's values
     assert compose_config("dagger", ["experiment=dagger_headline", "dagger.rounds=2"]).dagger.rounds == 2
@@ -85,3 +89,11 @@ def test_entry_point_configs_compose(name, protocol):
 def test_logger_configs_name_torchrl_loggers(logger):
     cfg = compose_config("train", [f"logger={logger}"])
     assert cfg.logger._target_.startswith("torchrl.record.loggers.")
+
+
+def test_store_names_say_how_the_demonstrations_were_recorded():
+    """`make demos` records the store `make train` needs; clean stores and imports keep their old names."""
+    assert compose_config("train").data.name == "expert-dart0.1-rho0.9-20x1000-seed100000"
+    assert compose_config("collect").name == compose_config("train").data.name
+    assert compose_config("train", ["data.noise.steer=0"]).data.name == "expert-20x1000-seed100000"
+    assert compose_config("collect", ["source=folder", "path=x"]).name == "folder-20x1000-seed100000"

@@ -173,3 +173,31 @@ def test_the_drivers_frame_history_equals_the_envs_stacks(env_rollout):
         history.reset()
         for t in range(len(td)):
             assert torch.equal(history.push(images[t]), td["observation"][t]), (episode, t)
+
+
+def test_training_data_reads_frames_from_the_store_and_trains_as_the_image_cache_does(store_path, tmp_path):
+    """No image is copied into RAM: the buffer reads the store's memory map; the cache only changes speed."""
+    from tensordict import MemoryMappedTensor
+
+    from carbc.config import compose_config
+    from carbc.learning.policy import make_policy
+    from carbc.learning.training_data import make_training_data
+    from tests.tiny import TINY
+
+    batches = {}
+    for cache in (False, True):
+        cfg = compose_config("train", [*TINY, f"data.store={store_path}", f"data.image_cache={cache}"])
+        torch.manual_seed(0)
+        data = make_training_data(cfg, make_policy(cfg), torch.Generator().manual_seed(0))
+        stack = data.buffer.transform[0]
+        assert "pixels" not in data.buffer.storage[:].keys()
+        if cache:
+            assert stack.pixels is None and stack.images is not None
+        else:
+            assert stack.images is None
+            assert all(isinstance(part, MemoryMappedTensor) for part in stack.pixels.parts)
+        batches[cache] = [data.buffer.sample() for _ in range(3)]
+    for plain, cached in zip(batches[False], batches[True], strict=True):
+        assert torch.equal(plain["observation"], cached["observation"])
+        assert torch.equal(plain["sensors"], cached["sensors"])
+        assert torch.equal(plain["action"], cached["action"])

@@ -114,22 +114,25 @@ class Driver:
         self.history.reset()
         self.state = None
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, frame: np.ndarray) -> np.ndarray:
         """The action for one raw gymnasium frame (uint8 96x96x3)."""
-        pixels = torch.as_tensor(np.asarray(frame, dtype=np.uint8))[None]
+        pixels = torch.from_numpy(np.ascontiguousarray(frame, dtype=np.uint8))[None]
         observed = self.observe(TensorDict(pixels=pixels, batch_size=[1]))
         first = self.history.step == 0
         observation = self.history.push(observed["observation"][0])[None]
-        step = TensorDict(observation=observation, sensors=observed["sensors"], batch_size=[1])
         if self.policy.recurrent:
+            step = TensorDict(observation=observation, sensors=observed["sensors"], batch_size=[1])
             step["is_init"] = torch.tensor([[first]])
             if self.state is not None:
                 step[RECURRENT_STATE] = self.state
-        step = self.policy.scores_module(step)
-        if self.policy.recurrent:
+            step = self.policy.scores_module(step)
             self.state = step["next", RECURRENT_STATE]
-        return self.policy.codec.scores_to_action(step["scores"])[0].numpy().astype(np.float32)
+            scores = step["scores"]
+        else:  # the scores module's own network, without the TensorDict round trip (make bench, inference row)
+            network = self.policy.network
+            scores = network(observation, observed["sensors"]) if network.use_sensors else network(observation)
+        return self.policy.codec.scores_to_action(scores)[0].numpy().astype(np.float32)
 
     __call__ = act
 

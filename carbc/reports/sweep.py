@@ -26,7 +26,7 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["SweepReport", "job_dir_name", "register_resolvers"]
+__all__ = ["SweepReport", "dart_tag", "job_dir_name", "register_resolvers"]
 
 MAX_NAME = 120  # characters of a job directory name after "<num>_" (file systems allow 255 bytes)
 # Kept in names: what a shell word and an unquoted Hydra override value both take as they are.
@@ -44,17 +44,27 @@ def job_dir_name(num: int | str, override_dirname: str) -> str:
     return f"{num}_{name}"
 
 
+def dart_tag(steer, correlation, source: str = "expert") -> str:
+    """The part of a store's name that says how it was recorded: ``-dart<steer>-rho<correlation>``, or
+    nothing for clean expert demonstrations (their names stay as they were) and for imports (no noise)."""
+    return f"-dart{steer}-rho{correlation}" if source == "expert" and float(steer) else ""
+
+
 def register_resolvers() -> None:
-    """Register ``carbc_job_dir`` and ``carbc_cwd`` with OmegaConf (idempotent).
+    """Register ``carbc_job_dir``, ``carbc_cwd`` and ``carbc_dart_tag`` with OmegaConf (idempotent).
 
     ``carbc_cwd`` (the working directory, absolute) is the default ``paths.root_dir``:
     unlike ``hydra:runtime.cwd`` it also resolves where Hydra's own config is not set
-    yet — the multirun sweep directory — and outside Hydra.
+    yet — the multirun sweep directory — and outside Hydra. ``carbc_dart_tag`` is
+    :func:`dart_tag`, for store names.
     """
-    if not OmegaConf.has_resolver("carbc_job_dir"):
-        OmegaConf.register_new_resolver("carbc_job_dir", job_dir_name)
-    if not OmegaConf.has_resolver("carbc_cwd"):
-        OmegaConf.register_new_resolver("carbc_cwd", lambda: str(Path.cwd()))
+    for name, resolver in (
+        ("carbc_job_dir", job_dir_name),
+        ("carbc_cwd", lambda: str(Path.cwd())),
+        ("carbc_dart_tag", dart_tag),
+    ):
+        if not OmegaConf.has_resolver(name):
+            OmegaConf.register_new_resolver(name, resolver)
 
 
 class SweepReport(Callback):

@@ -58,6 +58,9 @@ class FrameHistory:
 
     def push(self, image: torch.Tensor) -> torch.Tensor:
         """This step's stack ``[N*C, H, W]`` after the frame's ``image`` ``[C, H, W]``."""
+        if self.frame_stack == 1:  # the stack is the frame
+            self.step += 1
+            return image
         self.images = [*self.images, image][-self.frame_stack :]
         first_row = self.step - len(self.images) + 1  # the episode row of images[0]
         rows = history_rows(torch.tensor(self.step), torch.tensor(self.step), self.frame_stack) - first_row

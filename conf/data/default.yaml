@@ -5,10 +5,11 @@ store: null
 episodes: 20
 first_seed: 100000      # demo seeds first_seed + i: disjoint from course, validation, check seeds
 max_steps: 1000
-name: expert-${data.episodes}x${data.max_steps}-seed${data.first_seed}  # the store under paths.demos_dir
+# the store under paths.demos_dir, e.g. expert-dart0.1-rho0.9-20x1000-seed100000 (clean: expert-20x1000-seed100000)
+name: expert${carbc_dart_tag:${data.noise.steer},${data.noise.correlation}}-${data.episodes}x${data.max_steps}-seed${data.first_seed}
 noise:                  # DART: noise on the executed steering while recording; labels stay the expert's clean actions
-  steer: 0.0            # its standard deviation (0: none)
-  correlation: 0.0      # of successive values (e.g. 0.95: slow drifts that the expert corrects)
+  steer: 0.1            # its standard deviation (0: none, clean demonstrations)
+  correlation: 0.9      # of successive values: slow drifts that the expert corrects (experiments/README.md, issue 15)
 extra_stores: []        # more stores appended to the training set, e.g. human runs (make teach)
 val_episodes: 2         # the last episodes (of all stores) validate: split by episode, never by frame
 balance: none           # none | class_weights | sampler  (classification / multilabel heads)

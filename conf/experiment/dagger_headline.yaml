@@ -1,6 +1,6 @@
 # @package _global_
 # The headline DAgger recipe (experiments/README.md): round 0 = the default `make train`
-# policy (regression head, mirror copies, 20 expert episodes), then 4 rounds of 8
+# policy of its time (small net, regression head, mirror copies, 20 clean expert episodes), then 4 rounds of 8
 # mixture episodes x <= 1000 steps with beta = 0.5 * 0.5^(i-1), each round fine-tuned
 # for 1500 steps from the last. Chosen before any run, not tuned on any score.
 #   python -m carbc.dagger experiment=dagger_headline
@@ -8,6 +8,10 @@ defaults:
   - override /network: small
   - override /head: regression
   - override /augmentation: mirror
+data:
+  noise:            # clean demonstrations, as when the recipe was measured
+    steer: 0.0
+    correlation: 0.0
 dagger:
   rounds: 4
   episodes: 8

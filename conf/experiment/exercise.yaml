@@ -4,4 +4,8 @@ defaults:
   - override /network: small
   - override /head: classification
   - override /augmentation: none
+data:
+  noise:            # clean demonstrations: the exercise records no DART noise
+    steer: 0.0
+    correlation: 0.0
 task_name: exercise

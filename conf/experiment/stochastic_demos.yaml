@@ -5,5 +5,8 @@
 defaults:
   - override /expert: stochastic
 data:
+  noise:            # the stochastic expert's own steering noise only, no DART noise on top
+    steer: 0.0
+    correlation: 0.0
   name: expert-stochastic-${data.episodes}x${data.max_steps}-seed${data.first_seed}
 task_name: stochastic_demos

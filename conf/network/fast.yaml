@@ -1,0 +1,12 @@
+# The default: strided convolutions that shrink the frame early (8x8 stride 4, as the
+# Atari DQN does, then 4x4 and 3x3 stride 2), batch norm after each, and a small head
+# (one 128-unit layer on 32 x 7 x 7 features). Against `small` it trains about 9 x
+# faster and acts in about half the time (experiments/README.md, issue 15).
+_target_: carbc.learning.networks.ConvPolicyNet
+channels: [16, 32, 32]
+kernels: [8, 4, 3]
+strides: [4, 2, 2]
+hidden: [128]
+batch_norm: true
+dropout: 0.0
+use_sensors: false
