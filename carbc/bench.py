@@ -34,6 +34,7 @@ not depend on their weights. Seeds are ``400000+i``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import multiprocessing
 import platform
@@ -525,14 +526,30 @@ def bench_training(cfg: DictConfig, frames, sizes: Sizes) -> tuple[Row, Row]:
 
 
 # --------------------------------------------------------------------------- memory
-def _training_peak_bytes(store: str, overrides: list[str], steps: int) -> int:
-    """Peak resident memory of a fresh process that builds a run's training data from ``store`` and trains.
+def _peak_resident_bytes() -> int:
+    """This process's peak resident memory (``VmHWM``) since the last :func:`_reset_peak`."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) * 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # not Linux: the peak since start (KiB)
 
-    Before training it reads every stored frame once, as a long run does, so the
-    peak includes the page cache of the whole memory-mapped store.
+
+def _reset_peak() -> None:
+    """Start the peak-memory count afresh from here (Linux: ``/proc/self/clear_refs``; elsewhere a no-op)."""
+    with contextlib.suppress(OSError):
+        Path("/proc/self/clear_refs").write_text("5")
+
+
+def _training_peak_bytes(store: str, overrides: list[str], steps: int) -> int:
+    """Peak resident memory of a fresh process while it builds a run's training data from ``store`` and trains.
+
+    The count starts after the imports and the config. Before training it reads every
+    stored frame once, as a long run does, so the peak includes the page cache of the
+    whole memory-mapped store.
     """
     torch.set_num_threads(1)
     cfg = compose_config("train", [*overrides, f"data.store={store}"])
+    _reset_peak()
     policy = make_policy(cfg)
     data = make_training_data(cfg, policy, torch.Generator().manual_seed(0))
     for stored in data.stores:
@@ -542,7 +559,7 @@ def _training_peak_bytes(store: str, overrides: list[str], steps: int) -> int:
     loss = CloningLoss(policy.scores_module, policy.codec)
     optimizer, scheduler = make_optimizer(cfg, policy.network)
     _train_steps(loss, data.buffer, optimizer, scheduler, int(cfg.train.batch_size))(steps)
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: KiB
+    return _peak_resident_bytes()
 
 
 def _peak_in_fresh_process(store: Path, overrides: list[str], steps: int) -> int:

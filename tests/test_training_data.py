@@ -122,6 +122,23 @@ def test_mirror_matches_the_simulator_for_a_mirrored_turn():
     assert torch.isclose(mirrored_left[0], right[0], atol=0.02)
 
 
+def test_mirror_by_one_gather_equals_the_flips_it_stands_for(driven_episode):
+    """mirror_frames gathers by precomputed positions: the same bytes as flipping road and bars, then the ABS redraw."""
+    from carbc.learning.augment import _reflect
+
+    frames = torch.cat([torch.from_numpy(driven_episode["frame"][::7]), torch.randint(0, 256, (5, 96, 96, 3))])
+    frames = frames.to(torch.uint8)
+    mirrored = mirror_frames(frames)
+    abs_cols = slice(16, 27)
+    expected = _reflect(frames)
+    assert torch.equal(mirrored[..., :, : abs_cols.start, :], expected[..., :, : abs_cols.start, :])
+    assert torch.equal(mirrored[..., :, abs_cols.stop :, :], expected[..., :, abs_cols.stop :, :])
+    assert torch.equal(mirrored[..., :84, abs_cols, :], expected[..., :84, abs_cols, :])
+    assert torch.equal(mirror_frames(mirrored[:3])[..., :84, :, :], frames[:3, :84])  # mirroring twice: the road back
+    pairs = frames[:62].reshape(2, 31, 96, 96, 3)  # any batch shape
+    assert torch.equal(mirror_frames(pairs).reshape(-1, 96, 96, 3), mirrored[:62])
+
+
 def test_mirror_actions_only_negate_steering():
     actions = torch.tensor([[0.3, 0.5, 0.0], [-1.0, 0.0, 0.8]])
     assert torch.equal(mirror_actions(actions), torch.tensor([[-0.3, 0.5, 0.0], [1.0, 0.0, 0.8]]))

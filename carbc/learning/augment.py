@@ -18,6 +18,7 @@ Two kinds (``conf/augmentation/``):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import torch
@@ -60,8 +61,8 @@ def _abs_coverage() -> torch.Tensor:
     return (right - left).clamp(0, 1)
 
 
-def mirror_frames(pixels: torch.Tensor) -> torch.Tensor:
-    """Mirrored copies of uint8 frames ``[..., 96, 96, 3]`` (see the module doc)."""
+def _reflect(pixels: torch.Tensor) -> torch.Tensor:
+    """The data movement of a mirror: road flipped left-right, steering and gyroscope bars reflected."""
     out = pixels.clone()
     out[..., :STRIP_TOP, :, :] = pixels[..., :STRIP_TOP, :, :].flip(-2)
     strip = pixels[..., STRIP_TOP:, :, :]
@@ -69,7 +70,23 @@ def mirror_frames(pixels: torch.Tensor) -> torch.Tensor:
     assert STEERING_WINDOW.start + STEERING_WINDOW.stop == 2 * STEERING_ORIGIN
     out[..., STRIP_TOP:, STEERING_WINDOW, :] = strip[..., STEERING_WINDOW, :].flip(-2)
     out[..., STRIP_TOP:, _GYRO_REFLECT, :] = strip[..., _GYRO_REFLECT, :].flip(-2)
+    return out
+
+
+# Where each value of a mirrored frame comes from in the frame (flat positions): the
+# reflection applied to the positions themselves, so one gather does all of it.
+_FRAME_SHAPE = (96, 96, 3)
+_MIRROR_SOURCE = _reflect(torch.arange(math.prod(_FRAME_SHAPE)).reshape(_FRAME_SHAPE)).reshape(-1)
+
+
+def mirror_frames(pixels: torch.Tensor) -> torch.Tensor:
+    """Mirrored copies of uint8 frames ``[..., 96, 96, 3]`` (see the module doc)."""
+    if tuple(pixels.shape[-3:]) != _FRAME_SHAPE:
+        raise ValueError(f"mirror_frames takes CarRacing frames [..., 96, 96, 3], not {list(pixels.shape)}")
+    flat = pixels.reshape(-1, _MIRROR_SOURCE.numel())
+    out = torch.gather(flat, 1, _MIRROR_SOURCE.expand(len(flat), -1)).reshape(pixels.shape)
     # ABS: redraw each wheel's bar from the column the reader uses (fully covered by it)
+    strip = pixels[..., STRIP_TOP:, :, :]
     profiles = torch.stack([strip[..., c, :].float() for c in ABS_COLUMNS], dim=-3)  # [..., 4, rows, 3]
     swapped = profiles[..., list(_ABS_SWAP), :, :]
     coverage = _abs_coverage()  # [4, cols]
