@@ -39,7 +39,8 @@ def single(tmp_path_factory) -> DemoStore:
     """The same two episodes collected by one process alone: what every concurrent collection must write."""
     cfg = compose_config("collect")
     path = tmp_path_factory.mktemp("single") / "two"
-    return collect_expert_store(path, group_dict(cfg, "env"), group_dict(cfg, "expert"), SEEDS, 30, workers=1)[0]
+    env, expert = group_dict(cfg, "env"), group_dict(cfg, "expert")
+    return collect_expert_store(path, env, expert, SEEDS, 30, workers=1, noise=cfg.noise)[0]  # collect.yaml's DART noise
 
 
 def _assert_one_store_like(demos: Path, single: DemoStore) -> None:
@@ -137,7 +138,7 @@ def test_a_parallel_sweep_from_no_store_collects_it_once_and_runs_every_job(tmp_
     for job in jobs:
         assert (job / "summary.json").is_file(), f"{job.name}: no summary.json"
     demos = tmp_path / "experiments" / "demos"
-    name = "expert-2x60-seed100000"
+    name = "expert-dart0.1-rho0.9-2x60-seed100000"  # the default DART recording
     assert sorted(p.name for p in demos.iterdir()) == [f".{name}.lock", name]  # one store, no partial left
     store = DemoStore.load(demos / name, verify=True)
     assert store.manifest["seeds"] == SEEDS and store.manifest["episodes"] == 2

@@ -196,8 +196,8 @@ def test_kill_9_mid_collection_keeps_finished_episodes_and_the_rerun_fills_in_th
 
     cfg = compose_config("collect")
     want = collect_expert_store(
-        tmp_path / "uninterrupted", group_dict(cfg, "env"), group_dict(cfg, "expert"), SEEDS, 40, workers=1
-    )[0]
+        tmp_path / "uninterrupted", group_dict(cfg, "env"), group_dict(cfg, "expert"), SEEDS, 40, 1, noise=cfg.noise
+    )[0]  # collect.yaml's defaults, its DART noise included
     assert not (demos / "four").exists()  # no store yet; the finished episode is whole, the second left nothing
     assert sorted(p.name for p in partial.iterdir()) == ["job.json", first.name]
     assert (load_episode(first) == want.episode(0).select(*FRAME_KEYS)).all()
