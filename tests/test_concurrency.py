@@ -40,7 +40,7 @@ def single(tmp_path_factory) -> DemoStore:
     cfg = compose_config("collect")
     path = tmp_path_factory.mktemp("single") / "two"
     env, expert = group_dict(cfg, "env"), group_dict(cfg, "expert")
-    return collect_expert_store(path, env, expert, SEEDS, 30, workers=1, noise=cfg.noise)[0]  # collect.yaml's DART noise
+    return collect_expert_store(path, env, expert, SEEDS, 30, workers=1, noise=cfg.noise)[0]  # with its DART noise
 
 
 def _assert_one_store_like(demos: Path, single: DemoStore) -> None:
