@@ -135,7 +135,7 @@ class StackedObservation(Transform):
     ``cache=True`` instead builds every row's image once (4 bytes per value: 4/3 of
     the raw frame per row in gray, 4 times in rgb, a mirrored row as much again) and
     only gathers at sample time: faster, at a memory cost that grows with the data
-    (``make bench``, training and memory rows). Validation sets, a fixed few
+    (``make bench``, image_cache and memory rows). Validation sets, a fixed few
     episodes, use it.
     """
 
