@@ -27,7 +27,7 @@ def _loss(codec, scores: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
 
 def test_nll_is_the_mixture_density_written_out():
     torch.manual_seed(0)
-    codec = MixtureCodec(components=3, min_std=0.05)
+    codec = MixtureCodec(components=3, min_std=0.05, over="action")
     scores, actions = torch.randn(6, 21), torch.rand(6, 3) * torch.tensor([2.0, 1.0, 1.0]) - torch.tensor([1.0, 0, 0])
     logits, means, stds = codec.parameters(scores)
     weights = logits.softmax(-1)
@@ -46,7 +46,7 @@ def test_nll_is_the_mixture_density_written_out():
 
 def test_one_component_is_a_diagonal_gaussian():
     torch.manual_seed(1)
-    codec = MixtureCodec(components=1)
+    codec = MixtureCodec(components=1, over="action")
     scores, actions = torch.randn(5, 7), torch.rand(5, 3)
     _, means, stds = codec.parameters(scores)
     gaussian = torch.distributions.Normal(means[:, 0], stds[:, 0]).log_prob(actions).sum(-1)
@@ -70,14 +70,15 @@ def _fit(codec, actions: torch.Tensor, steps: int = 300) -> nn.Module:
     return net
 
 
-def test_the_mixture_keeps_two_modes_where_mse_averages_them():
+@pytest.mark.parametrize("over", ["steer", "action"])
+def test_the_mixture_keeps_two_modes_where_mse_averages_them(over):
     """Half the demonstrations steer -0.6, half +0.6 at the same frame."""
     generator = torch.Generator().manual_seed(0)
     steer = torch.where(torch.rand(128, generator=generator) < 0.5, -0.6, 0.6)
     actions = torch.stack(
         [steer + 0.02 * torch.randn(128, generator=generator), torch.full((128,), 0.3), torch.zeros(128)], dim=-1
     ).clamp(-1, 1)
-    one, mixture = torch.ones(1, 1), MixtureCodec(components=3)
+    one, mixture = torch.ones(1, 1), MixtureCodec(components=3, over=over)
     mse_net, mixture_net = _fit(RegressionCodec(), actions), _fit(mixture, actions)
     with torch.no_grad():
         mse = RegressionCodec().scores_to_action(mse_net(one))[0]
@@ -93,9 +94,33 @@ def test_the_mixture_keeps_two_modes_where_mse_averages_them():
     assert abs(float(mixture.scores_to_action(scores)[0, 0])) < 0.15  # its mean is MSE's answer
 
 
+def test_the_steering_mixture_with_pedals_by_cross_entropy():
+    """``over="steer"``: a 1-D mixture's NLL plus gas and brake BCE; the pedals decode as their probabilities."""
+    torch.manual_seed(2)
+    codec = MixtureCodec(components=3, min_std=0.05, over="steer")
+    assert codec.num_outputs == 11
+    scores = torch.randn(6, 11)
+    actions = torch.stack([torch.rand(6) * 2 - 1, (torch.rand(6) > 0.5).float(), 0.8 * (torch.rand(6) > 0.7)], -1)
+    logits, means, stds = codec.parameters(scores)
+    assert means.shape == stds.shape == (6, 3, 1)
+    weights = logits.softmax(-1)
+    steer = actions[:, :1]
+    density = (
+        weights
+        * torch.exp(-0.5 * ((steer - means[..., 0]) / stds[..., 0]) ** 2)
+        / (math.sqrt(2 * math.pi) * stds[..., 0])
+    ).sum(-1)
+    p = scores[:, -2:].sigmoid()
+    bce = -(actions[:, 1:] * p.log() + (1 - actions[:, 1:]) * (1 - p).log()).sum(-1)
+    assert torch.allclose(_loss(codec, scores, actions)["loss_nll"], -density.log() + bce, atol=1e-4)
+    for decode in ("mode", "mean", "sample"):
+        codec.decode = decode
+        assert torch.allclose(codec.scores_to_action(scores)[:, 1:], p)
+
+
 def test_mode_is_the_densest_mean_not_the_heaviest_components():
     """A heavy component wide in steering loses to a lighter, sharp one: the mode is where the density peaks."""
-    codec = MixtureCodec(components=2, logit_scale=1.0)
+    codec = MixtureCodec(components=2, logit_scale=1.0, over="action")
     raw_means = torch.tensor([[-2.0, 1.0, -3.0], [1.0, 1.0, -3.0]])
     raw_stds = torch.tensor([[3.0, -5.0, -5.0], [-5.0, -5.0, -5.0]])  # component 0: steering std ~3
     scores = torch.cat([torch.tensor([2.0, 0.0]), raw_means.flatten(), raw_stds.flatten()])
@@ -105,13 +130,15 @@ def test_mode_is_the_densest_mean_not_the_heaviest_components():
     assert torch.equal(codec.scores_to_action(scores), means[1])  # the sharp component's mean
 
 
-def test_sampled_actions_stay_in_the_action_box():
-    codec = MixtureCodec(components=4, decode="sample")
-    scores = torch.randn(2000, 28) * 3
+@pytest.mark.parametrize("over", ["steer", "action"])
+def test_sampled_actions_stay_in_the_action_box(over):
+    codec = MixtureCodec(components=4, decode="sample", over=over)
+    scores = torch.randn(2000, codec.num_outputs) * 3
     actions = codec.scores_to_action(scores)
     assert (actions[:, 0].abs() <= 1).all() and (actions[:, 1:] >= 0).all() and (actions[:, 1:] <= 1).all()
     again = codec.scores_to_action(scores)
-    assert (actions != again).any(-1).float().mean() > 0.9  # it does sample: the same scores, other actions
+    inside = actions[:, 0].abs() < 1  # clipped draws repeat
+    assert (actions != again).any(-1)[inside].float().mean() > 0.9  # it does sample: the same scores, other actions
 
 
 @pytest.mark.parametrize(
@@ -121,6 +148,7 @@ def test_sampled_actions_stay_in_the_action_box():
         ("min_std", 0.0, "min_std"),
         ("decode", "argmax", "head.decode"),
         ("logit_scale", 0.0, "head.logit_scale"),
+        ("over", "gas", "head.over"),
     ],
 )
 def test_bad_mixture_options_are_one_sentence(option, value, match):
@@ -133,7 +161,7 @@ def test_a_mixture_run_trains_and_drives_through_load_driver(store_path, tmp_pat
     summary = train_tiny(store_path, tmp_path, "head=mixture", "head.components=2")
     assert summary["protocol"] == "tiny" and math.isfinite(summary["score"])
     episode = run_episode(({"kind": "run", "run_dir": str(tmp_path)}, 1000, 10, ("action", "scores")))
-    assert episode.trace["scores"].shape == (10, 14)
+    assert episode.trace["scores"].shape == (10, 8)  # 3 K + 2: the default mixes the steering only
     driver, env = load_driver(tmp_path), gym.make("CarRacing-v3")
     frame, _ = env.reset(seed=1000)
     driver.reset()

@@ -10,9 +10,9 @@ A codec owns everything that depends on what the network's scores mean, so
   left / right / gas / brake.
 * :class:`RegressionCodec` (``regression``): the action itself; network outputs are
   squashed into the action bounds (steer ``tanh``, gas and brake ``sigmoid``).
-* :class:`MixtureCodec` (``mixture``): a Gaussian mixture over the action (K
-  components, diagonal covariances; ``torch.distributions.MixtureSameFamily``),
-  trained by negative log-likelihood: unlike MSE it can keep several modes apart.
+* :class:`MixtureCodec` (``mixture``): a Gaussian mixture over the steering (or the
+  whole action; ``torch.distributions.MixtureSameFamily``), trained by negative
+  log-likelihood: unlike MSE it can keep several modes apart.
 
 Continuous actions (the expert's) become discrete targets by one documented rule,
 :func:`action_flags`: steer ``<= -steer_threshold`` is *left*, ``>= steer_threshold``
@@ -137,6 +137,20 @@ def _class_action(name: str, action) -> list[float]:
     return values
 
 
+def _grid_classes(grid) -> dict[str, list[float]]:
+    """``head.grid`` -> ``{"<pedal><angle>": [steer, gas, brake]}`` (ClassCodec's ``grid``)."""
+    try:
+        angles = [float(a) for a in grid["steer"]]
+        pedals = {str(name): [float(v) for v in values] for name, values in grid["pedals"].items()}
+    except (KeyError, TypeError, ValueError, AttributeError):
+        angles, pedals = [], {}
+    if not angles or not pedals or any(len(v) != 2 for v in pedals.values()):
+        raise ValueError(
+            f"head.grid={grid!r} must be {{steer: [angles], pedals: {{name: [gas, brake]}}}}, each list non-empty"
+        )
+    return {f"{name}{angle:+.2f}": [angle, *values] for name, values in pedals.items() for angle in angles}
+
+
 @registry.register("head")
 class ClassCodec(ActionCodec):
     """Cross-entropy targets over a set of action classes.
@@ -146,10 +160,17 @@ class ClassCodec(ActionCodec):
         steer_threshold, gas_threshold, brake_threshold: the flag rule (module doc).
         decode: ``argmax`` (the most likely class's action) or ``expectation``
             (the probability-weighted mean of the class actions: smoother steering).
+        assign: how a demonstrated action picks its class: ``flags`` (the module doc's
+            rule: left / right / gas / brake, as a keyboard sees it) or ``nearest`` (the
+            class action nearest to it, Euclidean: classes finer than the flags, such as
+            several steering angles).
+        grid: instead of ``classes``, ``{steer: [angles], pedals: {name: [gas, brake]}}``:
+            one class per pedal and angle, named ``<pedal><angle>`` (``gas-0.12``).
     """
 
     kind = "classification"
     loss_key = "loss_ce"
+    ASSIGNMENTS = ("flags", "nearest")
 
     def __init__(
         self,
@@ -158,7 +179,13 @@ class ClassCodec(ActionCodec):
         gas_threshold: float = 0.05,
         brake_threshold: float = 0.05,
         decode: str = "argmax",
+        assign: str = "flags",
+        grid: dict | None = None,
     ):
+        if grid is not None:
+            if classes:
+                raise ValueError("head.classes and head.grid are both set; give one of them (head.classes=null)")
+            classes = _grid_classes(grid)
         classes = dict(classes or KEYBOARD_CLASSES)
         if len(classes) < 2:
             raise ValueError(
@@ -167,25 +194,32 @@ class ClassCodec(ActionCodec):
             )
         if decode not in ("argmax", "expectation"):
             raise ValueError(f"head.decode={decode!r} is not one of argmax, expectation")
+        if assign not in self.ASSIGNMENTS:
+            raise ValueError(f"head.assign={assign!r} is not one of {', '.join(self.ASSIGNMENTS)}")
         self.names = list(classes)
         self.class_actions = torch.tensor([_class_action(n, a) for n, a in classes.items()], dtype=torch.float32)
         self.thresholds = (steer_threshold, gas_threshold, brake_threshold)
         self.class_flags = action_flags(self.class_actions, *self.thresholds)
-        self.decode = decode
+        self.decode, self.assign = decode, assign
 
     @property
     def num_outputs(self) -> int:
         return len(self.names)
 
     def shadowed(self) -> dict[str, str]:
-        """``{class: earlier class with the same flags}``: classes no action can ever be the target of."""
+        """``{class: earlier class it can never win against}``: classes no action can ever be the target of.
+
+        Under ``flags``, a class with an earlier class's flags; under ``nearest``, one with an
+        earlier class's very action.
+        """
+        keys = self.class_flags if self.assign == "flags" else self.class_actions
         first: dict[tuple, str] = {}
         shadowed = {}
-        for name, flags in zip(self.names, map(tuple, self.class_flags.tolist()), strict=True):
-            if flags in first:
-                shadowed[name] = first[flags]
+        for name, key in zip(self.names, map(tuple, keys.tolist()), strict=True):
+            if key in first:
+                shadowed[name] = first[key]
             else:
-                first[flags] = name
+                first[key] = name
         return shadowed
 
     def check_trainable(self) -> None:
@@ -194,15 +228,21 @@ class ClassCodec(ActionCodec):
         if shadowed:
             name, earlier = next(iter(shadowed.items()))
             k = self.names.index(name)
-            flags = "+".join(f for f, on in zip(FLAG_NAMES, self.class_flags[k].tolist(), strict=True) if on)
+            if self.assign == "nearest":
+                same = "the same action"
+            else:
+                flags = "+".join(f for f, on in zip(FLAG_NAMES, self.class_flags[k].tolist(), strict=True) if on)
+                same = f"the same flags ({flags or 'none set'}) under the head's thresholds"
             raise ValueError(
-                f"head.classes.{name}={self.class_actions[k].tolist()} has the same flags "
-                f"({flags or 'none set'}) as head.classes.{earlier} under the head's thresholds, so no "
-                f"demonstration could ever be its target; give it another action or remove it"
+                f"head.classes.{name}={self.class_actions[k].tolist()} has {same} as head.classes.{earlier}, "
+                f"so no demonstration could ever be its target; give it another action or remove it"
             )
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
-        """Class index (int64 ``[...]``) of each action ``[..., 3]`` (module doc's rule)."""
+        """Class index (int64 ``[...]``) of each action ``[..., 3]`` (by ``assign``)."""
+        if self.assign == "nearest":
+            distances = (actions.float().unsqueeze(-2) - self.class_actions).square().sum(-1)  # [..., classes]
+            return distances.argmin(-1)  # ties: the earlier class
         flags = action_flags(actions, *self.thresholds)
         mismatches = (flags.unsqueeze(-2) != self.class_flags).sum(-1)  # [..., classes]
         return mismatches.argmin(-1)  # argmin takes the first of equal minima
@@ -361,17 +401,27 @@ def squash(scores: torch.Tensor) -> torch.Tensor:
 
 @registry.register("head")
 class MixtureCodec(ActionCodec):
-    """A mixture of ``components`` diagonal Gaussians over ``[steer, gas, brake]``.
+    """A mixture of ``components`` Gaussians over the steering, or over the whole action.
 
-    The network's ``7 K`` scores are, per component: a mixing logit, a mean (squashed
-    into the action box like the regression head's), and a standard deviation
-    ``min_std + softplus(raw)``. Training minimises ``-log p(demonstrated action)``.
-    Two measures keep the components apart (without them one component, the first to
-    fit the near-deterministic gas and brake tightly, takes all the weight before the
-    others reach their modes): component k's steering mean is offset before squashing,
-    spreading the K means from left to right at initialisation, and the mixing logits
-    are the raw scores times ``logit_scale``, so the weights learn slower than the
-    components they weigh.
+    ``over="steer"`` (the ``conf/head/mixture.yaml`` default): a 1-D mixture over the
+    steering, which is where demonstrations disagree (inside or outside line), while gas
+    and brake are one sigmoid each, trained by binary cross-entropy on the demonstrated
+    value and decoded as that probability. The expert's gas is binary and its brake is
+    0 or 0.8; a mixture over them splits its components by gas (coast / full gas / brake),
+    and decoding one component then never brakes before a bend. Scores: ``3 K + 2``
+    (per component a mixing logit, a steering mean and a standard deviation; then gas and
+    brake logits).
+
+    ``over="action"``: diagonal Gaussians over ``[steer, gas, brake]`` (``7 K`` scores;
+    the head of runs before issue 15, and the default of a config without ``over``).
+
+    A mean is squashed into the action box like the regression head's; a standard
+    deviation is ``min_std + softplus(raw)``. Two measures keep the components apart
+    (without them one component, the first to fit tightly, takes all the weight before
+    the others reach their modes): component k's steering mean is offset before
+    squashing, spreading the K means from left to right at initialisation, and the
+    mixing logits are the raw scores times ``logit_scale``, so the weights learn slower
+    than the components they weigh.
 
     Args:
         components: K.
@@ -380,16 +430,26 @@ class MixtureCodec(ActionCodec):
         decode: ``mode`` (of the components' means, the one where the mixture's density
             is highest: one of the demonstrated behaviours), ``sample`` (draw from the
             mixture, clipped to the action box) or ``mean`` (the mixture's mean: what MSE
-            regression would give).
+            regression would give). With ``over="steer"`` it decodes the steering; gas
+            and brake are always their sigmoids.
         logit_scale: mixing logit per unit of raw score (see above).
+        over: ``steer`` or ``action`` (above).
     """
 
     kind = "mixture"
     loss_key = "loss_nll"
     names = ACTION_NAMES
     DECODINGS = ("mode", "sample", "mean")
+    OVER = ("steer", "action")
 
-    def __init__(self, components: int = 5, min_std: float = 0.02, decode: str = "mode", logit_scale: float = 0.1):
+    def __init__(
+        self,
+        components: int = 5,
+        min_std: float = 0.02,
+        decode: str = "mode",
+        logit_scale: float = 0.1,
+        over: str = "action",
+    ):
         if not (isinstance(components, int) and components >= 1):
             raise ValueError(f"head.components={components!r} must be a whole number >= 1")
         if not min_std > 0:
@@ -398,51 +458,65 @@ class MixtureCodec(ActionCodec):
             raise ValueError(f"head.decode={decode!r} is not one of {', '.join(self.DECODINGS)}")
         if not logit_scale > 0:
             raise ValueError(f"head.logit_scale={logit_scale} must be > 0")
+        if over not in self.OVER:
+            raise ValueError(f"head.over={over!r} is not one of {', '.join(self.OVER)}")
         self.components, self.min_std, self.decode = components, float(min_std), decode
-        self.logit_scale = float(logit_scale)
-        self._spread = torch.zeros(components, 3)
+        self.logit_scale, self.over = float(logit_scale), over
+        self.dims = 1 if over == "steer" else 3  # the mixture's event size
+        self._spread = torch.zeros(components, self.dims)
         self._spread[:, 0] = torch.linspace(-1.5, 1.5, components) if components > 1 else 0.0  # pre-tanh steer
 
     @property
     def num_outputs(self) -> int:
-        return 7 * self.components
+        return (1 + 2 * self.dims) * self.components + 3 - self.dims
 
     def parameters(self, scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(logits [..., K], means [..., K, 3], stds [..., K, 3])`` of raw scores ``[..., 7K]``."""
-        k = self.components
-        logits, means, stds = scores.split([k, 3 * k, 3 * k], dim=-1)
-        means = squash(means.unflatten(-1, (k, 3)) + self._spread.to(scores))
-        stds = self.min_std + torch.nn.functional.softplus(stds.unflatten(-1, (k, 3)))
+        """``(logits [..., K], means [..., K, D], stds [..., K, D])`` of the mixture's raw scores (D = 1 or 3)."""
+        k, d = self.components, self.dims
+        logits, means, stds = scores[..., : (1 + 2 * d) * k].split([k, d * k, d * k], dim=-1)
+        means = means.unflatten(-1, (k, d)) + self._spread.to(scores)
+        means = squash(means) if d == 3 else means.tanh()
+        stds = self.min_std + torch.nn.functional.softplus(stds.unflatten(-1, (k, d)))
         return logits * self.logit_scale, means, stds
 
     def distribution(self, scores: torch.Tensor) -> MixtureSameFamily:
-        """The mixture the scores describe (batch shape ``scores.shape[:-1]``, event ``[3]``)."""
+        """The mixture the scores describe (batch shape ``scores.shape[:-1]``, event ``[D]``)."""
         logits, means, stds = self.parameters(scores)
         return MixtureSameFamily(Categorical(logits=logits), Independent(Normal(means, stds), 1))
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         return actions.float()
 
-    def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
-        """Raw scores ``[..., 7K]`` -> actions ``[..., 3]`` by ``decode``."""
+    def _decode_mixture(self, scores: torch.Tensor) -> torch.Tensor:
+        """The mixture's part of the action ``[..., D]``, by ``decode``."""
         logits, means, _ = self.parameters(scores)
         if self.decode == "mode":
             # Of the K means, the one where the mixture's density is highest. Not the heaviest
             # component's mean: a component wide in steering but tight on gas and brake can
             # take the most weight, and its mean (full lock) drives off the road at once.
             density = self.distribution(scores).log_prob(means.movedim(-2, 0)).movedim(0, -1)  # [..., K]
-            best = density.argmax(-1, keepdim=True)[..., None].expand(*logits.shape[:-1], 1, 3)
+            best = density.argmax(-1, keepdim=True)[..., None].expand(*logits.shape[:-1], 1, self.dims)
             return means.gather(-2, best).squeeze(-2)
         if self.decode == "mean":
             return (logits.softmax(-1)[..., None] * means).sum(-2)
         sample = self.distribution(scores).sample()
-        return torch.maximum(
-            torch.minimum(sample, torch.tensor(ACTION_HIGH).to(sample)), torch.tensor(ACTION_LOW).to(sample)
-        )
+        low, high = torch.tensor(ACTION_LOW[: self.dims]), torch.tensor(ACTION_HIGH[: self.dims])
+        return torch.maximum(torch.minimum(sample, high.to(sample)), low.to(sample))
+
+    def scores_to_action(self, scores: torch.Tensor) -> torch.Tensor:
+        """Raw scores -> actions ``[..., 3]`` by ``decode``."""
+        mixture = self._decode_mixture(scores)
+        if self.dims == 3:
+            return mixture
+        return torch.cat([mixture, scores[..., -2:].sigmoid()], dim=-1)
 
     def loss(self, scores, targets, weight=None):
-        """Negative log-likelihood of the demonstrated action under the predicted mixture."""
-        return -self.distribution(scores).log_prob(targets)
+        """Negative log-likelihood of the demonstrated action (with ``over="steer"``: + gas and brake BCE)."""
+        nll = -self.distribution(scores).log_prob(targets[..., : self.dims])
+        if self.dims == 3:
+            return nll
+        pedals = F.binary_cross_entropy_with_logits(scores[..., -2:], targets[..., 1:], reduction="none")
+        return nll + pedals.sum(-1)
 
     def metrics(self, scores, targets):
         return _errors(self.scores_to_action(scores.detach()), targets)
