@@ -85,6 +85,39 @@ def test_class_codec_round_trip_of_class_actions(classes):
     torch.testing.assert_close(targets, torch.arange(n))
 
 
+def test_nearest_assignment_gives_finer_steering_classes():
+    """``assign="nearest"``: each action's class is the nearest class action, finer than the flags can tell."""
+    grid = {"steer": [-0.3, -0.1, 0.0, 0.1, 0.3], "pedals": {"gas": [1.0, 0.0], "brake": [0.0, 0.8]}}
+    codec = ClassCodec(grid=grid, assign="nearest", decode="expectation")
+    assert codec.num_outputs == 10 and codec.names[:2] == ["gas-0.30", "gas-0.10"] and codec.names[5] == "brake-0.30"
+    torch.testing.assert_close(codec.targets(codec.class_actions), torch.arange(10))
+    actions = torch.tensor([[0.04, 1.0, 0.0], [0.06, 1.0, 0.0], [-0.25, 0.0, 0.8], [0.9, 0.7, 0.0]])
+    assert [codec.names[k] for k in codec.targets(actions)] == ["gas+0.00", "gas+0.10", "brake-0.30", "gas+0.30"]
+    two = torch.full((10,), -30.0)
+    two[[3, 4]] = 0.0  # half gas+0.10, half gas+0.30: expectation decodes between the angles
+    torch.testing.assert_close(codec.scores_to_action(two), torch.tensor([0.2, 1.0, 0.0]))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"grid": {"steer": [0.0], "pedals": {"gas": [1.0]}}}, "head.grid="),
+        ({"grid": {"steer": [], "pedals": {"gas": [1.0, 0.0]}}}, "head.grid="),
+        ({"grid": {"steer": [0.0, 0.1], "pedals": {"gas": [1.0, 0.0]}}, "classes": {"a": [0, 0, 0]}}, "both set"),
+        ({"assign": "closest"}, "head.assign='closest' is not one of flags, nearest"),
+    ],
+)
+def test_bad_class_grids_are_one_sentence(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ClassCodec(**kwargs)
+
+
+def test_a_duplicate_class_action_is_refused_under_nearest():
+    codec = ClassCodec({"a": [0.1, 1.0, 0.0], "b": [0.1, 1.0, 0.0], "c": [0.0, 0.0, 0.0]}, assign="nearest")
+    with pytest.raises(ValueError, match=r"head.classes.b=\[0.1.*the same action as head.classes.a"):
+        codec.check_trainable()
+
+
 def test_keyboard_is_the_default_class_set():
     codec = ClassCodec()
     torch.testing.assert_close(codec.class_actions, torch.tensor(list(KEYBOARD_CLASSES.values())))

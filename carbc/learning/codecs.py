@@ -229,12 +229,12 @@ class ClassCodec(ActionCodec):
             name, earlier = next(iter(shadowed.items()))
             k = self.names.index(name)
             if self.assign == "nearest":
-                same = "the same action"
+                same = f"the same action as head.classes.{earlier}"
             else:
                 flags = "+".join(f for f, on in zip(FLAG_NAMES, self.class_flags[k].tolist(), strict=True) if on)
-                same = f"the same flags ({flags or 'none set'}) under the head's thresholds"
+                same = f"the same flags ({flags or 'none set'}) as head.classes.{earlier} under the head's thresholds"
             raise ValueError(
-                f"head.classes.{name}={self.class_actions[k].tolist()} has {same} as head.classes.{earlier}, "
+                f"head.classes.{name}={self.class_actions[k].tolist()} has {same}, "
                 f"so no demonstration could ever be its target; give it another action or remove it"
             )
 
