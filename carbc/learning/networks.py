@@ -13,11 +13,13 @@ It trains on ``[B, T]`` sequences (recurrent mode) and drives one step at a time
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 from torchrl.envs import InitTracker
 from torchrl.envs.transforms import Transform
 from torchrl.modules import GRUModule
@@ -101,6 +103,22 @@ class ConvPolicyNet(nn.Module):
     def tensordict_module(self, in_keys: list[str]) -> TensorDictModule:
         """The scores module: ``in_keys`` -> ``scores``."""
         return TensorDictModule(self, in_keys=in_keys, out_keys=["scores"])
+
+    def for_inference(self) -> ConvPolicyNet:
+        """A copy for driving one frame at a time: eval mode, each batch norm folded into its
+        convolution (torch's ``fuse_conv_bn_eval``), one operation fewer per layer.
+
+        Its scores equal this network's to float rounding (about 1e-7), not bit for bit, so
+        evaluation (the TorchRL actor) keeps the network as trained; ``Driver`` uses this.
+        """
+        folded, layers = copy.deepcopy(self).eval(), []
+        for layer in folded.features:
+            if isinstance(layer, nn.BatchNorm2d) and layers and isinstance(layers[-1], nn.Conv2d):
+                layers[-1] = fuse_conv_bn_eval(layers[-1], layer)
+            else:
+                layers.append(layer)
+        folded.features = nn.Sequential(*layers)
+        return folded
 
     def env_transforms(self) -> list[Transform]:
         """Transforms a driving env needs for this network: none."""

@@ -29,6 +29,7 @@ from carbc.learning.checkpoints import CheckpointError, read_checkpoint
 from carbc.learning.networks import RECURRENT_STATE
 from carbc.sim.env import observation_channels, observation_transforms
 from carbc.sim.history import FrameHistory
+from carbc.sim.transforms import FrameImage, read_sensors
 
 __all__ = ["Driver", "Policy", "build_codec", "build_policy", "load_driver", "load_policy", "make_policy"]
 
@@ -102,11 +103,18 @@ class Driver:
     Call :meth:`reset` at every episode start; the frame stack then starts from the
     first frame, as the env's ``CatFrames`` does (:class:`~carbc.sim.history.FrameHistory`),
     and a recurrent policy's hidden state from zero, as the env's ``InitTracker`` makes it.
+
+    A feed-forward network drives as :meth:`ConvPolicyNet.for_inference` (batch norm
+    folded into the convolutions), called directly on the frame's image, with the
+    sensor strip read only if the network takes it: its actions equal the TorchRL
+    actor's to float rounding (about 1e-7).
     """
 
     def __init__(self, policy: Policy, env_cfg: dict):
         self.policy = policy
         self.observe = observation_transforms(env_cfg, stack=False)  # each frame is transformed once
+        self.image = next(t for t in self.observe if isinstance(t, FrameImage))
+        self.network = policy.network if policy.recurrent else policy.network.for_inference()
         self.history = FrameHistory(int(env_cfg["frame_stack"]))
         self.state: torch.Tensor | None = None  # a recurrent policy's hidden state
 
@@ -118,10 +126,10 @@ class Driver:
     def act(self, frame: np.ndarray) -> np.ndarray:
         """The action for one raw gymnasium frame (uint8 96x96x3)."""
         pixels = torch.from_numpy(np.ascontiguousarray(frame, dtype=np.uint8))[None]
-        observed = self.observe(TensorDict(pixels=pixels, batch_size=[1]))
         first = self.history.step == 0
-        observation = self.history.push(observed["observation"][0])[None]
         if self.policy.recurrent:
+            observed = self.observe(TensorDict(pixels=pixels, batch_size=[1]))
+            observation = self.history.push(observed["observation"][0])[None]
             step = TensorDict(observation=observation, sensors=observed["sensors"], batch_size=[1])
             step["is_init"] = torch.tensor([[first]])
             if self.state is not None:
@@ -129,9 +137,12 @@ class Driver:
             step = self.policy.scores_module(step)
             self.state = step["next", RECURRENT_STATE]
             scores = step["scores"]
-        else:  # the scores module's own network, without the TensorDict round trip (make bench, inference row)
-            network = self.policy.network
-            scores = network(observation, observed["sensors"]) if network.use_sensors else network(observation)
+        else:  # no TensorDict round trip (make bench, inference row)
+            observation = self.history.push(self.image.convert(pixels)[0])[None]
+            if self.network.use_sensors:
+                scores = self.network(observation, read_sensors(pixels))
+            else:
+                scores = self.network(observation)
         return self.policy.codec.scores_to_action(scores)[0].numpy().astype(np.float32)
 
     __call__ = act

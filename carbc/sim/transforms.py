@@ -173,6 +173,10 @@ class FrameImage(ToTensorImage):
         self.gray, self.mask_score = bool(gray), bool(mask_score)
 
     def _apply_transform(self, pixels: torch.Tensor) -> torch.Tensor:
+        return self.convert(pixels)
+
+    def convert(self, pixels: torch.Tensor) -> torch.Tensor:
+        """The image of frames ``[..., 96, 96, 3]``, outside a TensorDict (``Driver``'s fast path)."""
         if self.gray and pixels.dtype == torch.uint8:
             image = self._gray(pixels)
         else:
