@@ -95,9 +95,9 @@ def test_the_mixture_keeps_two_modes_where_mse_averages_them(over):
 
 
 def test_the_steering_mixture_with_pedals_by_cross_entropy():
-    """``over="steer"``: a 1-D mixture's NLL plus gas and brake BCE; the pedals decode as their probabilities."""
+    """``over="steer"``: a 1-D mixture's NLL plus the pedals' BCE or MSE; the pedals decode as their sigmoids."""
     torch.manual_seed(2)
-    codec = MixtureCodec(components=3, min_std=0.05, over="steer")
+    codec = MixtureCodec(components=3, min_std=0.05, over="steer", pedals="bce")
     assert codec.num_outputs == 11
     scores = torch.randn(6, 11)
     actions = torch.stack([torch.rand(6) * 2 - 1, (torch.rand(6) > 0.5).float(), 0.8 * (torch.rand(6) > 0.7)], -1)
@@ -116,6 +116,9 @@ def test_the_steering_mixture_with_pedals_by_cross_entropy():
     for decode in ("mode", "mean", "sample"):
         codec.decode = decode
         assert torch.allclose(codec.scores_to_action(scores)[:, 1:], p)
+    codec.pedals = "mse"  # the regression head's pedal loss
+    mse = (p - actions[:, 1:]).square().sum(-1)
+    assert torch.allclose(_loss(codec, scores, actions)["loss_nll"], -density.log() + mse, atol=1e-4)
 
 
 def test_mode_is_the_densest_mean_not_the_heaviest_components():
@@ -149,6 +152,7 @@ def test_sampled_actions_stay_in_the_action_box(over):
         ("decode", "argmax", "head.decode"),
         ("logit_scale", 0.0, "head.logit_scale"),
         ("over", "gas", "head.over"),
+        ("pedals", "l1", "head.pedals"),
     ],
 )
 def test_bad_mixture_options_are_one_sentence(option, value, match):

@@ -405,12 +405,13 @@ class MixtureCodec(ActionCodec):
 
     ``over="steer"`` (the ``conf/head/mixture.yaml`` default): a 1-D mixture over the
     steering, which is where demonstrations disagree (inside or outside line), while gas
-    and brake are one sigmoid each, trained by binary cross-entropy on the demonstrated
-    value and decoded as that probability. The expert's gas is binary and its brake is
-    0 or 0.8; a mixture over them splits its components by gas (coast / full gas / brake),
-    and decoding one component then never brakes before a bend. Scores: ``3 K + 2``
-    (per component a mixing logit, a steering mean and a standard deviation; then gas and
-    brake logits).
+    and brake are one sigmoid each, decoded as its value and trained on the demonstrated
+    value by ``pedals``: ``mse`` (as the regression head) or ``bce`` (binary cross-entropy:
+    a Bernoulli likelihood). The expert's gas is binary and its brake is 0 or 0.8; a
+    mixture over them splits its components by gas (coast / full gas / brake), and
+    decoding one component then never brakes before a bend. Scores: ``3 K + 2`` (per
+    component a mixing logit, a steering mean and a standard deviation; then gas and
+    brake).
 
     ``over="action"``: diagonal Gaussians over ``[steer, gas, brake]`` (``7 K`` scores;
     the head of runs before issue 15, and the default of a config without ``over``).
@@ -434,6 +435,7 @@ class MixtureCodec(ActionCodec):
             and brake are always their sigmoids.
         logit_scale: mixing logit per unit of raw score (see above).
         over: ``steer`` or ``action`` (above).
+        pedals: ``mse`` or ``bce``, the gas and brake loss with ``over="steer"`` (above).
     """
 
     kind = "mixture"
@@ -441,6 +443,7 @@ class MixtureCodec(ActionCodec):
     names = ACTION_NAMES
     DECODINGS = ("mode", "sample", "mean")
     OVER = ("steer", "action")
+    PEDAL_LOSSES = ("mse", "bce")
 
     def __init__(
         self,
@@ -449,6 +452,7 @@ class MixtureCodec(ActionCodec):
         decode: str = "mode",
         logit_scale: float = 0.1,
         over: str = "action",
+        pedals: str = "mse",
     ):
         if not (isinstance(components, int) and components >= 1):
             raise ValueError(f"head.components={components!r} must be a whole number >= 1")
@@ -460,6 +464,9 @@ class MixtureCodec(ActionCodec):
             raise ValueError(f"head.logit_scale={logit_scale} must be > 0")
         if over not in self.OVER:
             raise ValueError(f"head.over={over!r} is not one of {', '.join(self.OVER)}")
+        if pedals not in self.PEDAL_LOSSES:
+            raise ValueError(f"head.pedals={pedals!r} is not one of {', '.join(self.PEDAL_LOSSES)}")
+        self.pedals = pedals
         self.components, self.min_std, self.decode = components, float(min_std), decode
         self.logit_scale, self.over = float(logit_scale), over
         self.dims = 1 if over == "steer" else 3  # the mixture's event size
@@ -511,11 +518,14 @@ class MixtureCodec(ActionCodec):
         return torch.cat([mixture, scores[..., -2:].sigmoid()], dim=-1)
 
     def loss(self, scores, targets, weight=None):
-        """Negative log-likelihood of the demonstrated action (with ``over="steer"``: + gas and brake BCE)."""
+        """Negative log-likelihood of the demonstrated action (``over="steer"``: + the pedals' loss, summed)."""
         nll = -self.distribution(scores).log_prob(targets[..., : self.dims])
         if self.dims == 3:
             return nll
-        pedals = F.binary_cross_entropy_with_logits(scores[..., -2:], targets[..., 1:], reduction="none")
+        if self.pedals == "bce":
+            pedals = F.binary_cross_entropy_with_logits(scores[..., -2:], targets[..., 1:], reduction="none")
+        else:
+            pedals = F.mse_loss(scores[..., -2:].sigmoid(), targets[..., 1:], reduction="none")
         return nll + pedals.sum(-1)
 
     def metrics(self, scores, targets):

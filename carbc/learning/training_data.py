@@ -165,9 +165,10 @@ class StackedObservation(Transform):
     def _observe_stacks(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(observation, sensors)`` of the stacks of rows ``history`` ``[..., N]``, from the raw frames."""
         pixels = self.pixels[self.source[history]]
-        mirrored = self.kind[history] == AUGMENTATIONS["mirror"]
-        if mirrored.any():
-            pixels[mirrored] = mirror_frames(pixels[mirrored])
+        mirrored = (self.kind[history] == AUGMENTATIONS["mirror"]).flatten().nonzero().squeeze(-1)
+        if len(mirrored):
+            frames = pixels.view(-1, *pixels.shape[-3:])
+            frames.index_copy_(0, mirrored, mirror_frames(frames.index_select(0, mirrored)))
         return observe_history(self.observe, pixels)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -1,9 +1,10 @@
 # A Gaussian mixture over the steering, K components, trained by negative log-likelihood
-# (torch.distributions.MixtureSameFamily); gas and brake one sigmoid each (binary
-# cross-entropy), decoded as their probability. over=action: a mixture over all three.
+# (torch.distributions.MixtureSameFamily); gas and brake one sigmoid each, as the
+# regression head's (MSE). over=action: a mixture over all three.
 _target_: carbc.learning.codecs.MixtureCodec
 components: 5
 min_std: 0.02     # smallest standard deviation (the expert's actions are deterministic)
 decode: mode      # mode (most likely component's mean) | sample | mean (the mixture's mean, like MSE)
 logit_scale: 0.1  # mixing weights learn 10x slower than the components (keeps modes apart)
 over: steer       # steer (gas and brake by sigmoid) | action (a mixture over steer, gas, brake)
+pedals: mse       # the gas and brake loss with over=steer: mse (as regression) | bce (Bernoulli likelihood)
