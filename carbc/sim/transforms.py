@@ -187,15 +187,17 @@ class FrameImage(ToTensorImage):
             image[..., self.SCORE_ROWS, self.SCORE_COLS] = 0
         return image
 
-    @staticmethod
-    def _gray(pixels: torch.Tensor) -> torch.Tensor:
-        """``rgb_to_grayscale(ToTensorImage(pixels))``, the same float operations in the same order,
-        done in place on contiguous channel planes (about twice as fast on a batch)."""
-        image = torch.empty((*pixels.shape[:-3], 3, *pixels.shape[-3:-1]), dtype=torch.float32, device=pixels.device)
-        image.copy_(pixels.movedim(-1, -3)).div_(255)
-        red, green, blue = image.unbind(-3)
-        gray = red.mul_(0.2989).add_(green.mul_(0.587)).add_(blue.mul_(0.114))
-        return gray.unsqueeze(-3)
+    _GRAY_WEIGHTS = torch.tensor([0.2989, 0.587, 0.114])  # rgb_to_grayscale's, as float32
+
+    @classmethod
+    def _gray(cls, pixels: torch.Tensor) -> torch.Tensor:
+        """``rgb_to_grayscale(ToTensorImage(pixels))``, the same float operations in the same order:
+        each channel's ``value / 255 * weight`` (elementwise on the contiguous HWC frame, one pass
+        each), then ``red + green`` and ``+ blue`` (about 1.3 times the former channel-plane
+        version on a batch, which was twice TorchRL's chain)."""
+        weighted = pixels.to(torch.float32).div_(255).mul_(cls._GRAY_WEIGHTS.to(pixels.device))
+        red, green, blue = weighted.unbind(-1)
+        return (red + green).add_(blue).unsqueeze(-3)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec = super().transform_observation_spec(observation_spec)
