@@ -26,9 +26,10 @@ row                     measured                                         baselin
 ======================  ===============================================  ===============================  =========
 
 For ``memory``, ``storage``, ``inference`` and ``network`` the ratio is a cost: lower is better. Everything
-runs with one config (``conf/train.yaml`` with ``env.color=gray env.frame_stack=4``:
-the default network, head and augmentation); the untrained policies' speed does
-not depend on their weights. Seeds are ``400000+i``.
+runs with one config: the default ``make train`` pipeline (``conf/train.yaml``: gray single
+frames, the default network, head and augmentation), plus any overrides given
+(``python -m carbc.bench env.frame_stack=4`` measures a 4-frame policy); the untrained
+policies' speed does not depend on their weights. Seeds are ``400000+i``.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ __all__ = [
 ]
 
 BENCH_SEEDS_START = 400000  # disjoint from course, demo, validation and check seeds
-BENCH_OVERRIDES = ["env.color=gray", "env.frame_stack=4", "paths.root_dir=."]
+BENCH_OVERRIDES = ["paths.root_dir=."]  # the default pipeline (before 2026-12-16: env.frame_stack=4)
 RGB_FRAME_BYTES = 96 * 96 * 3
 FIXED_ACTION = (0.0, 0.3, 0.0)  # straight on, gentle gas: the env rows' policy
 

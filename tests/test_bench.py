@@ -33,7 +33,8 @@ def test_quick_bench_writes_every_row_as_json(quick_bench):
         assert row["measured_value"] > 0 and row["baseline_value"] > 0 and math.isfinite(row["ratio"])
         assert row["ratio"] == pytest.approx(row["measured_value"] / row["baseline_value"])
     assert written["failed"] == [row["name"] for row in written["rows"] if row["passed"] is False]
-    assert written["settings"]["overrides"][:2] == ["env.color=gray", "env.frame_stack=4"]
+    assert written["settings"]["overrides"][0] == "paths.root_dir=."
+    assert written["settings"]["env"]["frame_stack"] == 1  # the default pipeline
 
 
 def test_stored_bytes_per_step_are_about_one_frame(quick_bench):
