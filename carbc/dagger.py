@@ -42,7 +42,7 @@ from carbc.learning.policy import load_policy
 from carbc.reports.protocols import expert_reference
 from carbc.sim.env import make_env
 from carbc.sim.expert import ExpertAction
-from carbc.sim.workers import map_episodes
+from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 
 __all__ = ["MixturePolicy", "beta_schedule", "dagger_episode", "main", "run_dagger"]
@@ -131,7 +131,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
         raise DemoDataError(f"{demos.path}: episodes must be numbered 0..{len(episodes) - 1}; re-create the store")
     rounds_of = [0] * len(episodes)
     seeds_of = list(demos.manifest.get("seeds", [None] * len(episodes)))
-    expert = expert_reference(protocol, env_cfg, expert_cfg, int(cfg.workers), Path(cfg.paths.expert_cache))
+    expert = expert_reference(protocol, env_cfg, expert_cfg, worker_count(cfg.workers), Path(cfg.paths.expert_cache))
     record = {
         "betas": betas,
         "protocol": protocol["name"],
@@ -164,7 +164,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
         results = map_episodes(
             dagger_episode,
             jobs,
-            workers=int(cfg.workers),
+            workers=worker_count(cfg.workers),
             desc=f"dagger round {i} (β={beta:.2f})",
             steps_of=lambda r: len(r[0]),
         )

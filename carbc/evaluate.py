@@ -38,6 +38,7 @@ from carbc.reports.scoring import (
     print_scores,
     protocol_seeds,
 )
+from carbc.sim.workers import worker_count
 
 __all__ = ["main"]
 
@@ -162,7 +163,7 @@ def run(cfg: DictConfig) -> list[dict]:
         {"protocol": protocols[0], "episodes": [{"seed": s, "reward": 0} for s in protocol_seeds(protocols[0])]},
         cfg.video.episodes or [],
     )  # a bad video choice fails before any episode runs or report is written
-    workers = int(cfg.workers)
+    workers = worker_count(cfg.workers)
     reports, traces = [], []
     for k, protocol in enumerate(protocols):
         reference = None

@@ -52,6 +52,7 @@ from carbc.learning.trainer import (
 from carbc.learning.training_data import make_training_data
 from carbc.reports.protocols import evaluate_protocol, write_report
 from carbc.reports.scoring import print_scores
+from carbc.sim.workers import worker_count
 
 __all__ = ["main", "run_training"]
 
@@ -114,7 +115,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     train_seconds = time.perf_counter() - started
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
-    report, episodes = evaluate_protocol({"kind": "run", "run_dir": str(run_dir)}, protocol, int(cfg.workers))
+    report, episodes = evaluate_protocol({"kind": "run", "run_dir": str(run_dir)}, protocol, worker_count(cfg.workers))
     total = print_scores(
         [e.score for e in episodes], f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps"
     )

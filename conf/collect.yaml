@@ -15,7 +15,7 @@ max_steps: 1000         # per episode (it also ends at lap completion or leaving
 noise:                  # source=expert, DART: noise on the executed steering while recording; labels stay the expert's clean actions
   steer: 0.1            # its standard deviation (0: none, clean demonstrations); the default is what `make train` records
   correlation: 0.9      # of successive values: slow drifts that the expert corrects
-workers: 2              # episode worker processes
+workers: auto              # episode worker processes
 name: ${source}${carbc_dart_tag:${noise.steer},${noise.correlation},${source}}-${episodes}x${max_steps}-seed${first_seed}
 task_name: collect
 store: ${paths.demos_dir}/${name}

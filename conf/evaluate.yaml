@@ -10,7 +10,7 @@ defaults:
 
 policy: expert        # expert (the scripted expert, conf/expert/) | run (a trained policy: run_dir=...)
 run_dir: null
-workers: 2            # episode worker processes; scores do not depend on it
+workers: auto            # episode worker processes; scores do not depend on it
 compare_expert: true  # score the expert on the same seeds (cached) and report policy ÷ expert
 plots: true           # PNGs in <run>/plots/: learning curves, per-seed scores, actions (and confusion matrix)
 video:

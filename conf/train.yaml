@@ -20,5 +20,5 @@ defaults:
 
 task_name: train        # run directories go to experiments/<task_name>/
 seed: 0
-workers: 2              # processes for collection and evaluation
+workers: auto              # processes for collection and evaluation
 resume: false           # continue this run directory (hydra.run.dir=<run dir>) from its last.pt

@@ -162,10 +162,16 @@ def test_learning_rate_must_be_positive(store, tmp_path, overrides):
 
 
 @pytest.mark.parametrize(
-    "key", ["train.steps", "train.batch_size", "train.eval_every", "train.log_every", "train.threads", "workers"]
+    "key", ["train.steps", "train.batch_size", "train.eval_every", "train.log_every", "train.threads"]
 )
 def test_counts_must_be_positive(store, tmp_path, key):
     assert _refused(store, tmp_path, ValueError, f"{key}=0") == f"{key}=0 must be a whole number >= 1"
+
+
+@pytest.mark.parametrize("value", ["0", "many", "1.5"])
+def test_workers_must_be_auto_or_positive(store, tmp_path, value):
+    message = _refused(store, tmp_path, ValueError, f"workers={value}")
+    assert message == f"workers={value} must be auto (the cores available) or a whole number >= 1"
 
 
 @pytest.mark.parametrize("value", [2, 5, -1])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -23,6 +24,7 @@ from carbc.reports.scoring import (
     summarise,
 )
 from carbc.sim.env import make_env
+from carbc.sim.workers import available_cores, worker_count
 from tests.tiny import tiny_store, train_tiny
 
 SEEDS = [1000, 1001]  # validation seeds; tests never use the course seeds
@@ -267,3 +269,15 @@ def test_a_run_retrained_in_place_is_not_scored_with_its_old_weights(tmp_path, s
     assert all(torch.equal(new.network.state_dict()[k], saved[k]) for k in saved)
     second = run_episode(({"kind": "run", "run_dir": str(run_dir)}, SEEDS[0], 8, ("action",)))
     assert not np.array_equal(first.trace["action"], second.trace["action"])
+
+
+def test_workers_auto_is_the_cores_this_process_may_use(monkeypatch):
+    """``workers=auto``: the CPU affinity (capped by a cgroup quota); numbers pass through; the rest is refused."""
+    assert worker_count("auto") == available_cores() >= 1
+    assert available_cores() <= len(os.sched_getaffinity(0))
+    assert worker_count(3) == 3
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    assert worker_count("auto") == 1
+    for bad in (0, -2, 1.5, True, "four"):
+        with pytest.raises(ValueError, match=f"^workers={bad} must be auto"):
+            worker_count(bad)

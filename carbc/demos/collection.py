@@ -31,7 +31,7 @@ from carbc.demos.store import (
     save_episode,
 )
 from carbc.sim.expert import expert_rollout
-from carbc.sim.workers import map_episodes
+from carbc.sim.workers import map_episodes, worker_count
 
 __all__ = [
     "FRAME_ENV_KEYS",
@@ -235,7 +235,7 @@ def collect_configured(path: str | Path, cfg: DictConfig, episodes: DictConfig, 
         OmegaConf.to_container(cfg.expert, resolve=True),
         seeds,
         int(episodes.max_steps),
-        int(cfg.workers),
+        worker_count(cfg.workers),
         overwrite=overwrite,
         noise=episodes.get("noise"),
     )

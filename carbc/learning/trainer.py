@@ -25,6 +25,7 @@ from carbc.files import atomic_write_text
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.policy import Policy, build_codec
 from carbc.sim.env import observation_channels
+from carbc.sim.workers import worker_count
 
 __all__ = ["RunState", "StopAfterStep", "TrainingInterrupted", "check_config", "git_state", "make_optimizer"]
 
@@ -38,11 +39,11 @@ def check_config(cfg: DictConfig) -> None:
         "train.log_every",
         "train.threads",
         "train.sequence_length",
-        "workers",
     ):
         value = OmegaConf.select(cfg, key)
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{key}={value} must be a whole number >= 1")
+    worker_count(cfg.workers)
     lr = cfg.optimizer.get("lr")
     if lr is not None and not (isinstance(lr, int | float) and not isinstance(lr, bool) and lr > 0):
         raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")

@@ -12,20 +12,47 @@ from it is safe with torch's thread pools, unlike forking the main process.
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
+import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import TypeVar
 
 import torch
 from tqdm.auto import tqdm
 
-__all__ = ["map_episodes"]
+__all__ = ["available_cores", "map_episodes", "worker_count"]
 
 Job = TypeVar("Job")
 Result = TypeVar("Result")
 
 
 _PRELOAD = ["carbc.reports.scoring", "carbc.collect"]
+
+
+def available_cores() -> int:
+    """The cores this process may run on: its CPU affinity, capped by a cgroup CPU quota (containers)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:  # cgroup v2: "<quota> <period>" or "max <period>"
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return max(1, cores)
+
+
+def worker_count(workers) -> int:
+    """``workers`` as a process count: ``auto`` is :func:`available_cores`; else a whole number >= 1.
+
+    Raises ``ValueError`` (one sentence naming ``workers``) for anything else.
+    """
+    if workers == "auto":
+        return available_cores()
+    if isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1:
+        return workers
+    raise ValueError(f"workers={workers} must be auto (the cores available) or a whole number >= 1")
 
 
 def _init_worker() -> None:
@@ -35,7 +62,7 @@ def _init_worker() -> None:
 def map_episodes(
     work: Callable[[Job], Result],
     jobs: Sequence[Job],
-    workers: int = 2,
+    workers: int | str = 2,
     desc: str = "episodes",
     steps_of: Callable[[Result], int] | None = None,
 ) -> list[Result]:
@@ -44,12 +71,12 @@ def map_episodes(
     Args:
         work: a module-level function (it is sent to ``spawn``-ed processes).
         jobs: picklable job descriptions, e.g. (config, seed) tuples.
-        workers: processes; 1 runs in this process (no start-up cost).
+        workers: processes (:func:`worker_count`: ``auto`` or a number); 1 runs in this
+            process (no start-up cost).
         desc: progress-bar label.
         steps_of: optional ``result -> env steps``, to show steps/s on the bar.
     """
-    if workers < 1:
-        raise ValueError(f"workers={workers} must be >= 1")
+    workers = worker_count(workers)
     results: list = [None] * len(jobs)
     steps = 0
     with tqdm(total=len(jobs), desc=desc, unit="ep", dynamic_ncols=True) as bar:
