@@ -10,7 +10,8 @@
   the others wait and reuse it. An existing store recorded with the same settings is
   reused (exit 0); one recorded with other settings is refused unless ``overwrite=true``.
 * ``source=folder path=<dir>``: import a course-format folder (validated file by
-  file; a bad folder writes nothing).
+  file; a bad folder writes nothing), one episode per run found in it
+  (:func:`~carbc.demos.course_format.run_starts`).
 
 ``export_folder=<dir>`` also writes the result in the course format.
 """
@@ -24,7 +25,7 @@ import hydra
 from omegaconf import DictConfig
 
 from carbc.demos.collection import collect_configured
-from carbc.demos.course_format import read_folder, write_folder
+from carbc.demos.course_format import read_runs, write_folder
 from carbc.demos.store import (
     DemoDataError,
     DemoStore,
@@ -43,7 +44,13 @@ def _build(cfg: DictConfig) -> tuple[DemoStore, bool]:
         if not cfg.path:
             raise DemoDataError("source=folder needs path=<folder of observation_%05d.npy / action_%05d.npy>")
         info = {"source": "folder", "path": str(Path(cfg.path).resolve())}
-        store = DemoStore.write(store_path, [read_folder(cfg.path)], info=info, overwrite=bool(cfg.overwrite))
+        DemoStore.check_writable(store_path, overwrite=bool(cfg.overwrite))
+        runs = read_runs(cfg.path)
+        print(
+            f"{cfg.path}: {len(runs)} runs of {', '.join(str(len(r)) for r in runs)} frames (a run starts where "
+            f"the picture changes completely and the speed bar reads 0)"
+        )
+        store = DemoStore.write(store_path, runs, info=info, overwrite=bool(cfg.overwrite))
     else:
         raise DemoDataError(f"source={cfg.source!r} is not one of expert, folder")
     if cfg.export_folder:

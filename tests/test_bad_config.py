@@ -174,12 +174,15 @@ def test_workers_must_be_auto_or_positive(store, tmp_path, value):
     assert message == f"workers={value} must be auto (the cores available) or a whole number >= 1"
 
 
-@pytest.mark.parametrize("value", [2, 5, -1])
-def test_validation_must_leave_training_episodes(store, tmp_path, value):
-    message = _refused(store, tmp_path, ValueError, f"data.val_episodes={value}")
-    assert message == (
-        f"data.val_episodes={value} must be from 0 to 1, leaving at least one of the 2 episodes for training"
-    )
+def test_validation_episodes_cannot_be_negative(store, tmp_path):
+    message = _refused(store, tmp_path, ValueError, "data.val_episodes=-1")
+    assert message == "data.val_episodes=-1 must be from 0 to 1, leaving at least one of the 2 episodes for training"
+
+
+@pytest.mark.parametrize("value", [0.0, 1.0, 1.5])
+def test_a_validation_tail_must_be_a_fraction(store, tmp_path, value):
+    message = _refused(store, tmp_path, ValueError, "data.val_episodes=2", f"data.val_tail={value}")
+    assert message == f"data.val_tail={value} must be between 0 and 1 (a fraction of each run)"
 
 
 def test_init_from_a_directory_without_checkpoint(store, tmp_path):

@@ -12,11 +12,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
-from carbc.demos.course_format import read_folder, write_folder
+from carbc.demos.course_format import read_folder, read_runs, run_starts, write_folder
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 
 REPO = Path(__file__).resolve().parents[1]
@@ -318,3 +319,66 @@ def test_cli_good_folder_writes_store(cli_runs):
     assert store.manifest["episodes"] == 1
     assert Path(store.manifest["path"]) == folder.resolve()
     assert sorted(p.name for p in store_path.parent.iterdir()) == [_store_name("good")]
+
+
+# --------------------------------------------------------------------- runs back to back
+def _plain_runs(runs: list[tuple[int, int, int]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Plain gymnasium runs ``(seed, steps, standing)``: the car stands ``standing`` steps, then drives and brakes."""
+    env, out = gym.make("CarRacing-v3"), []
+    for seed, steps, standing in runs:
+        frame, _ = env.reset(seed=seed)
+        frames, actions = [], []
+        for t in range(steps):
+            gas = 0.0 if t < standing else 0.6
+            action = np.array([0.3 * np.sin(t / 9), gas, 0.8 if t > steps - 15 else 0.0], dtype=np.float32)
+            frames.append(frame)
+            actions.append(action)
+            frame, *_ = env.step(action)
+        out.append((np.stack(frames), np.stack(actions)))
+    env.close()
+    return out
+
+
+def _write_runs(folder: Path, runs) -> Path:
+    folder.mkdir()
+    index = 0
+    for frames, actions in runs:
+        for frame, action in zip(frames, actions, strict=True):
+            np.save(folder / f"observation_{index:05d}.npy", frame)
+            np.save(folder / f"action_{index:05d}.npy", action)
+            index += 1
+    return folder
+
+
+@pytest.fixture(scope="module")
+def three_runs():
+    # different lengths; the second stands still while the camera zooms in, the third ends at a standstill
+    return _plain_runs([(31, 70, 0), (32, 45, 30), (33, 90, 0)])
+
+
+def test_a_folder_of_runs_back_to_back_imports_one_episode_per_run(three_runs, tmp_path):
+    folder = _write_runs(tmp_path / "runs", three_runs)
+    lengths = [len(frames) for frames, _ in three_runs]
+    assert run_starts(read_folder(folder)["pixels"]) == [0, 70, 115]
+    episodes = read_runs(folder)
+    assert [len(e) for e in episodes] == lengths
+    for k, (episode, (frames, actions)) in enumerate(zip(episodes, three_runs, strict=True)):
+        assert (episode["episode"] == k).all() and episode["step"].tolist() == list(range(len(frames)))
+        assert episode["done"][:, 0].tolist() == [False] * (len(frames) - 1) + [True]
+        assert np.array_equal(episode["pixels"].numpy(), frames) and np.array_equal(episode["action"].numpy(), actions)
+
+
+def test_a_folder_of_one_run_stays_one_episode(three_runs, tmp_path):
+    for k, run in enumerate(three_runs):
+        (episode,) = read_runs(_write_runs(tmp_path / f"run{k}", [run]))
+        assert len(episode) == len(run[0])
+
+
+def test_collect_imports_a_multi_run_folder_as_its_runs(three_runs, tmp_path):
+    folder = _write_runs(tmp_path / "runs", three_runs)
+    command = [sys.executable, "-m", "carbc.collect", "source=folder", f"path={folder}", f"paths.root_dir={tmp_path}"]
+    done = subprocess.run([*command, "name=runs"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "3 runs of 70, 45, 90 frames" in done.stdout
+    store = DemoStore.load(tmp_path / "experiments" / "demos" / "runs", verify=True)
+    assert store.manifest["episodes"] == 3 and [len(store.episode(k)) for k in range(3)] == [70, 45, 90]

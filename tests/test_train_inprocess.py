@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -57,3 +58,13 @@ def test_extra_stores_join_the_training_set(store_path, tmp_path):
     data = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["data"]
     assert data["train_episodes"] == [0, 1, 2] and data["val_episodes"] == [3]
     assert [s["store"] for s in data["extra_stores"]] == [str(store_path)]
+
+
+def test_too_few_episodes_validate_on_the_last_frames_of_each_run(store_path, tmp_path, capsys):
+    """``data.val_episodes`` >= the episodes held: the last ``data.val_tail`` of each run validates (said in a line)."""
+    summary = _train(store_path, tmp_path, "data.val_episodes=2")
+    assert math.isfinite(summary["best_val_loss"])
+    out = capsys.readouterr().out
+    assert "data.val_episodes=2, but the stores hold 2 episodes: validating on the last 10% of each run instead" in out
+    data = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["data"]
+    assert data["train_episodes"] == [0, 1] and data["val_episodes"] == [2, 3]  # the two runs' tails

@@ -21,6 +21,7 @@ from carbc.learning.training_data import (
     build_rows,
     make_buffer,
     split_episodes,
+    split_tails,
 )
 from carbc.sim.env import make_env, observation_transforms
 from carbc.sim.transforms import read_sensors
@@ -166,6 +167,27 @@ def test_split_is_by_episode():
     assert train == list(range(8)) and val == [8, 9]
     with pytest.raises(ValueError, match="val_episodes"):
         split_episodes(range(2), 2)
+
+
+def test_a_validation_tail_from_each_run_when_episodes_are_too_few():
+    """``split_tails``: each episode's last frames validate, as an episode of their own, stacks starting afresh."""
+    frames = torch.cat(
+        [
+            episode_frames(torch.zeros(n, 96, 96, 3, dtype=torch.uint8), torch.zeros(n, 3), torch.zeros(n), e)
+            for e, n in enumerate([20, 7, 1])
+        ]
+    )
+    split, train, val = split_tails(frames, 0.1)
+    assert train == [0, 1, 2] and val == [3, 4]  # the 1-frame episode only trains
+    assert split["episode"].tolist() == [0] * 18 + [3] * 2 + [1] * 6 + [4] + [2]
+    assert split["step"].tolist() == [*range(18), 0, 1, *range(6), 0, 0]
+    assert split["done"][:, 0].nonzero().squeeze(-1).tolist() == [17, 19, 25, 26, 27]
+    assert torch.equal(frames["episode"], torch.tensor([0] * 20 + [1] * 7 + [2], dtype=torch.int32))  # not modified
+    rows = build_rows(split, val, [], frame_stack=4)
+    assert (
+        rows["history"].min() >= 0 and (rows["source"][rows["history"]] >= 18).all()
+    )  # never reaches back into training
+    assert rows["source"].tolist() == [18, 19, 26]
 
 
 def test_weighted_sampler_prefers_heavy_rows(env_rollout):

@@ -2,15 +2,17 @@
 
 Each pair is one frame of a recorded run: a uint8 96x96x3 observation and the float
 action ``[steer, gas, brake]`` taken in it (steer in [-1, 1], gas and brake in
-[0, 1]). Frames are numbered consecutively from 00000. A folder is imported as one
-episode (the format does not mark run boundaries).
+[0, 1]). Frames are numbered consecutively from 00000; a folder may hold several runs
+back to back, and the format does not mark where one ends.
 
 :func:`read_folder` validates every file before anything is returned, so a bad
-folder never yields a partial store.
+folder never yields a partial store. :func:`read_runs` splits it into one episode per
+run (:func:`run_starts`).
 """
 
 from __future__ import annotations
 
+import itertools
 import re
 from pathlib import Path
 
@@ -20,11 +22,16 @@ from tensordict import TensorDict
 
 from carbc.demos.store import DemoDataError, episode_frames
 from carbc.sim.actions import ACTION_HIGH, ACTION_LOW
+from carbc.sim.transforms import read_sensors
 
-__all__ = ["read_folder", "write_folder"]
+__all__ = ["RUN_START_CHANGE", "read_folder", "read_runs", "run_starts", "write_folder"]
 
 _NAME = re.compile(r"^(observation|action)_(\d{5})\.npy$")
 OBSERVATION_SHAPE = (96, 96, 3)
+# Mean absolute pixel change (0-255) from the previous frame above which a frame may start
+# a new run. Measured on plain gymnasium runs: at most 27 within a run (the camera's zoom
+# over the first frames; a few units once it settles), about 78 onto a new track.
+RUN_START_CHANGE = 45.0
 
 
 def _load(path: Path) -> np.ndarray:
@@ -91,6 +98,39 @@ def read_folder(folder: str | Path, episode: int = 0) -> TensorDict:
         observations[index], actions[index] = observation, action
     rewards = torch.full((len(indices),), float("nan"))  # the format records no rewards
     return episode_frames(observations, actions, rewards, episode)
+
+
+def run_starts(observations: torch.Tensor) -> list[int]:
+    """The first frame of each run in frames ``[T, 96, 96, 3]`` recorded back to back (always 0 first).
+
+    A frame starts a run when both signals of a reset show: the picture changes
+    completely (mean absolute pixel change from the previous frame above
+    :data:`RUN_START_CHANGE`: a new track, seen zoomed out) and the dashboard's speed
+    bar reads exactly zero (the car stands). Within a run the change stays far lower,
+    and a fast spin, the largest change while driving, happens at speed. It fails, and
+    joins two runs, when a new run begins on a frame that looks like the last one (the
+    same track restarted from a car standing at its start line, zoomed out), or when a
+    recording drops the first frames of a run.
+    """
+    frames = torch.as_tensor(observations)
+    if len(frames) < 2:
+        return [0]
+    change = torch.empty(len(frames) - 1)
+    for start in range(0, len(frames) - 1, 256):  # int16 differences, a chunk at a time
+        chunk = frames[start : start + 257].to(torch.int16)
+        change[start : start + len(chunk) - 1] = (chunk[1:] - chunk[:-1]).abs().float().mean((1, 2, 3))
+    standing = read_sensors(frames[1:])[:, 0] == 0
+    return [0, *((change > RUN_START_CHANGE) & standing).nonzero().squeeze(-1).add(1).tolist()]
+
+
+def read_runs(folder: str | Path, first_episode: int = 0) -> list[TensorDict]:
+    """:func:`read_folder`, split into one episode per run (:func:`run_starts`), numbered from ``first_episode``."""
+    frames = read_folder(folder)
+    bounds = [*run_starts(frames["pixels"]), len(frames)]
+    return [
+        episode_frames(frames["pixels"][a:b], frames["action"][a:b], frames["reward"][a:b], first_episode + k)
+        for k, (a, b) in enumerate(itertools.pairwise(bounds))
+    ]
 
 
 def write_folder(frames: TensorDict, folder: str | Path) -> Path:

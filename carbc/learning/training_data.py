@@ -57,6 +57,7 @@ __all__ = [
     "make_buffer",
     "make_training_data",
     "split_episodes",
+    "split_tails",
     "trajectories",
 ]
 
@@ -71,6 +72,30 @@ def split_episodes(episodes: Sequence[int], val_episodes: int) -> tuple[list[int
         )
     cut = len(episodes) - val_episodes
     return episodes[:cut], episodes[cut:]
+
+
+def split_tails(frames: TensorDict, fraction: float) -> tuple[TensorDict, list[int], list[int]]:
+    """Validation from within the runs: each episode's last ``fraction`` of frames becomes one of its own.
+
+    For stores with too few episodes to validate on whole ones (a course folder of one
+    run). Returns ``(frames, train episodes, validation episodes)``: the same frames in
+    the same order (so rows still point at the same pixels), episode ``e``'s tail renumbered
+    ``E + e`` with its steps from 0 (its frame stacks start afresh there). An episode too
+    short to split (one frame) only trains.
+    """
+    if not 0 < fraction < 1:
+        raise ValueError(f"data.val_tail={fraction} must be between 0 and 1 (a fraction of each run)")
+    frames = frames.clone()
+    episode, step = frames["episode"], frames["step"]
+    count = int(episode.max()) + 1
+    lengths = torch.bincount(episode.long(), minlength=count)
+    cut = (lengths - torch.ceil(lengths * fraction).long()).clamp_min(1)  # frames each episode keeps for training
+    tail = step.long() >= cut[episode.long()]
+    frames["step"] = torch.where(tail, step - cut[episode.long()].to(step.dtype), step)
+    frames["episode"] = torch.where(tail, episode + count, episode)
+    frames["done"] = frames["done"] | (step.long() == cut[episode.long()] - 1)[:, None]
+    validated = sorted(set((episode[tail] + count).tolist()))
+    return frames, list(range(count)), validated
 
 
 def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequence[str], frame_stack: int) -> TensorDict:
@@ -370,7 +395,16 @@ def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
     stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]
     frames = concat_episodes([store.frames.exclude("pixels") for store in stores])  # small: no images
     pixels = PixelTable([store.frames["pixels"] for store in stores])  # stays memory-mapped
-    train_eps, val_eps = split_episodes(range(int(frames["episode"].max()) + 1), int(cfg.data.val_episodes))
+    count, val_episodes = int(frames["episode"].max()) + 1, int(cfg.data.val_episodes)
+    if 0 < val_episodes >= count:
+        fraction = float(cfg.data.get("val_tail", 0.1))
+        frames, train_eps, val_eps = split_tails(frames, fraction)
+        print(
+            f"data.val_episodes={val_episodes}, but the stores hold {count} episode{'s' * (count != 1)}: "
+            f"validating on the last {fraction:.0%} of each run instead (data.val_tail)"
+        )
+    else:
+        train_eps, val_eps = split_episodes(range(count), val_episodes)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     aug = cfg.augmentation
     rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
