@@ -24,7 +24,15 @@ from carbc.demos.store import DemoDataError, episode_frames
 from carbc.sim.actions import ACTION_HIGH, ACTION_LOW
 from carbc.sim.transforms import read_sensors
 
-__all__ = ["RUN_START_CHANGE", "read_folder", "read_runs", "run_starts", "write_folder"]
+__all__ = [
+    "RUN_START_CHANGE",
+    "check_actions",
+    "check_observations",
+    "read_folder",
+    "read_runs",
+    "run_starts",
+    "write_folder",
+]
 
 _NAME = re.compile(r"^(observation|action)_(\d{5})\.npy$")
 OBSERVATION_SHAPE = (96, 96, 3)
@@ -41,23 +49,32 @@ def _load(path: Path) -> np.ndarray:
         raise DemoDataError(f"{path}: cannot be read as a .npy array ({type(error).__name__}: {error})") from None
 
 
-def _check_observation(path: Path, array: np.ndarray) -> None:
+def check_observations(name, array: np.ndarray, batch: bool = False) -> None:
+    """Refuse (:class:`DemoDataError` naming ``name``) a frame that is not uint8 ``[96, 96, 3]``
+    (``batch``: ``[T, 96, 96, 3]``)."""
     if array.dtype != np.uint8:
-        raise DemoDataError(f"{path}: observation dtype is {array.dtype}, expected uint8")
-    if array.shape != OBSERVATION_SHAPE:
-        raise DemoDataError(f"{path}: observation shape is {array.shape}, expected {OBSERVATION_SHAPE}")
+        raise DemoDataError(f"{name}: observation dtype is {array.dtype}, expected uint8")
+    if array.shape[batch:] != OBSERVATION_SHAPE or array.ndim != 3 + batch:
+        expected = ("T", *OBSERVATION_SHAPE) if batch else OBSERVATION_SHAPE
+        raise DemoDataError(f"{name}: observation shape is {array.shape}, expected {expected}")
 
 
-def _check_action(path: Path, array: np.ndarray) -> None:
+def check_actions(name, array: np.ndarray, batch: bool = False) -> None:
+    """Refuse (:class:`DemoDataError` naming ``name``) an action that is not finite, in-range float ``[3]``
+    (``batch``: ``[T, 3]``)."""
     if not np.issubdtype(array.dtype, np.floating):
-        raise DemoDataError(f"{path}: action dtype is {array.dtype}, expected a float type")
-    if array.shape != (3,):
-        raise DemoDataError(f"{path}: action shape is {array.shape}, expected (3,) = [steer, gas, brake]")
-    if not np.isfinite(array).all():
-        raise DemoDataError(f"{path}: action {array.tolist()} contains NaN or inf")
-    if (array < np.array(ACTION_LOW)).any() or (array > np.array(ACTION_HIGH)).any():
+        raise DemoDataError(f"{name}: action dtype is {array.dtype}, expected a float type")
+    if array.shape[batch:] != (3,) or array.ndim != 1 + batch:
+        expected = "(T, 3)" if batch else "(3,)"
+        raise DemoDataError(f"{name}: action shape is {array.shape}, expected {expected} = [steer, gas, brake]")
+    rows = array.reshape(-1, 3)
+    bad = ~np.isfinite(rows).all(-1)
+    if bad.any():
+        raise DemoDataError(f"{name}: action {rows[bad.argmax()].tolist()} contains NaN or inf")
+    bad = ((rows < np.array(ACTION_LOW)) | (rows > np.array(ACTION_HIGH))).any(-1)
+    if bad.any():
         raise DemoDataError(
-            f"{path}: action {array.tolist()} is out of range (steer in [-1, 1], gas and brake in [0, 1])"
+            f"{name}: action {rows[bad.argmax()].tolist()} is out of range (steer in [-1, 1], gas and brake in [0, 1])"
         )
 
 
@@ -92,9 +109,9 @@ def read_folder(folder: str | Path, episode: int = 0) -> TensorDict:
     actions = np.empty((len(indices), 3), dtype=np.float32)
     for index in indices:
         observation = _load(found["observation"][index])
-        _check_observation(found["observation"][index], observation)
+        check_observations(found["observation"][index], observation)
         action = _load(found["action"][index])
-        _check_action(found["action"][index], action)
+        check_actions(found["action"][index], action)
         observations[index], actions[index] = observation, action
     rewards = torch.full((len(indices),), float("nan"))  # the format records no rewards
     return episode_frames(observations, actions, rewards, episode)
