@@ -12,8 +12,11 @@
 * ``source=folder path=<dir>``: import a course-format folder (validated file by
   file; a bad folder writes nothing), one episode per run found in it
   (:func:`~carbc.demos.course_format.run_starts`).
+* ``source=minari dataset=<id>``: import a local Minari dataset of CarRacing-v3 pixel
+  episodes (validated episode by episode; a bad dataset writes nothing).
 
-``export_folder=<dir>`` also writes the result in the course format.
+``export_folder=<dir>`` also writes the result in the course format, and
+``export_minari=<id>`` as a local Minari dataset (:mod:`carbc.demos.minari_format`).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from omegaconf import DictConfig
 
 from carbc.demos.collection import collect_configured
 from carbc.demos.course_format import read_runs, write_folder
+from carbc.demos.minari_format import export_minari, read_minari
 from carbc.demos.store import (
     DemoDataError,
     DemoStore,
@@ -51,10 +55,19 @@ def _build(cfg: DictConfig) -> tuple[DemoStore, bool]:
             f"the picture changes completely and the speed bar reads 0)"
         )
         store = DemoStore.write(store_path, runs, info=info, overwrite=bool(cfg.overwrite))
+    elif cfg.source == "minari":
+        if not cfg.dataset:
+            raise DemoDataError("source=minari needs dataset=<a local Minari dataset id, e.g. carbc/expert-v0>")
+        DemoStore.check_writable(store_path, overwrite=bool(cfg.overwrite))
+        episodes, info = read_minari(str(cfg.dataset))
+        store = DemoStore.write(store_path, episodes, info=info, overwrite=bool(cfg.overwrite))
     else:
-        raise DemoDataError(f"source={cfg.source!r} is not one of expert, folder")
+        raise DemoDataError(f"source={cfg.source!r} is not one of expert, folder, minari")
     if cfg.export_folder:
         write_folder(store.frames, cfg.export_folder)
+    if cfg.export_minari:
+        dataset = export_minari(store, str(cfg.export_minari))
+        print(f"exported Minari dataset {cfg.export_minari} ({dataset.total_episodes} episodes)")
     return store, written
 
 

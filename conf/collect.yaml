@@ -7,8 +7,9 @@ defaults:
   - hydra: default
   - _self_
 
-source: expert          # expert | folder
+source: expert          # expert | folder | minari
 path: null              # source=folder: the folder of observation_%05d.npy / action_%05d.npy
+dataset: null           # source=minari: a local Minari dataset id (in MINARI_DATASETS_PATH, default ~/.minari/datasets)
 episodes: 20            # source=expert: number of episodes
 first_seed: 100000      # episode i has seed first_seed + i (disjoint from course and benchmark seeds)
 max_steps: 1000         # per episode (it also ends at lap completion or leaving the playfield)
@@ -21,3 +22,4 @@ task_name: collect
 store: ${paths.demos_dir}/${name}
 overwrite: false        # replace an existing store of the same name
 export_folder: null     # also write the store in the course folder format here
+export_minari: null     # also write the store as this local Minari dataset, e.g. carbc/expert-v0
