@@ -121,6 +121,26 @@ def test_the_steering_mixture_with_pedals_by_cross_entropy():
     assert torch.allclose(_loss(codec, scores, actions)["loss_nll"], -density.log() + mse, atol=1e-4)
 
 
+def test_beta_nll_weights_each_sample_by_its_variance():
+    """β-NLL: the NLL times the (detached) mixture variance^β; at β = 1 one component's mean gets MSE's gradient."""
+    torch.manual_seed(3)
+    plain, weighted = MixtureCodec(components=2, over="steer"), MixtureCodec(components=2, over="steer", beta=0.5)
+    scores, actions = torch.randn(5, 8), torch.rand(5, 3) * torch.tensor([2.0, 1.0, 1.0]) - torch.tensor([1.0, 0, 0])
+    logits, means, stds = plain.parameters(scores)
+    w = logits.softmax(-1)
+    variance = (w * (stds[..., 0] ** 2 + means[..., 0] ** 2)).sum(-1) - (w * means[..., 0]).sum(-1) ** 2
+    torch.testing.assert_close(plain.variance(scores)[..., 0], variance)
+    nll = -plain.distribution(scores).log_prob(actions[:, :1])
+    pedals = _loss(plain, scores, actions)["loss_nll"] - nll
+    torch.testing.assert_close(_loss(weighted, scores, actions)["loss_nll"], nll * variance.sqrt() + pedals)
+    one = MixtureCodec(components=1, over="steer", beta=1.0)  # raw scores: logit, mean, std, gas, brake
+    raw = torch.randn(5, 5, requires_grad=True)
+    one.loss(raw, actions).sum().backward()
+    mean = one.parameters(raw.detach())[1][:, 0]
+    expected = (mean - actions[:, :1]) * (1 - mean**2)  # d/d raw of (tanh(raw) - x)^2 / 2
+    torch.testing.assert_close(raw.grad[:, 1:2], expected)
+
+
 def test_mode_is_the_densest_mean_not_the_heaviest_components():
     """A heavy component wide in steering loses to a lighter, sharp one: the mode is where the density peaks."""
     codec = MixtureCodec(components=2, logit_scale=1.0, over="action")
@@ -153,6 +173,7 @@ def test_sampled_actions_stay_in_the_action_box(over):
         ("logit_scale", 0.0, "head.logit_scale"),
         ("over", "gas", "head.over"),
         ("pedals", "l1", "head.pedals"),
+        ("beta", 1.5, "head.beta"),
     ],
 )
 def test_bad_mixture_options_are_one_sentence(option, value, match):

@@ -436,6 +436,12 @@ class MixtureCodec(ActionCodec):
         logit_scale: mixing logit per unit of raw score (see above).
         over: ``steer`` or ``action`` (above).
         pedals: ``mse`` or ``bce``, the gas and brake loss with ``over="steer"`` (above).
+        beta: β of β-NLL (Seitzer et al. 2022): each sample's negative log-likelihood is
+            weighted by the mixture's variance to the power β (a constant in the gradient).
+            Plain NLL (β = 0) weights a sample by 1 / σ², so the net learns the easy,
+            confident frames and neglects the bends where it is unsure: a mixture trained
+            so collapsed to one component and drove worse than MSE regression
+            (experiments/README.md). β = 1 gives each component's mean MSE's gradient.
     """
 
     kind = "mixture"
@@ -453,6 +459,7 @@ class MixtureCodec(ActionCodec):
         logit_scale: float = 0.1,
         over: str = "action",
         pedals: str = "mse",
+        beta: float = 0.0,
     ):
         if not (isinstance(components, int) and components >= 1):
             raise ValueError(f"head.components={components!r} must be a whole number >= 1")
@@ -466,7 +473,9 @@ class MixtureCodec(ActionCodec):
             raise ValueError(f"head.over={over!r} is not one of {', '.join(self.OVER)}")
         if pedals not in self.PEDAL_LOSSES:
             raise ValueError(f"head.pedals={pedals!r} is not one of {', '.join(self.PEDAL_LOSSES)}")
-        self.pedals = pedals
+        if not 0 <= beta <= 1:
+            raise ValueError(f"head.beta={beta} must be from 0 (plain NLL) to 1")
+        self.pedals, self.beta = pedals, float(beta)
         self.components, self.min_std, self.decode = components, float(min_std), decode
         self.logit_scale, self.over = float(logit_scale), over
         self.dims = 1 if over == "steer" else 3  # the mixture's event size
@@ -490,6 +499,13 @@ class MixtureCodec(ActionCodec):
         """The mixture the scores describe (batch shape ``scores.shape[:-1]``, event ``[D]``)."""
         logits, means, stds = self.parameters(scores)
         return MixtureSameFamily(Categorical(logits=logits), Independent(Normal(means, stds), 1))
+
+    def variance(self, scores: torch.Tensor) -> torch.Tensor:
+        """The mixture's variance in each of its dimensions ``[..., D]``."""
+        logits, means, stds = self.parameters(scores)
+        weights = logits.softmax(-1)[..., None]
+        mean = (weights * means).sum(-2)
+        return (weights * (stds.square() + means.square())).sum(-2) - mean.square()
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         return actions.float()
@@ -520,6 +536,8 @@ class MixtureCodec(ActionCodec):
     def loss(self, scores, targets, weight=None):
         """Negative log-likelihood of the demonstrated action (``over="steer"``: + the pedals' loss, summed)."""
         nll = -self.distribution(scores).log_prob(targets[..., : self.dims])
+        if self.beta:
+            nll = nll * self.variance(scores).log().mean(-1).mul(self.beta).exp().detach()
         if self.dims == 3:
             return nll
         if self.pedals == "bce":
