@@ -48,6 +48,7 @@ from carbc.learning.trainer import (
     check_config,
     git_state,
     make_optimizer,
+    training_device,
 )
 from carbc.learning.training_data import make_training_data
 from carbc.reports.protocols import evaluate_protocol, write_report
@@ -64,10 +65,12 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     torch.set_num_threads(int(cfg.train.threads))
     started = time.perf_counter()
 
+    device = training_device(cfg)  # batches, network, loss and optimiser; envs stay on CPU workers
     policy = make_policy(cfg)
     generator = torch.Generator().manual_seed(int(cfg.seed))
     data = make_training_data(cfg, policy, generator)
-    loss = CloningLoss(policy.scores_module, policy.codec, weight=data.loss_weight)
+    policy.network.to(device)
+    loss = CloningLoss(policy.scores_module, policy.codec, weight=data.loss_weight).to(device)
     optimizer, scheduler = make_optimizer(cfg, policy.network)
     logger = instantiate(cfg.logger, log_dir=str(run_dir))
     info = {"git": git_state(), "versions": package_versions(), "data": data.manifest()}
@@ -90,6 +93,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     ):
         for step in bar:
             batch = data.buffer.sample() if sequence is None else data.buffer.sample().reshape(-1, sequence)
+            batch = batch.to(device, non_blocking=True)
             with set_recurrent_mode(True):  # a recurrent policy trains on [B, T] sequences
                 out = loss(batch)
             optimizer.zero_grad()
@@ -104,7 +108,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                     logger.log_scalar(f"train/{key}", float(value), step=step)
             evaluated = step % int(cfg.train.eval_every) == 0 or step == steps
             if evaluated:
-                metrics = data.validation(loss) if data.validation is not None else {}
+                metrics = data.validation(loss, device) if data.validation is not None else {}
                 for key, value in metrics.items():
                     logger.log_scalar(f"val/{key}", value, step=step)
                 run.save(step, metrics, metrics.get(loss.loss_key, -float(step)))  # no validation: keep the latest

@@ -68,3 +68,44 @@ def test_too_few_episodes_validate_on_the_last_frames_of_each_run(store_path, tm
     assert "data.val_episodes=2, but the stores hold 2 episodes: validating on the last 10% of each run instead" in out
     data = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["data"]
     assert data["train_episodes"] == [0, 1] and data["val_episodes"] == [2, 3]  # the two runs' tails
+
+
+def test_train_device_cpu_is_the_bit_identical_default_here(store_path, tmp_path):
+    """``train.device=auto`` is the CPU on a machine without a GPU; ``deterministic`` changes nothing there."""
+    if torch.cuda.is_available():
+        pytest.skip("auto picks the GPU here")
+    _train(store_path, tmp_path / "auto")
+    _train(store_path, tmp_path / "cpu", "train.device=cpu")
+    try:
+        _train(store_path, tmp_path / "deterministic", "train.device=cpu", "train.deterministic=true")
+    finally:
+        torch.use_deterministic_algorithms(False)
+    auto = _weights(tmp_path / "auto")
+    for other in ("cpu", "deterministic"):
+        assert all(torch.equal(auto[k], v) for k, v in _weights(tmp_path / other).items()), other
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+@pytest.mark.parametrize("device", ["cuda", "cuda:1"])
+def test_a_cuda_device_without_a_gpu_is_one_sentence(store_path, tmp_path, device):
+    with pytest.raises(ValueError, match=rf"^train.device={device}, but torch sees no CUDA GPU"):
+        _train(store_path, tmp_path, f"train.device={device}")
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_an_unknown_device_is_one_sentence(store_path, tmp_path):
+    with pytest.raises(ValueError, match=r"^train.device=tpu is not one of auto, cpu, cuda"):
+        _train(store_path, tmp_path, "train.device=tpu")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_a_run_trained_on_the_gpu_drives_and_resumes_on_the_cpu(store_path, tmp_path):
+    from carbc.learning.policy import load_driver
+
+    _train(store_path, tmp_path / "gpu", "train.device=cuda", "train.deterministic=true")
+    checkpoint = torch.load(tmp_path / "gpu" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert all(torch.isfinite(v).all() for v in checkpoint["network"].values() if v.is_floating_point())
+    driver = load_driver(tmp_path / "gpu")  # on the CPU, as evaluation workers load it
+    assert driver.act(torch.zeros(96, 96, 3, dtype=torch.uint8).numpy()).shape == (3,)
+    _train(store_path, tmp_path / "gpu", "train.device=cpu", "resume=true", "train.steps=9")
+    assert torch.load(tmp_path / "gpu" / LAST, weights_only=True)["step"] == 9

@@ -241,10 +241,10 @@ class ClassCodec(ActionCodec):
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         """Class index (int64 ``[...]``) of each action ``[..., 3]`` (by ``assign``)."""
         if self.assign == "nearest":
-            distances = (actions.float().unsqueeze(-2) - self.class_actions).square().sum(-1)  # [..., classes]
+            distances = (actions.float().unsqueeze(-2) - self.class_actions.to(actions.device)).square().sum(-1)
             return distances.argmin(-1)  # ties: the earlier class
         flags = action_flags(actions, *self.thresholds)
-        mismatches = (flags.unsqueeze(-2) != self.class_flags).sum(-1)  # [..., classes]
+        mismatches = (flags.unsqueeze(-2) != self.class_flags.to(flags.device)).sum(-1)  # [..., classes]
         return mismatches.argmin(-1)  # argmin takes the first of equal minima
 
     actions_to_classes = targets

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -27,7 +28,15 @@ from carbc.learning.policy import Policy, build_codec
 from carbc.sim.env import observation_channels
 from carbc.sim.workers import worker_count
 
-__all__ = ["RunState", "StopAfterStep", "TrainingInterrupted", "check_config", "git_state", "make_optimizer"]
+__all__ = [
+    "RunState",
+    "StopAfterStep",
+    "TrainingInterrupted",
+    "check_config",
+    "git_state",
+    "make_optimizer",
+    "training_device",
+]
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -44,11 +53,44 @@ def check_config(cfg: DictConfig) -> None:
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{key}={value} must be a whole number >= 1")
     worker_count(cfg.workers)
+    training_device(cfg)
     lr = cfg.optimizer.get("lr")
     if lr is not None and not (isinstance(lr, int | float) and not isinstance(lr, bool) and lr > 0):
         raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")
     observation_channels(OmegaConf.to_container(cfg.env, resolve=True))  # env.color, env.frame_stack
     build_codec(cfg.head).check_trainable()  # the head's own checks (head.classes, head.decode, ...)
+
+
+def training_device(cfg: DictConfig) -> torch.device:
+    """``train.device``: ``auto`` (CUDA when torch sees a GPU, else the CPU), ``cpu`` or ``cuda[:N]``.
+
+    With ``train.deterministic=true``, torch's deterministic algorithms are switched on
+    (CUDA: cuBLAS's fixed workspace, no cuDNN benchmarking); on the CPU training is
+    bit-reproducible either way. Raises ``ValueError`` (one sentence) for a device that
+    is not there.
+    """
+    value = str(cfg.train.get("device", "auto"))
+    if value == "auto":
+        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    else:
+        try:
+            device = torch.device(value)
+        except RuntimeError:
+            device = None
+        if device is None or device.type not in ("cpu", "cuda"):
+            raise ValueError(f"train.device={value} is not one of auto, cpu, cuda (or cuda:<index>)")
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(
+                f"train.device={value}, but torch sees no CUDA GPU (torch {torch.__version__}); "
+                f"use train.device=auto or cpu, or install a CUDA build of torch (README)"
+            )
+        if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
+            raise ValueError(f"train.device={value}, but there are {torch.cuda.device_count()} CUDA devices")
+    if cfg.train.get("deterministic", False):
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # read when cuBLAS starts
+        torch.use_deterministic_algorithms(True)
+        torch.backends.cudnn.benchmark = False
+    return device
 
 
 def make_optimizer(cfg: DictConfig, network: torch.nn.Module):
@@ -108,6 +150,8 @@ class RunState:
 
     def save_last(self, step: int, metrics: dict) -> None:
         rng = {"torch": torch.get_rng_state(), "generator": self.generator.get_state()}
+        if torch.cuda.is_available():  # dropout on a GPU draws from its own generator
+            rng["cuda"] = torch.cuda.get_rng_state_all()
         save_checkpoint(self.run_dir / LAST, self._state(step, best=self.best, rng=rng, val=metrics))
 
     def resume(self, logger) -> int:
@@ -131,6 +175,8 @@ class RunState:
                 self.scheduler.load_state_dict(last["scheduler"])
             torch.set_rng_state(last["rng"]["torch"])
             self.generator.set_state(last["rng"]["generator"])
+            if "cuda" in last["rng"] and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(last["rng"]["cuda"][: torch.cuda.device_count()])
         except (RuntimeError, ValueError, KeyError, TypeError) as error:
             raise CheckpointError(
                 f"{file} does not fit this config ({' '.join(str(error).split())[:300]}); resume "

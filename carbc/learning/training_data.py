@@ -325,13 +325,13 @@ class Validation:
         self.recurrent = recurrent
 
     @torch.no_grad()
-    def __call__(self, loss) -> dict[str, float]:
+    def __call__(self, loss, device: torch.device | str = "cpu") -> dict[str, float]:
         loss.network.eval()
         totals: dict[str, float] = {}
         with set_recurrent_mode(True):
             for chunk in self.chunks:
                 batch = self.stack(chunk).unsqueeze(0) if self.recurrent else self.stack(chunk)  # one sequence [1, T]
-                for key, value in loss(batch).items():
+                for key, value in loss(batch.to(device)).items():
                     totals[key] = totals.get(key, 0.0) + float(value) * len(chunk)
         loss.network.train()
         return {key: value / len(self.rows) for key, value in totals.items()}

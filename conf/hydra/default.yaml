@@ -18,7 +18,7 @@ job:
       item_sep: __
       # bookkeeping: where and how fast a job runs, not what it trains
       exclude_keys: [experiment, task_name, hparams_search, hydra/launcher, paths.root_dir, data.store, workers,
-                     train.threads, resume]
+                     train.threads, train.device, resume]
 callbacks:
   sweep_report:
     _target_: carbc.reports.sweep.SweepReport

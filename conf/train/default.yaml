@@ -5,6 +5,8 @@ sequence_length: 16     # recurrent networks only: consecutive steps of one epis
 eval_every: 500         # validation loss / metrics every this many steps (and at the end)
 log_every: 50
 threads: 2              # torch intra-op threads
+device: auto            # auto (cuda when torch sees a GPU) | cpu | cuda | cuda:<index>: batches, network, loss, optimiser
+deterministic: false    # torch's deterministic algorithms (CUDA; CPU training is bit-reproducible anyway)
 init_from: null         # a run directory or checkpoint.pt whose weights to start from (fine-tuning)
 scheduler:              # optional learning-rate schedule (null = constant)
   _target_: torch.optim.lr_scheduler.CosineAnnealingLR
