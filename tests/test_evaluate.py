@@ -287,3 +287,35 @@ def test_benchmark_seeds_are_held_out():
         | set(range(400000, 401000))
     )
     assert not set(seeds) & used
+
+
+def test_a_multirun_evaluates_several_runs_through_the_cluster_launcher(tiny, tmp_path):
+    """``python -m carbc.evaluate -m run_dir=<a>,<b> hydra/launcher=cluster_local``: each run scored in its own job."""
+    runs = [tiny["run"], tmp_path / "second"]
+    train_tiny(tiny["store"], runs[1], "seed=1")
+    for run_dir in runs:  # only this command's reports count
+        for report in (run_dir / "eval").glob("multi.*"):
+            report.unlink()
+    done = _evaluate(
+        "-m",
+        "policy=run",
+        f"run_dir={runs[0]},{runs[1]}",
+        "hydra/launcher=cluster_local",
+        "protocol=leaderboard",
+        "protocol.name=multi",
+        "protocol.seeds=[1000]",
+        "protocol.max_steps=10",
+        "benchmark=null",
+        "compare_expert=false",
+        "plots=false",
+        "video.episodes=[]",
+        "workers=1",
+        f"paths.root_dir='{tmp_path}'",
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    sweeps = list((tmp_path / "experiments" / "evaluate" / "multirun").iterdir())
+    assert len(sweeps) == 1 and len([d for d in sweeps[0].iterdir() if d.name[:2] in ("0_", "1_")]) == 2
+    for run_dir in runs:
+        report = json.loads((run_dir / "eval" / "multi.json").read_text())
+        assert report["run_dir"] == str(run_dir) and report["summary"]["episodes"] == 1
