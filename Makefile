@@ -65,5 +65,5 @@ lock: $(STAMP) ## Rewrite constraints.txt from the installed environment
 clean: ## Remove the virtual environment and caches (keeps experiments/)
 	rm -rf $(VENV) .pytest_cache carbc.egg-info
 
-bench: $(STAMP) ## Speed and size ratios side by side in one run (env, 2 vs 1 workers, training, bytes, inference) -> experiments/bench/bench.json
+bench: $(STAMP) ## Speed and size ratios side by side in one run (env, worker scaling vs plain gymnasium, training, memory, inference) -> experiments/bench/bench.json
 	$(PY) -m carbc.bench $(ARGS)

@@ -12,7 +12,9 @@ row                     measured                                         baselin
                         action, steps/s                                  same action, seeds, steps
 ``gymenv``              TorchRL ``GymEnv`` with no transform, same loop   the same plain gymnasium         (info)
 ``collect``             carbc expert collection (one process), steps/s   expert on plain gymnasium        (info)
-``evaluate``            :func:`carbc.reports.scoring.score` on 2 workers         the same on 1 worker             >= 1.8
+``scaling_<w>``         evaluation speed-up on w workers over 1          plain gymnasium's speed-up,      >= 0.90
+                        (:func:`carbc.reports.scoring.score`), w = 2 ..  w processes over 1, same
+                        the cores available                              episodes
 ``training``            samples/s through the real path (``build_rows``  plain PyTorch loop, same net,    >= 0.85
                         + ``make_buffer`` + ``CloningLoss`` + optimiser)  pre-built tensors in RAM
 ``image_cache``         the same real path (images built per sample)     the real path with              >= 0.85
@@ -70,6 +72,7 @@ from carbc.reports.scoring import score
 from carbc.sim.env import make_env, observation_channels, torch_threads
 from carbc.sim.expert import ScriptedExpert
 from carbc.sim.transforms import SENSOR_NAMES
+from carbc.sim.workers import available_cores
 
 __all__ = [
     "BENCH_OVERRIDES",
@@ -78,9 +81,9 @@ __all__ = [
     "Stopwatch",
     "bench_collect",
     "bench_env",
-    "bench_evaluate",
     "bench_inference",
     "bench_memory",
+    "bench_scaling",
     "bench_storage",
     "bench_training",
     "main",
@@ -102,8 +105,8 @@ class Sizes:
     block: int = 50  # env and inference rows: steps per block
     episode_steps: int = 300  # collect and evaluate rows: steps per episode at most
     train_block: int = 10  # training row: gradient steps per block
-    evaluate_rounds: int = 2  # evaluate row: alternations of the 1- and 2-worker measurement
-    evaluate_episodes: int = 4  # evaluate row: episodes per measurement (even: 2 workers get equal shares)
+    evaluate_rounds: int = 2  # scaling rows: alternations of every worker count, carbc and plain
+    evaluate_episodes: int = 4  # scaling rows: twice the episodes per worker in each measurement
     memory_frames: tuple[int, int] = (2000, 8000)  # memory rows: the two store sizes (frames)
     memory_steps: int = 20  # memory rows: gradient steps after the data is built
 
@@ -403,31 +406,62 @@ def untrained_run(run_dir: Path, cfg: DictConfig) -> Path:
     return run_dir
 
 
-def bench_evaluate(run_dir: Path, sizes: Sizes) -> Row:
-    """Row ``evaluate``: a policy scored by :func:`carbc.reports.scoring.score` on 2 worker processes over 1.
+def _plain_episode(job: tuple[str, int, int]) -> int:
+    """One plain gymnasium episode (``job = (env id, seed, steps)``) with the fixed action; its step count."""
+    env_id, seed, steps = job
+    env = RawCarRacing(env_id)
+    env.reset(seed)
+    env.steps(steps)
+    env.env.close()
+    return steps
 
-    The same seeds on both sides, the two alternating. Worker start-up is included
-    (it is what a user waits for), except the forkserver's one-time start, done first.
+
+def _plain_processes(env_id: str, seeds: list[int], steps: int, workers: int) -> int:
+    """Plain gymnasium episodes spread over a fresh pool of ``workers`` processes (the scaling baseline)."""
+    jobs = [(env_id, seed, steps) for seed in seeds]
+    if workers == 1:
+        return sum(map(_plain_episode, jobs))
+    with multiprocessing.get_context("forkserver").Pool(workers) as pool:
+        return sum(pool.imap_unordered(_plain_episode, jobs))
+
+
+def bench_scaling(run_dir: Path, env_id: str, sizes: Sizes, cores: int | None = None) -> list[Row]:
+    """Rows ``scaling_<w>`` for 2 .. ``cores`` workers: carbc's evaluation speed-up over 1 worker
+    (:func:`carbc.reports.scoring.score`, worker start-up included) over plain gymnasium's, the
+    same episodes spread over as many plain processes. Each worker count gets
+    ``evaluate_episodes / 2`` episodes per worker; the two sides alternate.
     """
+    cores = cores or available_cores()
     driver = {"kind": "run", "run_dir": str(run_dir)}
-    seeds = [BENCH_SEEDS_START + i for i in range(sizes.evaluate_episodes)]
-    score(driver, seeds[:2], 1, workers=2)  # start the forkserver (imports carbc once per session)
+    per_worker = max(1, sizes.evaluate_episodes // 2)
+    score(driver, [BENCH_SEEDS_START, BENCH_SEEDS_START + 1], 1, workers=2)  # start the forkserver once
     watch = Stopwatch()
 
-    def scored(workers: int) -> int:
-        return sum(s.steps for s in score(driver, seeds, sizes.episode_steps, workers))
+    def seeds(workers: int) -> list[int]:
+        return [BENCH_SEEDS_START + i for i in range(per_worker * workers)]
+
+    def carbc_steps(workers: int) -> int:
+        return sum(s.steps for s in score(driver, seeds(workers), sizes.episode_steps, workers))
 
     for turn in range(sizes.evaluate_rounds):
-        watch.alternate({"1 worker": lambda: scored(1), "2 workers": lambda: scored(2)}, turn)
-    return Row(
-        "evaluate",
-        "carbc.reports.scoring.score, 2 workers",
-        watch.rate("2 workers"),
-        "the same, 1 worker",
-        watch.rate("1 worker"),
-        "steps/s",
-        1.8,
-    )
+        contenders = {}
+        for w in range(1, cores + 1):
+            contenders[f"carbc {w}"] = lambda w=w: carbc_steps(w)
+            contenders[f"plain {w}"] = lambda w=w: _plain_processes(env_id, seeds(w), sizes.episode_steps, w)
+        watch.alternate(contenders, turn)
+    rate = watch.rate
+    return [
+        Row(
+            f"scaling_{w}",
+            f"carbc evaluation steps/s, {w} workers ÷ 1 ({rate(f'carbc {w}'):.0f} ÷ {rate('carbc 1'):.0f})",
+            rate(f"carbc {w}") / rate("carbc 1"),
+            f"plain gymnasium, {w} processes ÷ 1 ({rate(f'plain {w}'):.0f} ÷ {rate('plain 1'):.0f})",
+            rate(f"plain {w}") / rate("plain 1"),
+            "x 1 worker",
+            0.9,
+        )
+        for w in range(2, cores + 1)
+    ]
 
 
 # ------------------------------------------------------------------------- training
@@ -627,7 +661,6 @@ ROW_ORDER = (
     "env",
     "gymenv",
     "collect",
-    "evaluate",
     "training",
     "image_cache",
     "memory",
@@ -653,7 +686,7 @@ def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
         rows["memory"], rows["memory_cache"], peaks = bench_memory(tmp, episodes, [*BENCH_OVERRIDES, *overrides], sizes)
         run_dir = untrained_run(tmp, cfg)
         rows["inference"], rows["network"] = bench_inference(run_dir, env_cfg, sizes)
-        rows["evaluate"] = bench_evaluate(run_dir, sizes)
+        scaling = bench_scaling(run_dir, env_cfg["id"], sizes)
     settings = {
         "sizes": asdict(sizes),
         "overrides": [*BENCH_OVERRIDES, *overrides],
@@ -667,7 +700,7 @@ def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
         "machine": {"cpus": torch.get_num_threads(), "platform": platform.platform(), "python": sys.version.split()[0]},
         "versions": package_versions(),
     }
-    return [rows[name] for name in ROW_ORDER], settings
+    return [*(rows[name] for name in ROW_ORDER), *scaling], settings
 
 
 def _number(value: float) -> str:

@@ -8,6 +8,7 @@ import math
 import pytest
 
 from carbc.bench import ROW_ORDER, Row, main
+from carbc.sim.workers import available_cores
 
 
 def test_row_bounds_read_the_right_way():
@@ -27,8 +28,9 @@ def quick_bench(tmp_path_factory):
 
 def test_quick_bench_writes_every_row_as_json(quick_bench):
     rows, written = quick_bench
-    assert [row.name for row in rows] == list(ROW_ORDER)
-    assert [row["name"] for row in written["rows"]] == list(ROW_ORDER)
+    names = [*ROW_ORDER, *(f"scaling_{w}" for w in range(2, available_cores() + 1))]  # 2 .. the cores present
+    assert [row.name for row in rows] == names
+    assert [row["name"] for row in written["rows"]] == names
     for row in written["rows"]:
         assert row["measured_value"] > 0 and row["baseline_value"] > 0 and math.isfinite(row["ratio"])
         assert row["ratio"] == pytest.approx(row["measured_value"] / row["baseline_value"])
