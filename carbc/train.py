@@ -30,7 +30,6 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torchrl.modules import set_recurrent_mode
 from tqdm.auto import tqdm
@@ -39,6 +38,7 @@ from carbc.config import user_errors
 from carbc.demos.store import DemoDataError, package_versions
 from carbc.files import write_json
 from carbc.learning.checkpoints import LAST, CheckpointError
+from carbc.learning.loggers import close_logger, make_logger
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import make_policy
 from carbc.learning.trainer import (
@@ -72,7 +72,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     policy.network.to(device)
     loss = CloningLoss(policy.scores_module, policy.codec, weight=data.loss_weight).to(device)
     optimizer, scheduler = make_optimizer(cfg, policy.network)
-    logger = instantiate(cfg.logger, log_dir=str(run_dir))
+    logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     info = {"git": git_state(), "versions": package_versions(), "data": data.manifest()}
     write_json(run_dir / "run_info.json", info)
     run = RunState(run_dir, policy, optimizer, scheduler, generator, OmegaConf.to_container(cfg, resolve=True), info)
@@ -133,6 +133,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
         "total_seconds": time.perf_counter() - started,
     }
     write_json(run_dir / "summary.json", summary)
+    close_logger(logger)
     return summary
 
 

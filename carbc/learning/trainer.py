@@ -24,6 +24,7 @@ from torchrl.record.loggers import CSVLogger
 
 from carbc.files import atomic_write_text
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
+from carbc.learning.loggers import check_logger
 from carbc.learning.policy import Policy, build_codec
 from carbc.sim.env import observation_channels
 from carbc.sim.workers import worker_count
@@ -54,6 +55,7 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(f"{key}={value} must be a whole number >= 1")
     worker_count(cfg.workers)
     training_device(cfg)
+    check_logger(cfg.logger)
     lr = cfg.optimizer.get("lr")
     if lr is not None and not (isinstance(lr, int | float) and not isinstance(lr, bool) and lr > 0):
         raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")

@@ -1,4 +1,4 @@
-# TorchRL's TensorBoard logger (needs `pip install tensorboard`, or `pip install -e '.[tensorboard]'`):
+# TorchRL's TensorBoard logger (pip install -e '.[tensorboard]'):
 # tensorboard --logdir <run dir>/metrics
 _target_: torchrl.record.loggers.TensorboardLogger
 exp_name: metrics
