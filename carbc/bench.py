@@ -264,7 +264,7 @@ def bench_env(env_cfg: dict, sizes: Sizes) -> tuple[Row, Row]:
     return (
         Row(
             "env",
-            "make_env pipeline (gray, 4-frame stack, sensors), env.step loop",
+            f"make_env pipeline ({env_cfg['color']}, {env_cfg['frame_stack']}-frame stack, sensors), env.step loop",
             watch.rate("pipeline"),
             "plain gymnasium CarRacing-v3",
             watch.rate("raw"),
@@ -421,8 +421,12 @@ def _plain_processes(env_id: str, seeds: list[int], steps: int, workers: int) ->
     jobs = [(env_id, seed, steps) for seed in seeds]
     if workers == 1:
         return sum(map(_plain_episode, jobs))
-    with multiprocessing.get_context("forkserver").Pool(workers) as pool:
+    pool = multiprocessing.get_context("forkserver").Pool(workers)
+    try:
         return sum(pool.imap_unordered(_plain_episode, jobs))
+    finally:
+        pool.close()  # a clean exit, not the context manager's terminate()
+        pool.join()
 
 
 def bench_scaling(run_dir: Path, env_id: str, sizes: Sizes, cores: int | None = None) -> list[Row]:
