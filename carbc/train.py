@@ -93,7 +93,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     ):
         for step in bar:
             batch = data.buffer.sample() if sequence is None else data.buffer.sample().reshape(-1, sequence)
-            batch = batch.to(device, non_blocking=True)
+            if device.type != "cpu":  # sampled on the CPU; no per-step copy there
+                batch = batch.to(device, non_blocking=True)
             with set_recurrent_mode(True):  # a recurrent policy trains on [B, T] sequences
                 out = loss(batch)
             optimizer.zero_grad()
