@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install train dagger teach sweep evaluate report demos test test-slow lint format expert-score bench lock clean
+.PHONY: help install train dagger teach correct sweep evaluate report demos test test-slow lint format expert-score bench lock clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -27,6 +27,10 @@ dagger: $(STAMP) ## DAgger with the scripted expert: rounds of mixture rollouts,
 
 teach: $(STAMP) ## Drive CarRacing yourself (arrows; TAB save, SPACE new track, ESC quit) into experiments/demos/<name>/ (ARGS=overrides)
 	$(PY) -m carbc.teach $(ARGS)
+
+correct: $(STAMP) ## A run's policy drives, you take over with the arrows (RUN=<run dir>); takeovers go to experiments/demos/corrections/
+	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make correct RUN=experiments/train/<date>_<time>" >&2; exit 2; }
+	$(PY) -m carbc.teach mode=correct "run_dir=$(RUN)" $(ARGS)
 
 sweep: $(STAMP) ## The default sweep: the 4 heads x {none, mirror} augmentation, then report.md/png in its sweep dir (ARGS=overrides)
 	$(PY) -m carbc.train -m experiment=heads_sweep $(ARGS)

@@ -13,6 +13,14 @@ visited state, aggregates those labelled frames and retrains:
   (tagged with their round in the store's manifest), train again (fine-tuning the
   previous round's weights when ``dagger.fine_tune``) and score on ``protocol``.
 
+``dagger.labels=takeover`` is human-gated DAgger (HG-DAgger, Kelly et al., 2019) with
+the scripted expert as the person: in each round the learner drives and the expert
+takes the wheel only outside the corridor of ``conf/gate/``, through ``make correct``'s
+own session (:class:`carbc.teach.Teacher` with :class:`~carbc.sim.takeover.ExpertTakeover`).
+Only the takeover steps are labelled; they are appended to ``data/corrections/`` (a
+``source: correction`` store) and each round fine-tunes on the demonstrations plus
+every correction so far (``data.extra_stores``), validating on the demonstrations alone.
+
 Everything lands in one run directory: ``round_<i>/`` (a complete training run),
 ``data/aggregate/`` (the aggregated store, rewritten each round; its manifest's
 ``rounds`` tags each episode with the round that added it), ``dagger.json`` (per-round
@@ -23,6 +31,7 @@ frames it took to reach 0.95 × the expert), ``plots/dagger.png`` and ``checkpoi
 
 from __future__ import annotations
 
+import json
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -35,17 +44,18 @@ from tensordict import TensorDict, TensorDictBase
 
 from carbc.config import user_errors
 from carbc.demos.collection import obtain_store
-from carbc.demos.store import DemoDataError, DemoStore, episode_frames
+from carbc.demos.store import DemoDataError, DemoStore, append_episodes, episode_frames
 from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError
-from carbc.learning.policy import load_policy
+from carbc.learning.policy import load_driver, load_policy
 from carbc.reports.protocols import expert_reference
 from carbc.sim.env import make_env
 from carbc.sim.expert import ExpertAction
+from carbc.sim.takeover import ExpertTakeover
 from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 
-__all__ = ["MixturePolicy", "beta_schedule", "dagger_episode", "main", "run_dagger"]
+__all__ = ["MixturePolicy", "beta_schedule", "dagger_episode", "main", "run_dagger", "takeover_episode"]
 
 
 def beta_schedule(schedule: Mapping, rounds: int) -> list[float]:
@@ -108,19 +118,74 @@ def dagger_episode(job: tuple) -> tuple[TensorDict, torch.Tensor, int]:
     return frames, rollout["action"].clone(), policy.expert_steps
 
 
-def _round_cfg(cfg: DictConfig, store: Path, init_from: Path | None, steps: int) -> DictConfig:
+def takeover_episode(job: tuple) -> dict:
+    """One HG-DAgger episode: ``job = (env_cfg, expert_cfg, gate_cfg, learner_run_dir, seed, max_steps)``.
+
+    The learner drives and the expert takes over outside the gate's corridor, in
+    ``make correct``'s session without a window. Returns the saved run
+    (:attr:`carbc.teach.Teacher.saved`): its takeover episodes and manifest lists.
+    """
+    from carbc.teach import Teacher, make_teach_env  # a pygame window's module: loaded only where it runs
+
+    env_cfg, expert_cfg, gate_cfg, learner_run_dir, seed, max_steps = job
+    env = make_teach_env(env_cfg["id"], render_mode=None, max_steps=int(max_steps))
+    try:
+        teacher = Teacher(
+            env,
+            None,
+            max_steps=int(max_steps),
+            seed=seed,
+            driver=load_driver(learner_run_dir),
+            takeover=ExpertTakeover(expert_cfg, gate_cfg),
+            corrected_run=str(learner_run_dir),
+            runs=1,
+        )
+        teacher.run()
+    finally:
+        env.close()
+    return teacher.saved[0]
+
+
+def _round_cfg(
+    cfg: DictConfig, store: Path, init_from: Path | None, steps: int, extra: Path | None = None
+) -> DictConfig:
     round_cfg = cfg.copy()
     round_cfg.data.store = str(store)
+    if extra is not None:  # HG-DAgger: the corrections train, the demonstrations validate
+        round_cfg.data.extra_stores = [*cfg.data.extra_stores, str(extra)]
+        round_cfg.data.val_from = "store"
     round_cfg.train.steps = steps
     round_cfg.train.init_from = str(init_from) if init_from is not None else None
     return round_cfg
+
+
+def _first_round(cfg: DictConfig, store: Path, out: Path, protocol: str) -> dict:
+    """Round 0: train on the demonstrations, or copy ``dagger.start_from`` (a run scored on ``protocol``)."""
+    start = cfg.dagger.get("start_from")
+    if not start:
+        return run_training(_round_cfg(cfg, store, None, int(cfg.train.steps)), out)
+    start = Path(start)
+    if not (start / CHECKPOINT).is_file() or not (start / "summary.json").is_file():
+        raise CheckpointError(
+            f"dagger.start_from={start} is not a finished training run (no {CHECKPOINT} / summary.json)"
+        )
+    summary = json.loads((start / "summary.json").read_text())
+    if summary.get("protocol") != protocol:
+        raise ValueError(
+            f"dagger.start_from={start} was scored on {summary.get('protocol')!r}, not protocol={protocol}; "
+            f"score it there first (python -m carbc.evaluate ... protocol={protocol}) or pick that protocol"
+        )
+    shutil.copytree(start, out)
+    return summary
 
 
 def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     """All rounds into ``run_dir``; returns the per-round record (also ``dagger.json``)."""
     run_dir = Path(run_dir)
     d = cfg.dagger
-    betas = beta_schedule(d.beta, int(d.rounds))
+    betas = beta_schedule(d.beta, int(d.rounds))  # HG-DAgger (labels=takeover) ignores β: its gate decides
+    if d.labels not in ("expert", "takeover"):
+        raise ValueError(f"dagger.labels={d.labels!r} is not one of expert (DAgger), takeover (HG-DAgger)")
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     expert_cfg = OmegaConf.to_container(cfg.expert, resolve=True)
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
@@ -139,7 +204,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
         "rounds": [],
     }
 
-    summary = run_training(_round_cfg(cfg, demos.path, None, int(cfg.train.steps)), run_dir / "round_0")
+    summary = _first_round(cfg, demos.path, run_dir / "round_0", protocol["name"])
     record["rounds"].append(
         {
             "round": 0,
@@ -154,52 +219,79 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     record["labelled_frames_to_95pct_expert"] = 0 if summary["score"] >= 0.95 * record["expert_score"] else None
     write_json(run_dir / "dagger.json", record)
     labelled = 0
+    takeovers = d.labels == "takeover"
+    corrections = run_dir / "data" / "corrections"
     for i, beta in enumerate(betas, start=1):
         count = int(d.episodes)
         seeds = [int(d.first_seed) + (i - 1) * count + k for k in range(count)]
-        jobs = [
-            (env_cfg, expert_cfg, str(run_dir / f"round_{i - 1}"), beta, seed, int(d.max_steps), len(episodes) + k)
-            for k, seed in enumerate(seeds)
-        ]
-        results = map_episodes(
-            dagger_episode,
-            jobs,
-            workers=worker_count(cfg.workers),
-            desc=f"dagger round {i} (β={beta:.2f})",
-            steps_of=lambda r: len(r[0]),
-        )
-        new = [frames for frames, _, _ in results]
-        new_frames = sum(len(f) for f in new)
-        expert_steps = sum(steps for _, _, steps in results)
-        episodes += new
-        rounds_of += [i] * count
-        seeds_of += seeds
+        learner = str(run_dir / f"round_{i - 1}")
+        workers = worker_count(cfg.workers)
+        if takeovers:
+            gate_cfg = OmegaConf.to_container(cfg.gate, resolve=True)
+            jobs = [(env_cfg, expert_cfg, gate_cfg, learner, seed, int(d.max_steps)) for seed in seeds]
+            runs = map_episodes(
+                takeover_episode,
+                jobs,
+                workers=workers,
+                desc=f"hg-dagger round {i}",
+                steps_of=lambda r: r["lists"]["runs"][0]["steps"],
+            )
+            new = [episode for run in runs for episode in run["episodes"]]
+            new_frames = expert_steps = sum(len(e) for e in new)
+            lists = {key: [v for run in runs for v in run["lists"][key]] for key in runs[0]["lists"]}
+            lists["rounds"] = [i] * len(new)
+            info = {"max_steps": int(d.max_steps), "expert": expert_cfg, "gate": gate_cfg}
+            store = (
+                append_episodes(corrections, "correction", new, lists, info) if new or corrections.exists() else None
+            )
+            data_store, extra = demos.path, (store.path if store is not None else None)
+            total = len(demos) + (len(store) if store is not None else 0)
+        else:
+            jobs = [
+                (env_cfg, expert_cfg, learner, beta, seed, int(d.max_steps), len(episodes) + k)
+                for k, seed in enumerate(seeds)
+            ]
+            results = map_episodes(
+                dagger_episode,
+                jobs,
+                workers=workers,
+                desc=f"dagger round {i} (β={beta:.2f})",
+                steps_of=lambda r: len(r[0]),
+            )
+            new = [frames for frames, _, _ in results]
+            new_frames = sum(len(f) for f in new)
+            expert_steps = sum(steps for _, _, steps in results)
+            episodes += new
+            rounds_of += [i] * count
+            seeds_of += seeds
+            store = DemoStore.write(
+                run_dir / "data" / "aggregate",
+                episodes,
+                overwrite=True,
+                info={
+                    "source": "dagger",
+                    "seeds": seeds_of,
+                    "rounds": rounds_of,
+                    "expert": expert_cfg,
+                    "max_steps": int(d.max_steps),
+                    "demonstrations": str(demos.path),
+                },
+            )
+            data_store, extra, total = store.path, None, len(store)
         labelled += new_frames
-        store = DemoStore.write(
-            run_dir / "data" / "aggregate",
-            episodes,
-            overwrite=True,
-            info={
-                "source": "dagger",
-                "seeds": seeds_of,
-                "rounds": rounds_of,
-                "expert": expert_cfg,
-                "max_steps": int(d.max_steps),
-                "demonstrations": str(demos.path),
-            },
-        )
         init = run_dir / f"round_{i - 1}" / CHECKPOINT if d.fine_tune else None
         steps = int(d.steps_per_round) if d.fine_tune else int(cfg.train.steps)
-        summary = run_training(_round_cfg(cfg, store.path, init, steps), run_dir / f"round_{i}")
+        summary = run_training(_round_cfg(cfg, data_store, init, steps, extra), run_dir / f"round_{i}")
         record["rounds"].append(
             {
                 "round": i,
-                "beta": beta,
+                "beta": None if takeovers else beta,
                 "new_frames": new_frames,
                 "labelled_frames": labelled,
                 "expert_steps": expert_steps,
-                "total_frames": len(store),
+                "total_frames": total,
                 "score": summary["score"],
+                **({"takeovers": sum(r["lists"]["runs"][0]["takeovers"] for r in runs)} if takeovers else {}),
             }
         )
         record["labelled_frames_to_95pct_expert"] = next(

@@ -5,4 +5,5 @@
 defaults:
   - train
   - override dagger: default
+  - override gate: default # the takeover corridor (dagger.labels=takeover only)
   - _self_

@@ -15,6 +15,7 @@ defaults:
   - paths: default
   - hydra: default
   - dagger: null           # DAgger's rounds: python -m carbc.dagger picks dagger=default
+  - gate: null             # HG-DAgger's corridor: python -m carbc.dagger picks gate=default
   - experiment: null
   - hparams_search: null   # hparams_search=optuna: an Optuna search (a multirun)
 

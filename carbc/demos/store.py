@@ -45,9 +45,11 @@ __all__ = [
     "DemoStore",
     "PartialStore",
     "PixelTable",
+    "append_episodes",
     "concat_episodes",
     "episode_frames",
     "load_episode",
+    "load_own_store",
     "package_versions",
     "save_episode",
 ]
@@ -90,6 +92,56 @@ def episode_frames(pixels, action, reward, episode: int) -> TensorDict:
         done=done,
         batch_size=[n],
     )
+
+
+def load_own_store(path: str | os.PathLike, source: str) -> DemoStore | None:
+    """The ``source`` store at ``path`` to append to, or None if there is none yet.
+
+    Only a store of that source is appended to (a human store by ``make teach``, a
+    correction store by ``make correct``); anything else there is an error naming it.
+    """
+    path = Path(path)
+    if not path.exists():
+        return None
+    if not (path / MANIFEST).is_file():
+        kind = "a file" if path.is_file() else "a folder without manifest.json"
+        raise DemoDataError(
+            f"{path} exists but is not a demonstration store ({kind}); choose another name= or move it away"
+        )
+    store = DemoStore.load(path)
+    found = store.manifest.get("source")
+    if found != source:
+        raise DemoDataError(
+            f"{path} is a {found!r} store, not a {source!r} one; only stores of that kind are appended to, "
+            "choose another name="
+        )
+    lengths, seeds = store.manifest.get("episode_lengths", []), store.manifest.get("seeds", [])
+    if sum(lengths) != len(store) or len(seeds) != len(lengths):
+        raise DemoDataError(f"{path / MANIFEST}: episode_lengths / seeds do not match its frames; re-create the store")
+    return store
+
+
+def append_episodes(
+    path: str | os.PathLike, source: str, episodes: Sequence[TensorDict], lists: dict[str, list], info: dict
+) -> DemoStore:
+    """Append ``episodes`` to the ``source`` store at ``path`` (created if absent), rewriting it atomically.
+
+    Args:
+        episodes: new episodes (:func:`episode_frames`); they are renumbered after the stored ones.
+        lists: manifest lists extended by the new entries (``seeds``: one per episode, and
+            any per-episode or per-run tags); a list the old manifest lacks starts empty.
+        info: other manifest fields, written as given.
+    """
+    old = load_own_store(path, source)
+    kept = list(old.frames.split(old.manifest["episode_lengths"], 0)) if old is not None else []
+    new = []
+    for offset, episode in enumerate(episodes):
+        episode = episode.clone()
+        episode["episode"] = torch.full_like(episode["episode"], len(kept) + offset)
+        new.append(episode)
+    manifest = old.manifest if old is not None else {}
+    merged = {key: [*manifest.get(key, []), *values] for key, values in lists.items()}
+    return DemoStore.write(path, [*kept, *new], info={**info, "source": source, **merged}, overwrite=True)
 
 
 def concat_episodes(frame_sets: Sequence[TensorDict]) -> TensorDict:

@@ -390,6 +390,16 @@ def configured_buffer(
     )
 
 
+def _validated_count(data_cfg, stores: Sequence[DemoStore], count: int) -> int:
+    """How many leading episodes the validation split is taken from (``data.val_from``)."""
+    where = data_cfg.get("val_from", "all")
+    if where == "all":
+        return count
+    if where == "store":
+        return int(stores[0].manifest["episodes"])
+    raise ValueError(f"data.val_from={where!r} is not one of all (every store), store (data.store only)")
+
+
 def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
     """Stores -> rows -> the training buffer and the validation set (``cfg``: data, env, augmentation, train)."""
     stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]
@@ -404,7 +414,8 @@ def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
             f"validating on the last {fraction:.0%} of each run instead (data.val_tail)"
         )
     else:
-        train_eps, val_eps = split_episodes(range(count), val_episodes)
+        train_eps, val_eps = split_episodes(range(_validated_count(cfg.data, stores, count)), val_episodes)
+        train_eps += list(range(len(train_eps) + len(val_eps), count))  # data.val_from=store: the extra stores train
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     aug = cfg.augmentation
     rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))

@@ -140,6 +140,8 @@ class ScriptedExpert:
         self._steer = 0.0
         self._steps = 0
         self.style = 0  # which line is driven (0 = the racing line, or: 0 left / 1 right)
+        self.offset = 0.0  # the car's distance from the line at the last act() (m, left > 0)
+        self.heading_error = 0.0  # the angle between the car and the line there (rad)
 
     # ------------------------------------------------------------------ track
     def _load_track(self, track) -> None:
@@ -219,6 +221,19 @@ class ScriptedExpert:
         reachable[travelled >= c.horizon] = np.inf
         return np.minimum(reachable.min(axis=1), c.max_speed)
 
+    def _measure_deviation(self, index: int, position: np.ndarray, forward: np.ndarray) -> None:
+        """Where the car is against the line: ``offset`` (m, left > 0) and ``heading_error`` (rad).
+
+        Measured at the rear axle, the point pure pursuit steers, from the line's segment
+        that starts at the nearest waypoint. A takeover gate reads them
+        (:class:`carbc.sim.takeover.ExpertTakeover`).
+        """
+        segment = self._points[(index + 1) % len(self._points)] - self._points[index]
+        tangent = segment / max(float(np.linalg.norm(segment)), 1e-6)
+        relative = position - self._points[index]
+        self.offset = float(tangent[0] * relative[1] - tangent[1] * relative[0])
+        self.heading_error = abs(math.atan2(forward[0] * tangent[1] - forward[1] * tangent[0], forward @ tangent))
+
     def _target_speed(self, index: int) -> float:
         return float(self._speed_profile[index])
 
@@ -238,6 +253,7 @@ class ScriptedExpert:
         speed = math.hypot(*hull.linearVelocity)
 
         index = self._nearest(position)
+        self._measure_deviation(index, position, forward)
         lookahead = min(c.lookahead_min + c.lookahead_gain * speed, c.lookahead_max)
         to_target = self._point_ahead(index, lookahead) - position
         distance = max(np.linalg.norm(to_target), 1e-6)

@@ -12,6 +12,7 @@ noise:                  # DART: noise on the executed steering while recording; 
   correlation: 0.9      # of successive values: slow drifts that the expert corrects (experiments/README.md, issue 15)
 extra_stores: []        # more stores appended to the training set, e.g. human runs (make teach)
 val_episodes: 2         # the last episodes (of all stores) validate: split by episode, never by frame...
+val_from: all           # all: the last val_episodes of all stores together | store: of data.store only (extra stores all train)
 val_tail: 0.1           # ...unless the stores hold too few: then the last 10 % of each run validates
 balance: none           # none | class_weights | sampler  (classification / multilabel heads)
 image_cache: false      # true: every training row's image built once, in RAM (faster sampling; 4 B per value per row)

@@ -1,0 +1,28 @@
+# @package _global_
+# HG-DAgger with scripted takeovers (issue 17; experiments/README.md): round 0 = the
+# policy DAgger's headline started from (small net, regression head, mirror copies,
+# 20 clean expert episodes), then 3 rounds of 8 episodes x <= 1000 steps in which the
+# learner drives and the expert takes the wheel only outside conf/gate's corridor.
+# Only the takeover steps are labelled (data/corrections/ in the run directory); each
+# round fine-tunes the last round's weights for 1500 steps on the demonstrations plus
+# every correction so far, and is scored on validation-50. Chosen before any run.
+#   python -m carbc.dagger experiment=hg_dagger
+#   (dagger.start_from=<a clean_small run scored on validation50> skips round 0's training)
+defaults:
+  - override /network: small
+  - override /head: regression
+  - override /augmentation: mirror
+  - override /protocol: validation50
+data:
+  noise:            # clean demonstrations, as in DAgger's headline
+    steer: 0.0
+    correlation: 0.0
+dagger:
+  labels: takeover
+  rounds: 3
+  episodes: 8
+  max_steps: 1000
+  first_seed: 600000
+  fine_tune: true
+  steps_per_round: 1500
+task_name: hg_dagger
