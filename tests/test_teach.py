@@ -195,7 +195,7 @@ def test_refuses_what_it_must_not_overwrite(env, tmp_path):
     expert = tmp_path / "expert"
     pixels = np.zeros((2, 96, 96, 3), dtype=np.uint8)
     DemoStore.write(expert, [episode_frames(pixels, np.zeros((2, 3)), np.zeros(2), 0)], info={"source": "expert"})
-    with pytest.raises(DemoDataError, match="not a .human. one"):
+    with pytest.raises(DemoDataError, match="not a 'human' one"):
         Teacher(env, expert)
     foreign = tmp_path / "foreign"
     foreign.mkdir()
