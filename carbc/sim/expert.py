@@ -224,14 +224,23 @@ class ScriptedExpert:
     def _measure_deviation(self, index: int, position: np.ndarray, forward: np.ndarray) -> None:
         """Where the car is against the line: ``offset`` (m, left > 0) and ``heading_error`` (rad).
 
-        Measured at the rear axle, the point pure pursuit steers, from the line's segment
-        that starts at the nearest waypoint. A takeover gate reads them
-        (:class:`carbc.sim.takeover.ExpertTakeover`).
+        Measured at the rear axle, the point pure pursuit steers, against the nearer of
+        the two line segments that meet at the nearest waypoint (the distance to the
+        polyline there, so a corner's waypoints do not inflate it). A takeover gate
+        reads them (:class:`carbc.sim.takeover.ExpertTakeover`).
         """
-        segment = self._points[(index + 1) % len(self._points)] - self._points[index]
-        tangent = segment / max(float(np.linalg.norm(segment)), 1e-6)
-        relative = position - self._points[index]
-        self.offset = float(tangent[0] * relative[1] - tangent[1] * relative[0])
+        n = len(self._points)
+        best = None
+        for a in ((index - 1) % n, index):
+            start, segment = self._points[a], self._points[(a + 1) % n] - self._points[a]
+            length = max(float(np.linalg.norm(segment)), 1e-6)
+            tangent = segment / length
+            along = min(max(float((position - start) @ tangent), 0.0), length)
+            distance = float(np.linalg.norm(position - (start + along * tangent)))
+            if best is None or distance < best[0]:
+                side = tangent[0] * (position - start)[1] - tangent[1] * (position - start)[0]
+                best = (distance, math.copysign(distance, side), tangent)
+        _, self.offset, tangent = best
         self.heading_error = abs(math.atan2(forward[0] * tangent[1] - forward[1] * tangent[0], forward @ tangent))
 
     def _target_speed(self, index: int) -> float:

@@ -33,8 +33,8 @@ __all__ = ["ExpertTakeover", "Gate"]
 class Gate:
     """The corridor (``conf/gate/``): when the expert takes over, and when it hands back."""
 
-    enter: float = 2.0  # take over beyond this distance from the racing line (m)
-    leave: float = 0.75  # hand back within this distance (m) ...
+    enter: float = 3.0  # take over beyond this distance from the racing line (m)
+    leave: float = 1.0  # hand back within this distance (m) ...
     heading: float = 0.6  # ... and within half this heading error; beyond it, take over (rad)
     min_steps: int = 10  # steps a takeover lasts at least
 
