@@ -404,7 +404,8 @@ class Teacher:
         """Drive until the session ends (at ``fps`` steps per second in a window); returns the runs saved."""
         if self.keyboard:
             print("teach: " + ", ".join(f"{key} {what}" for key, what in CONTROLS.items()), flush=True)
-        print(f"store {self.store_path} ({self.episodes} episodes so far); track seed {self.seed}", flush=True)
+        if self.store_path is not None:
+            print(f"store {self.store_path} ({self.episodes} episodes so far); track seed {self.seed}", flush=True)
         clock = pygame.time.Clock()
         window = getattr(self.env, "render_mode", None) == "human"
         while self.step():

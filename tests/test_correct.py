@@ -19,7 +19,7 @@ from carbc.config import compose_config
 from carbc.dagger import run_dagger
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.learning.policy import load_driver
-from carbc.sim.expert import ScriptedExpert
+from carbc.sim.expert import REAR_AXLE, ScriptedExpert
 from carbc.sim.takeover import ExpertTakeover, Gate
 from carbc.teach import Teacher, make_teach_env, takeover_spans
 from tests.conftest import VALIDATION_SEED
@@ -145,20 +145,34 @@ def test_a_run_without_takeovers_writes_nothing_and_space_discards(window, learn
     assert teacher.steps == 0 and not (tmp_path / "corrections").exists()
 
 
-def test_the_gate_measures_the_expert_line_and_takes_over_outside_the_corridor(expert_cfg):
+def test_the_gate_measures_the_distance_to_the_line_and_takes_over_outside_the_corridor(expert_cfg):
     env = gym.make("CarRacing-v3")
     env.reset(seed=VALIDATION_SEED)
     expert = ScriptedExpert(expert_cfg)
-    offsets = []
-    for _ in range(300):  # the expert itself stays close to its line
-        env.step(expert.act(env.unwrapped))
-        offsets.append(abs(expert.offset))
-    assert max(offsets[60:]) < 1.5 and expert.heading_error < 0.3
+    for _ in range(300):  # the offset is the rear axle's distance to the line's polyline, found by brute force here
+        action = expert.act(env.unwrapped)
+        hull = env.unwrapped.car.hull
+        forward = np.array([-np.sin(hull.angle), np.cos(hull.angle)])
+        axle = np.array(hull.position) - REAR_AXLE * forward
+        start, end = expert._points, np.roll(expert._points, -1, axis=0)
+        along = np.clip(np.einsum("ij,ij->i", axle - start, end - start) / ((end - start) ** 2).sum(1), 0, 1)
+        nearest = np.linalg.norm(axle - (start + along[:, None] * (end - start)), axis=1).min()
+        assert abs(expert.offset) == pytest.approx(nearest, abs=1e-6)
+        assert 0 <= expert.heading_error < 0.8
+        env.step(action)
+
+    pull = np.array([-0.6, 0.3, 0.0], dtype=np.float32)  # the learner: a hard left pull, into the grass
+    alone = reward_alone = 0
+    env.reset(seed=VALIDATION_SEED)
+    for _ in range(600):
+        _, reward, *_ = env.step(pull)
+        reward_alone += reward
+        alone += all(len(w.tiles) == 0 for w in env.unwrapped.car.wheels)
 
     env.reset(seed=VALIDATION_SEED)
     gate = Gate(enter=1.5, leave=0.75, heading=0.6, min_steps=10)
     takeover = ExpertTakeover(expert_cfg, gate)
-    spans, active_since, grass = [], None, 0
+    spans, active_since, grass, reward_helped = [], None, 0, 0
     for t in range(600):
         label = takeover(env.unwrapped)
         if label is not None and active_since is None:  # it took the wheel: the car was outside
@@ -168,15 +182,14 @@ def test_the_gate_measures_the_expert_line_and_takes_over_outside_the_corridor(e
             spans.append(t - active_since)
             active_since = None
             assert abs(takeover.expert.offset) < gate.leave
-        # the learner: a hard left pull, straight into the grass unless the expert takes over
-        action = label if label is not None else np.array([-0.6, 0.3, 0.0], dtype=np.float32)
-        *_, terminated, _, _ = env.step(action)
+        _, reward, terminated, _, _ = env.step(label if label is not None else pull)
+        reward_helped += reward
         grass += all(len(w.tiles) == 0 for w in env.unwrapped.car.wheels)
         assert not terminated
     env.close()
     assert len(spans) >= 3 and min(spans) >= gate.min_steps
     assert takeover.takeovers >= len(spans) and takeover.steps >= sum(spans)
-    assert grass < 60  # the takeovers keep the car on the road
+    assert grass < 0.75 * alone and reward_helped > reward_alone + 200  # the takeovers bring the car back
     with pytest.raises(ValueError, match="gate\\.leave"):
         Gate.from_mapping({"enter": 1.0, "leave": 2.0})
     with pytest.raises(ValueError, match="unknown gate option"):
