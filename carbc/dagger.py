@@ -198,7 +198,8 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     seeds_of = list(demos.manifest.get("seeds", [None] * len(episodes)))
     expert = expert_reference(protocol, env_cfg, expert_cfg, worker_count(cfg.workers), Path(cfg.paths.expert_cache))
     record = {
-        "betas": betas,
+        "labels": d.labels,
+        "betas": None if d.labels == "takeover" else betas,
         "protocol": protocol["name"],
         "expert_score": sum(s.reward for s in expert) / len(expert),
         "rounds": [],
@@ -312,7 +313,11 @@ def main(cfg: DictConfig) -> float:
     with user_errors(DemoDataError, CheckpointError, ValueError):
         record = run_dagger(cfg, run_dir)
     for r in record["rounds"]:
-        print(f"round {r['round']}  β {r['beta']:.2f}  frames {r['total_frames']}  score {r['score']:.2f}")
+        beta = f"β {r['beta']:.2f}  " if r["beta"] is not None else ""
+        print(
+            f"round {r['round']}  {beta}labelled {r['labelled_frames']}  frames {r['total_frames']}  "
+            f"score {r['score']:.2f}"
+        )
     print(f"expert on {record['protocol']}: {record['expert_score']:.2f}; run directory: {run_dir}")
     return record["rounds"][-1]["score"]
 

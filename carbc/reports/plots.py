@@ -550,13 +550,13 @@ def dagger_curve(record: Mapping[str, Any], out: str | os.PathLike) -> Path:
         ax.grid(alpha=0.3)
         frames = ax.twinx()
         frames.bar(x, [r["labelled_frames"] for r in rounds], alpha=0.2, color="gray", label="labelled frames")
-        frames.set_ylabel("labelled frames (cumulative)")
+        frames.set_ylabel("labelled frames (cumulative)")  # HG-DAgger: the takeover steps
         lines, labels = ax.get_legend_handles_labels()
         bars, bar_labels = frames.get_legend_handles_labels()
         ax.legend(lines + bars, labels + bar_labels, loc="lower right", fontsize="small")
         ax.set_zorder(frames.get_zorder() + 1)
         ax.patch.set_visible(False)
-        fig.suptitle("DAgger: score per round")
+        fig.suptitle(f"{'HG-DAgger' if record.get('labels') == 'takeover' else 'DAgger'}: score per round")
     return Path(out)
 
 
