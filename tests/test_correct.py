@@ -274,9 +274,14 @@ def test_hg_dagger_rounds_label_only_takeovers_and_fine_tune_on_them(store_path,
         "dagger.steps_per_round=4",
         *(f"gate.{k}={v}" for k, v in NARROW.items()),
     ]
-    cfg = compose_config("dagger", overrides)
-    run_dir = tmp_path / "hg"
-    record = run_dagger(cfg, run_dir)
+    done = subprocess.run(
+        [sys.executable, "-m", "carbc.dagger", *overrides], check=False, capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    (run_dir,) = (tmp_path / "experiments" / "dagger").iterdir()
+    record = json.loads((run_dir / "dagger.json").read_text())
+    assert f"round 1  labelled {record['rounds'][1]['labelled_frames']}  " in done.stdout
+    assert record["labels"] == "takeover" and record["betas"] is None
     corrections = DemoStore.load(run_dir / "data" / "corrections", verify=True)
     assert corrections.manifest["source"] == "correction" and corrections.manifest["gate"] == NARROW
     round_1 = record["rounds"][1]
@@ -293,7 +298,6 @@ def test_hg_dagger_rounds_label_only_takeovers_and_fine_tune_on_them(store_path,
     assert data["train_episodes"] == [
         e for e in range(demo_episodes + corrections.manifest["episodes"]) if e != demo_episodes - 1
     ]
-    assert json.loads((run_dir / "dagger.json").read_text())["rounds"] == record["rounds"]
 
     # dagger.start_from: an existing run as round 0, refused when scored on another protocol
     again = compose_config("dagger", [*overrides, f"dagger.start_from={run_dir / 'round_0'}", "dagger.rounds=0"])
