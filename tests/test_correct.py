@@ -23,7 +23,7 @@ from carbc.sim.expert import REAR_AXLE, ScriptedExpert
 from carbc.sim.takeover import ExpertTakeover, Gate
 from carbc.teach import Teacher, make_teach_env, takeover_spans
 from tests.conftest import VALIDATION_SEED
-from tests.test_teach import HEADLESS, press, release
+from tests.test_teach import HEADLESS, press, release, replay
 from tests.tiny import TINY, train_tiny
 
 SEED = 700400  # test seeds: 700000+, disjoint from the course and every carbc seed list
@@ -45,19 +45,6 @@ def window(monkeypatch):
     env = make_teach_env(render_mode="human", fps=1000)
     yield env
     env.close()
-
-
-def replay(seed: int, actions) -> tuple[np.ndarray, np.ndarray]:
-    """Frames shown before each action, and rewards, from plain gymnasium."""
-    env = gym.make("CarRacing-v3")
-    observation, _ = env.reset(seed=seed)
-    frames, rewards = [], []
-    for action in np.asarray(actions):
-        frames.append(observation)
-        observation, reward, *_ = env.step(action)
-        rewards.append(reward)
-    env.close()
-    return np.stack(frames), np.asarray(rewards, dtype=np.float32)
 
 
 def test_takeover_spans_split_the_recorded_steps_where_they_jump():
