@@ -439,6 +439,8 @@ def session(cfg: DictConfig) -> Teacher:
         raise ValueError(
             f"mode={cfg.mode!r} is not one of record (you drive), correct (a policy drives, you take over)"
         )
+    if cfg.mode == "record" and (cfg.run_dir or cfg.teacher != "human"):
+        raise ValueError("run_dir= and teacher= are for mode=correct (a policy drives); add mode=correct")
     driver = takeover = None
     if cfg.mode == "correct":
         if not cfg.run_dir:

@@ -233,6 +233,7 @@ def test_the_command_refuses_bad_input_with_one_line(learner_run, tmp_path):
         ("teacher=robot",): "teacher='robot'",
         ("window=false",): "window=false needs teacher=expert",
         ("teacher=expert", "gate.leave=9"): "gate.leave",
+        ("mode=record",): "add mode=correct",
     }
     for args, message in cases.items():
         run = _correct(learner_run, tmp_path, "seed=700600", *args)
