@@ -26,7 +26,8 @@ Everything lands in one run directory: ``round_<i>/`` (a complete training run),
 ``rounds`` tags each episode with the round that added it), ``dagger.json`` (per-round
 β, frame counts, scores, the expert's score on the same protocol, and the labelled
 frames it took to reach 0.95 × the expert), ``plots/dagger.png`` and ``checkpoint.pt``
-(the last round's, so ``load_driver(run_dir)`` drives it).
+(the last round's, or with ``dagger.final=best`` the best-scoring round's, named by
+``dagger.json``'s ``final_round``; ``load_driver(run_dir)`` drives it).
 """
 
 from __future__ import annotations
@@ -55,7 +56,15 @@ from carbc.sim.takeover import ExpertTakeover
 from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 
-__all__ = ["MixturePolicy", "beta_schedule", "dagger_episode", "main", "run_dagger", "takeover_episode"]
+__all__ = [
+    "MixturePolicy",
+    "beta_schedule",
+    "dagger_episode",
+    "final_round",
+    "main",
+    "run_dagger",
+    "takeover_episode",
+]
 
 
 def beta_schedule(schedule: Mapping, rounds: int) -> list[float]:
@@ -146,6 +155,20 @@ def takeover_episode(job: tuple) -> dict:
     return teacher.saved[0]
 
 
+def final_round(record: Mapping, final: str) -> int:
+    """The round whose policy the run keeps: ``last``, or ``best`` (the highest score on the rounds' protocol).
+
+    ``best`` picks by driving, not by validation loss; score the rounds on validation
+    seeds (``protocol=validation50``), never on the course's, to keep it honest.
+    """
+    rounds = record["rounds"]
+    if final == "last":
+        return int(rounds[-1]["round"])
+    if final == "best":
+        return int(max(rounds, key=lambda r: r["score"])["round"])  # the earliest of equal scores
+    raise ValueError(f"dagger.final={final!r} is not one of last, best (the round scored highest on protocol)")
+
+
 def _round_cfg(
     cfg: DictConfig, store: Path, init_from: Path | None, steps: int, extra: Path | None = None
 ) -> DictConfig:
@@ -184,6 +207,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     run_dir = Path(run_dir)
     d = cfg.dagger
     betas = beta_schedule(d.beta, int(d.rounds))  # HG-DAgger (labels=takeover) ignores β: its gate decides
+    final_round({"rounds": [{"round": 0, "score": 0.0}]}, d.get("final", "last"))  # a bad dagger.final fails now
     if d.labels not in ("expert", "takeover"):
         raise ValueError(f"dagger.labels={d.labels!r} is not one of expert (DAgger), takeover (HG-DAgger)")
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
@@ -299,8 +323,9 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
             (r["labelled_frames"] for r in record["rounds"] if r["score"] >= 0.95 * record["expert_score"]), None
         )
         write_json(run_dir / "dagger.json", record)
-    last = run_dir / f"round_{len(betas)}"
-    shutil.copyfile(last / CHECKPOINT, run_dir / CHECKPOINT)
+    record["final_round"] = final_round(record, d.get("final", "last"))
+    write_json(run_dir / "dagger.json", record)
+    shutil.copyfile(run_dir / f"round_{record['final_round']}" / CHECKPOINT, run_dir / CHECKPOINT)
     from carbc.reports.plots import dagger_curve
 
     dagger_curve(record, run_dir / "plots" / "dagger.png")

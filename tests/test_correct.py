@@ -14,10 +14,12 @@ import gymnasium as gym
 import numpy as np
 import pygame
 import pytest
+import torch
 
 from carbc.config import compose_config
 from carbc.dagger import run_dagger
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
+from carbc.learning.checkpoints import CHECKPOINT
 from carbc.learning.policy import load_driver
 from carbc.sim.expert import REAR_AXLE, ScriptedExpert
 from carbc.sim.takeover import ExpertTakeover, Gate
@@ -260,6 +262,7 @@ def test_hg_dagger_rounds_label_only_takeovers_and_fine_tune_on_them(store_path,
         "dagger.episodes=2",
         "dagger.max_steps=40",
         "dagger.steps_per_round=4",
+        "dagger.final=best",
         *(f"gate.{k}={v}" for k, v in NARROW.items()),
     ]
     done = subprocess.run(
@@ -270,6 +273,11 @@ def test_hg_dagger_rounds_label_only_takeovers_and_fine_tune_on_them(store_path,
     record = json.loads((run_dir / "dagger.json").read_text())
     assert f"round 1  labelled {record['rounds'][1]['labelled_frames']}  " in done.stdout
     assert record["labels"] == "takeover" and record["betas"] is None
+    best = max(record["rounds"], key=lambda r: r["score"])["round"]  # dagger.final=best: the run keeps that round
+    assert record["final_round"] == best
+    kept = torch.load(run_dir / CHECKPOINT, weights_only=True)["network"]
+    chosen = torch.load(run_dir / f"round_{best}" / CHECKPOINT, weights_only=True)["network"]
+    assert all(torch.equal(kept[k], chosen[k]) for k in chosen)
     corrections = DemoStore.load(run_dir / "data" / "corrections", verify=True)
     assert corrections.manifest["source"] == "correction" and corrections.manifest["gate"] == NARROW
     round_1 = record["rounds"][1]

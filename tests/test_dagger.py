@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 
 from carbc.config import compose_config
-from carbc.dagger import MixturePolicy, beta_schedule, dagger_episode, run_dagger
+from carbc.dagger import MixturePolicy, beta_schedule, dagger_episode, final_round, run_dagger
 from carbc.demos.store import FRAME_KEYS, DemoStore
 from carbc.learning.checkpoints import CHECKPOINT
 from carbc.learning.policy import load_driver
@@ -51,6 +51,16 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "carbc.dagger", *args], check=False, capture_output=True, text=True, timeout=600, cwd=cwd
     )
+
+
+# ---------------------------------------------------------------------------------------------- final round
+def test_final_round_keeps_the_last_or_the_best_scored_round():
+    record = {"rounds": [{"round": 0, "score": 500.0}, {"round": 1, "score": 780.0}, {"round": 2, "score": 700.0}]}
+    assert final_round(record, "last") == 2 and final_round(record, "best") == 1
+    record["rounds"].append({"round": 3, "score": 780.0})
+    assert final_round(record, "best") == 1  # a tie keeps the earlier round (fewer labels)
+    with pytest.raises(ValueError, match="is not one of last, best"):
+        final_round(record, "first")
 
 
 # ---------------------------------------------------------------------------------------------- beta schedule

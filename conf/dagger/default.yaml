@@ -7,6 +7,7 @@ dagger:
   labels: expert           # expert: every visited state labelled (DAgger) | takeover: only the expert's takeovers
                            # outside conf/gate's corridor (HG-DAgger; beta is then unused)
   start_from: null         # a finished training run (scored on the same protocol) to take as round 0
+  final: last              # the run's checkpoint.pt: the last round's, or best (the round scored highest on protocol)
   rounds: 4                # DAgger rounds after round 0 (plain cloning)
   episodes: 8              # mixture episodes per round
   max_steps: 1000          # steps per mixture episode at most

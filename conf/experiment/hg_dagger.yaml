@@ -5,7 +5,8 @@
 # learner drives and the expert takes the wheel only outside conf/gate's corridor.
 # Only the takeover steps are labelled (data/corrections/ in the run directory); each
 # round fine-tunes the last round's weights for 1500 steps on the demonstrations plus
-# every correction so far, and is scored on validation-50. Chosen before any run.
+# every correction so far, and is scored on validation-50. Chosen before any run, but
+# for `final: best` (the run's checkpoint is the round that drove best on validation-50).
 #   python -m carbc.dagger experiment=hg_dagger
 #   (dagger.start_from=<a clean_small run scored on validation50> skips round 0's training)
 defaults:
@@ -25,4 +26,5 @@ dagger:
   first_seed: 600000
   fine_tune: true
   steps_per_round: 1500
+  final: best       # keep the round that drove best on validation-50 (added after the measured run: see experiments/README.md)
 task_name: hg_dagger
