@@ -184,7 +184,7 @@ class Teacher:
         self._next_seed = int(seed) if seed is not None else random.SystemRandom().randrange(*RANDOM_SEEDS)
         self.held: set[int] = set()
         self.quit = False
-        self.saved: list[dict] = []  # this session's saved runs: their summary and episodes
+        self.saved: list[dict] = []  # this session's saved runs: their manifest lists (and episodes, without a store)
         self.seed: int | None = None  # the current track's seed
         self.ended: str | None = None  # why the pending run ended by itself, if it did
         self.driving = "you" if driver is None else "policy"  # who drove the last step
@@ -372,7 +372,8 @@ class Teacher:
             print("nothing to save yet: drive first", flush=True)
             return None
         episodes, lists = self._run_episodes()
-        self.saved.append({"episodes": episodes, "lists": lists})
+        # Without a store the caller takes the episodes from ``saved``; with one, only their tags stay in RAM.
+        self.saved.append({"episodes": episodes if self.store_path is None else [], "lists": lists})
         store = None
         if self.store_path is not None and (episodes or self.store is not None):
             info = {"max_steps": self.max_steps, "controls": CONTROLS}

@@ -116,6 +116,7 @@ def test_held_keys_take_over_released_keys_hand_back_and_the_store_replays(windo
         assert np.array_equal(episode["pixels"].numpy(), frames[span])
         assert np.allclose(episode["reward"].numpy()[:, 0], rewards[span])
     assert teacher.steps == 0 and teacher.seed == SEED + 1  # saved: a new track
+    assert teacher.saved[0]["episodes"] == [] and teacher.saved[0]["lists"]["starts"] == [5, 15]  # frames: on disk only
 
 
 def test_a_run_without_takeovers_writes_nothing_and_space_discards(window, learner_run, tmp_path):
