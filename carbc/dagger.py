@@ -57,8 +57,10 @@ from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 
 __all__ = [
+    "FINALS",
     "MixturePolicy",
     "beta_schedule",
+    "check_final",
     "dagger_episode",
     "final_round",
     "main",
@@ -155,18 +157,26 @@ def takeover_episode(job: tuple) -> dict:
     return teacher.saved[0]
 
 
+FINALS = ("last", "best")
+
+
+def check_final(final: str) -> None:
+    """Refuse a ``dagger.final`` that is not one of :data:`FINALS` (before any round runs)."""
+    if final not in FINALS:
+        raise ValueError(f"dagger.final={final!r} is not one of last, best (the round scored highest on protocol)")
+
+
 def final_round(record: Mapping, final: str) -> int:
     """The round whose policy the run keeps: ``last``, or ``best`` (the highest score on the rounds' protocol).
 
     ``best`` picks by driving, not by validation loss; score the rounds on validation
     seeds (``protocol=validation50``), never on the course's, to keep it honest.
     """
+    check_final(final)
     rounds = record["rounds"]
     if final == "last":
         return int(rounds[-1]["round"])
-    if final == "best":
-        return int(max(rounds, key=lambda r: r["score"])["round"])  # the earliest of equal scores
-    raise ValueError(f"dagger.final={final!r} is not one of last, best (the round scored highest on protocol)")
+    return int(max(rounds, key=lambda r: r["score"])["round"])  # the earliest of equal scores
 
 
 def _round_cfg(
@@ -202,12 +212,46 @@ def _first_round(cfg: DictConfig, store: Path, out: Path, protocol: str) -> dict
     return summary
 
 
+def _takeover_round(
+    cfg: DictConfig, learner: str, seeds: list[int], round_index: int, corrections: Path, demos: DemoStore
+) -> dict:
+    """HG-DAgger's rollouts of one round: the takeovers appended to ``corrections``.
+
+    Returns ``takeover_steps``, ``takeovers``, ``store`` (the corrections' path, None while
+    no takeover happened yet) and ``total`` (demonstration frames + corrections).
+    """
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    expert_cfg = OmegaConf.to_container(cfg.expert, resolve=True)
+    gate_cfg = OmegaConf.to_container(cfg.gate, resolve=True)
+    max_steps = int(cfg.dagger.max_steps)
+    runs = map_episodes(
+        takeover_episode,
+        [(env_cfg, expert_cfg, gate_cfg, learner, seed, max_steps) for seed in seeds],
+        workers=worker_count(cfg.workers),
+        desc=f"hg-dagger round {round_index}",
+        steps_of=lambda r: r["lists"]["runs"][0]["steps"],
+    )
+    new = [episode for run in runs for episode in run["episodes"]]
+    lists = {key: [v for run in runs for v in run["lists"][key]] for key in runs[0]["lists"]}
+    lists["rounds"] = [round_index] * len(new)
+    store = None
+    if new or corrections.exists():
+        info = {"max_steps": max_steps, "expert": expert_cfg, "gate": gate_cfg}
+        store = append_episodes(corrections, "correction", new, lists, info)
+    return {
+        "takeover_steps": sum(len(e) for e in new),
+        "takeovers": sum(run["lists"]["runs"][0]["takeovers"] for run in runs),
+        "store": store.path if store is not None else None,
+        "total": len(demos) + (len(store) if store is not None else 0),
+    }
+
+
 def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     """All rounds into ``run_dir``; returns the per-round record (also ``dagger.json``)."""
     run_dir = Path(run_dir)
     d = cfg.dagger
     betas = beta_schedule(d.beta, int(d.rounds))  # HG-DAgger (labels=takeover) ignores β: its gate decides
-    final_round({"rounds": [{"round": 0, "score": 0.0}]}, d.get("final", "last"))  # a bad dagger.final fails now
+    check_final(d.get("final", "last"))
     if d.labels not in ("expert", "takeover"):
         raise ValueError(f"dagger.labels={d.labels!r} is not one of expert (DAgger), takeover (HG-DAgger)")
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
@@ -250,27 +294,10 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
         count = int(d.episodes)
         seeds = [int(d.first_seed) + (i - 1) * count + k for k in range(count)]
         learner = str(run_dir / f"round_{i - 1}")
-        workers = worker_count(cfg.workers)
         if takeovers:
-            gate_cfg = OmegaConf.to_container(cfg.gate, resolve=True)
-            jobs = [(env_cfg, expert_cfg, gate_cfg, learner, seed, int(d.max_steps)) for seed in seeds]
-            runs = map_episodes(
-                takeover_episode,
-                jobs,
-                workers=workers,
-                desc=f"hg-dagger round {i}",
-                steps_of=lambda r: r["lists"]["runs"][0]["steps"],
-            )
-            new = [episode for run in runs for episode in run["episodes"]]
-            new_frames = expert_steps = sum(len(e) for e in new)
-            lists = {key: [v for run in runs for v in run["lists"][key]] for key in runs[0]["lists"]}
-            lists["rounds"] = [i] * len(new)
-            info = {"max_steps": int(d.max_steps), "expert": expert_cfg, "gate": gate_cfg}
-            store = (
-                append_episodes(corrections, "correction", new, lists, info) if new or corrections.exists() else None
-            )
-            data_store, extra = demos.path, (store.path if store is not None else None)
-            total = len(demos) + (len(store) if store is not None else 0)
+            took = _takeover_round(cfg, learner, seeds, i, corrections, demos)
+            new_frames = expert_steps = took["takeover_steps"]
+            data_store, extra, total = demos.path, took["store"], took["total"]
         else:
             jobs = [
                 (env_cfg, expert_cfg, learner, beta, seed, int(d.max_steps), len(episodes) + k)
@@ -279,7 +306,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
             results = map_episodes(
                 dagger_episode,
                 jobs,
-                workers=workers,
+                workers=worker_count(cfg.workers),
                 desc=f"dagger round {i} (β={beta:.2f})",
                 steps_of=lambda r: len(r[0]),
             )
@@ -316,7 +343,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
                 "expert_steps": expert_steps,
                 "total_frames": total,
                 "score": summary["score"],
-                **({"takeovers": sum(r["lists"]["runs"][0]["takeovers"] for r in runs)} if takeovers else {}),
+                **({"takeovers": took["takeovers"]} if takeovers else {}),
             }
         )
         record["labelled_frames_to_95pct_expert"] = next(
