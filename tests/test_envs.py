@@ -19,7 +19,7 @@ from torchrl.envs import (
 )
 from torchrl.envs.utils import check_env_specs
 
-from carbc.sim.env import make_env, observation_channels, observation_transforms
+from carbc.sim.env import make_env, observation_channels, observation_transforms, torch_threads
 from carbc.sim.transforms import FrameImage
 
 SEEDS = (0, 7, 123456)
@@ -96,11 +96,13 @@ def test_frame_image_equals_torchrls_transforms_chained(env_cfg, color, mask_sco
         chain.append(GrayScale(in_keys=["observation"]))
     fused = FrameImage(gray=color == "gray", mask_score=mask_score)
     every_value = torch.randint(0, 256, (3, 2, 96, 96, 3), generator=torch.Generator().manual_seed(0)).to(torch.uint8)
-    for pixels in (frames, frames[0], every_value):
+    batch = torch.randint(0, 256, (2, 25, 96, 96, 3), generator=torch.Generator().manual_seed(1)).to(torch.uint8)
+    for pixels in (frames, frames[0], every_value, batch):  # a batch of 50: converted over 2 threads
         expected = Compose(*chain)(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))["observation"].clone()
         if mask_score:
             expected[..., 84:96, 0:12] = 0
-        assert torch.equal(fused(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))["observation"], expected)
+        with torch_threads(2):
+            assert torch.equal(fused(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))["observation"], expected)
     spec = GymEnv(env_cfg["id"]).observation_spec
     assert fused.transform_observation_spec(spec.clone()) == Compose(*chain).transform_observation_spec(spec.clone())
 
