@@ -55,8 +55,10 @@ def test_buffer_observations_equal_the_envs(env_rollout):
     assert torch.equal(sample["action"], td["action"][index])
 
 
-def test_cached_images_equal_transforms_run_per_sample(env_rollout):
+@pytest.mark.parametrize("color", ["gray", "rgb"])
+def test_cached_images_equal_transforms_run_per_sample(env_rollout, color):
     cfg, td = env_rollout
+    cfg = {**cfg, "color": color}
     frames = _frames_of(td)
     rows = build_rows(frames, [0], ["mirror"], frame_stack=3)
     cached = StackedObservation(frames["pixels"], rows, cfg, cache=True)
@@ -76,9 +78,10 @@ def test_stacks_never_cross_episodes(env_rollout):
     assert rows["history"][first_of_second + 1].tolist() == [first_of_second] * 2 + [first_of_second + 1]
 
 
-def test_mirror_rows_are_tagged_and_audit_back_to_their_source(env_rollout):
+@pytest.mark.parametrize("color", ["gray", "rgb"])
+def test_mirror_rows_are_tagged_and_audit_back_to_their_source(env_rollout, color):
     cfg, td = env_rollout
-    cfg = {**cfg, "frame_stack": 1}
+    cfg = {**cfg, "frame_stack": 1, "color": color}
     frames = _frames_of(td)
     rows = build_rows(frames, [0], ["mirror"], frame_stack=1)
     mirrored = rows[rows["augmentation"] == AUGMENTATIONS["mirror"]]

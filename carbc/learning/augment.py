@@ -41,6 +41,7 @@ __all__ = [
     "RandomNoise",
     "RandomShift",
     "mirror_actions",
+    "mirror_dashboard",
     "mirror_frames",
     "random_augmentations",
 ]
@@ -73,26 +74,37 @@ def _reflect(pixels: torch.Tensor) -> torch.Tensor:
     return out
 
 
-# Where each value of a mirrored frame comes from in the frame (flat positions): the
-# reflection applied to the positions themselves, so one gather does all of it.
+# Where each value of a mirrored dashboard strip comes from in the strip (flat positions):
+# the reflection applied to the positions themselves, so one gather does it. The road's
+# rows only trade places within rows, the strip's within the strip.
 _FRAME_SHAPE = (96, 96, 3)
-_MIRROR_SOURCE = _reflect(torch.arange(math.prod(_FRAME_SHAPE)).reshape(_FRAME_SHAPE)).reshape(-1)
+_STRIP_SHAPE = (_FRAME_SHAPE[0] - STRIP_TOP, *_FRAME_SHAPE[1:])
+_STRIP_SOURCE = _reflect(torch.arange(math.prod(_FRAME_SHAPE)).reshape(_FRAME_SHAPE))[STRIP_TOP:].reshape(
+    -1
+) - STRIP_TOP * math.prod(_FRAME_SHAPE[1:])
+
+
+def mirror_dashboard(strips: torch.Tensor) -> torch.Tensor:
+    """Mirrored copies of uint8 dashboard strips ``[..., 12, 96, 3]`` (frame rows 84-95): bars
+    reflected, ABS bars swapped, speed and score kept (see the module doc)."""
+    if tuple(strips.shape[-3:]) != _STRIP_SHAPE:
+        raise ValueError(f"mirror_dashboard takes dashboard strips [..., 12, 96, 3], not {list(strips.shape)}")
+    flat = strips.reshape(-1, _STRIP_SOURCE.numel())
+    out = torch.gather(flat, 1, _STRIP_SOURCE.expand(len(flat), -1)).reshape(strips.shape)
+    # ABS: redraw each wheel's bar from the column the reader uses (fully covered by it)
+    profiles = torch.stack([strips[..., c, :].float() for c in ABS_COLUMNS], dim=-3)  # [..., 4, rows, 3]
+    swapped = profiles[..., list(_ABS_SWAP), :, :]
+    redrawn = torch.einsum("kc,...krh->...rch", _abs_coverage(), swapped)
+    out[..., _ABS_FIRST_COL:_ABS_LAST_COL, :] = redrawn.round().clamp(0, 255).to(torch.uint8)
+    return out
 
 
 def mirror_frames(pixels: torch.Tensor) -> torch.Tensor:
-    """Mirrored copies of uint8 frames ``[..., 96, 96, 3]`` (see the module doc)."""
+    """Mirrored copies of uint8 frames ``[..., 96, 96, 3]``: the road flipped left-right, the
+    dashboard redrawn by :func:`mirror_dashboard` (see the module doc)."""
     if tuple(pixels.shape[-3:]) != _FRAME_SHAPE:
         raise ValueError(f"mirror_frames takes CarRacing frames [..., 96, 96, 3], not {list(pixels.shape)}")
-    flat = pixels.reshape(-1, _MIRROR_SOURCE.numel())
-    out = torch.gather(flat, 1, _MIRROR_SOURCE.expand(len(flat), -1)).reshape(pixels.shape)
-    # ABS: redraw each wheel's bar from the column the reader uses (fully covered by it)
-    strip = pixels[..., STRIP_TOP:, :, :]
-    profiles = torch.stack([strip[..., c, :].float() for c in ABS_COLUMNS], dim=-3)  # [..., 4, rows, 3]
-    swapped = profiles[..., list(_ABS_SWAP), :, :]
-    coverage = _abs_coverage()  # [4, cols]
-    redrawn = torch.einsum("kc,...krh->...rch", coverage, swapped)
-    out[..., STRIP_TOP:, _ABS_FIRST_COL:_ABS_LAST_COL, :] = redrawn.round().clamp(0, 255).to(torch.uint8)
-    return out
+    return torch.cat([pixels[..., :STRIP_TOP, :, :].flip(-2), mirror_dashboard(pixels[..., STRIP_TOP:, :, :])], -3)
 
 
 def mirror_actions(actions: torch.Tensor) -> torch.Tensor:

@@ -43,9 +43,10 @@ from torchrl.modules import set_recurrent_mode
 
 from carbc.demos.collection import obtain_store
 from carbc.demos.store import DemoStore, PixelTable, concat_episodes
-from carbc.learning.augment import AUGMENTATIONS, mirror_actions, mirror_frames, random_augmentations
+from carbc.learning.augment import AUGMENTATIONS, mirror_actions, mirror_dashboard, random_augmentations
 from carbc.sim.env import observation_transforms
 from carbc.sim.history import history_rows, observe_history, stack_images
+from carbc.sim.transforms import STRIP_TOP
 
 __all__ = [
     "StackedObservation",
@@ -152,7 +153,7 @@ class StackedObservation(Transform):
 
     For a batch of rows it gathers the raw frames of every row's ``history`` from
     ``pixels`` (the rows' ``source`` frames), mirrors those of mirrored copies
-    (:func:`~carbc.learning.augment.mirror_frames`), runs the env's observation
+    (:func:`~carbc.learning.augment.mirror_frames`'s result), runs the env's observation
     transforms on them and concatenates each stack on the channel axis (oldest
     first): what ``CatFrames`` gives in the env; ``sensors`` are the newest frame's.
     The values are the env's, bit for bit.
@@ -188,13 +189,24 @@ class StackedObservation(Transform):
         return images, sensors
 
     def _observe_stacks(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(observation, sensors)`` of the stacks of rows ``history`` ``[..., N]``, from the raw frames."""
+        """``(observation, sensors)`` of the stacks of rows ``history`` ``[..., N]``, from the raw frames.
+
+        A mirrored frame's dashboard is redrawn on its raw pixels (:func:`mirror_dashboard`),
+        but its road is flipped on its image: the image is made pixel by pixel, so flipping
+        it equals imaging the flipped road, to the bit (tested), and costs one strided copy
+        instead of a gather of the whole RGB frame and a copy back."""
         pixels = self.pixels[self.source[history]]
         mirrored = (self.kind[history] == AUGMENTATIONS["mirror"]).flatten().nonzero().squeeze(-1)
         if len(mirrored):
-            frames = pixels.view(-1, *pixels.shape[-3:])
-            frames.index_copy_(0, mirrored, mirror_frames(frames.index_select(0, mirrored)))
-        return observe_history(self.observe, pixels)
+            dashboards = pixels.view(-1, *pixels.shape[-3:])[:, STRIP_TOP:]
+            dashboards.index_copy_(0, mirrored, mirror_dashboard(dashboards.index_select(0, mirrored)))
+        observation, sensors = observe_history(self.observe, pixels)
+        if len(mirrored):
+            # per frame [frames, C, 96, 96]: a view (observe_history's stacks are contiguous), written in place
+            roads = observation.view(-1, observation.shape[-3] // history.shape[-1], *observation.shape[-2:])
+            roads = roads[..., :STRIP_TOP, :]
+            roads.index_copy_(0, mirrored, roads.index_select(0, mirrored).flip(-1))
+        return observation, sensors
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         history = tensordict["history"]
