@@ -79,9 +79,8 @@ def _reflect(pixels: torch.Tensor) -> torch.Tensor:
 # rows only trade places within rows, the strip's within the strip.
 _FRAME_SHAPE = (96, 96, 3)
 _STRIP_SHAPE = (_FRAME_SHAPE[0] - STRIP_TOP, *_FRAME_SHAPE[1:])
-_STRIP_SOURCE = _reflect(torch.arange(math.prod(_FRAME_SHAPE)).reshape(_FRAME_SHAPE))[STRIP_TOP:].reshape(
-    -1
-) - STRIP_TOP * math.prod(_FRAME_SHAPE[1:])
+_FRAME_POSITIONS = torch.arange(math.prod(_FRAME_SHAPE)).reshape(_FRAME_SHAPE)
+_STRIP_SOURCE = (_reflect(_FRAME_POSITIONS)[STRIP_TOP:] - _FRAME_POSITIONS[STRIP_TOP, 0, 0]).reshape(-1)
 
 
 def mirror_dashboard(strips: torch.Tensor) -> torch.Tensor:

@@ -160,9 +160,9 @@ def _gray_into(frames: np.ndarray, gray: np.ndarray, weights: np.ndarray) -> Non
 
     Each channel's ``value / 255 * weight`` on a contiguous plane of its own, then
     ``red + green`` and ``+ blue``: the float32 operations of ``ToTensorImage`` and
-    ``rgb_to_grayscale`` in their order, so the values are theirs to the bit (tested on every
-    colour). numpy, because its uint8 -> float32 conversion is about 3 times torch's on
-    these CPUs (experiments/README.md, issue 15).
+    ``rgb_to_grayscale`` in their order, so the values are theirs to the bit (all 256³ colours
+    checked once; the tests compare random ones). numpy, because its uint8 -> float32
+    conversion is about 3 times torch's on these CPUs (experiments/README.md, issue 15).
     """
     np.copyto(gray, frames[..., 0], casting="unsafe")
     gray /= np.float32(255)
