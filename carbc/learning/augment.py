@@ -4,9 +4,11 @@ Two kinds (``conf/augmentation/``):
 
 * **materialised** — every demonstration frame gets a mirrored copy: a row of its own in
   the training buffer beside the originals, tagged with its ``augmentation`` kind and
-  ``source`` frame, so a user can count and audit them. Its image is made by
-  :func:`mirror_frames` from the stored frame whenever the row is sampled. The
-  road (rows 0-83) is flipped left-right and steering negated; the dashboard is *not*
+  ``source`` frame, so a user can count and audit them. Its image is made from the stored
+  frame whenever the row is sampled: the image of :func:`mirror_frames`' output, built as
+  its dashboard redrawn by :func:`mirror_dashboard` and its road flipped on the image
+  (``StackedObservation``). The road (rows 0-83) is flipped left-right and steering
+  negated; the dashboard is *not*
   flipped but redrawn as the mirrored car would show it: steering and gyroscope bars
   reflected about their origins (their sensors change sign), left and right ABS bars
   swapped (wheels 0<->1, 2<->3); speed and score stay.
