@@ -119,6 +119,8 @@ def test_the_steering_mixture_with_pedals_by_cross_entropy():
     codec.pedals = "mse"  # the regression head's pedal loss
     mse = (p - actions[:, 1:]).square().sum(-1)
     assert torch.allclose(_loss(codec, scores, actions)["loss_nll"], -density.log() + mse, atol=1e-4)
+    codec.pedal_weight = 300.0  # only the pedals' term is weighted
+    assert torch.allclose(_loss(codec, scores, actions)["loss_nll"], -density.log() + 300 * mse, atol=1e-3)
 
 
 def test_beta_nll_weights_each_sample_by_its_variance():
@@ -174,6 +176,7 @@ def test_sampled_actions_stay_in_the_action_box(over):
         ("over", "gas", "head.over"),
         ("pedals", "l1", "head.pedals"),
         ("beta", 1.5, "head.beta"),
+        ("pedal_weight", 0.0, "head.pedal_weight"),
     ],
 )
 def test_bad_mixture_options_are_one_sentence(option, value, match):

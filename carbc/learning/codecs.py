@@ -436,6 +436,11 @@ class MixtureCodec(ActionCodec):
         logit_scale: mixing logit per unit of raw score (see above).
         over: ``steer`` or ``action`` (above).
         pedals: ``mse`` or ``bce``, the gas and brake loss with ``over="steer"`` (above).
+        pedal_weight: the gas and brake loss's weight against the steering's negative
+            log-likelihood (``over="steer"``). The likelihood's gradient grows as 1 / σ²,
+            so at weight 1 the steering takes the shared layers almost alone: on a trained
+            default mixture the pedals' gradient on the layers below the output was 0.028 ×
+            the steering's, where MSE regression gives them 16.7 × (experiments/README.md).
         beta: β of β-NLL (Seitzer et al. 2022): each sample's negative log-likelihood is
             weighted by the mixture's variance to the power β (a constant in the gradient).
             Plain NLL (β = 0) weights a sample by 1 / σ², so the net learns the easy,
@@ -460,6 +465,7 @@ class MixtureCodec(ActionCodec):
         over: str = "action",
         pedals: str = "mse",
         beta: float = 0.0,
+        pedal_weight: float = 1.0,
     ):
         if not (isinstance(components, int) and components >= 1):
             raise ValueError(f"head.components={components!r} must be a whole number >= 1")
@@ -475,7 +481,9 @@ class MixtureCodec(ActionCodec):
             raise ValueError(f"head.pedals={pedals!r} is not one of {', '.join(self.PEDAL_LOSSES)}")
         if not 0 <= beta <= 1:
             raise ValueError(f"head.beta={beta} must be from 0 (plain NLL) to 1")
-        self.pedals, self.beta = pedals, float(beta)
+        if not pedal_weight > 0:
+            raise ValueError(f"head.pedal_weight={pedal_weight} must be > 0")
+        self.pedals, self.beta, self.pedal_weight = pedals, float(beta), float(pedal_weight)
         self.components, self.min_std, self.decode = components, float(min_std), decode
         self.logit_scale, self.over = float(logit_scale), over
         self.dims = 1 if over == "steer" else 3  # the mixture's event size
@@ -534,7 +542,7 @@ class MixtureCodec(ActionCodec):
         return torch.cat([mixture, scores[..., -2:].sigmoid()], dim=-1)
 
     def loss(self, scores, targets, weight=None):
-        """Negative log-likelihood of the demonstrated action (``over="steer"``: + the pedals' loss, summed)."""
+        """Negative log-likelihood of the demonstrated action (``over="steer"``: + ``pedal_weight`` × the pedals' loss, summed)."""
         nll = -self.distribution(scores).log_prob(targets[..., : self.dims])
         if self.beta:
             nll = nll * self.variance(scores).log().mean(-1).mul(self.beta).exp().detach()
@@ -544,7 +552,7 @@ class MixtureCodec(ActionCodec):
             pedals = F.binary_cross_entropy_with_logits(scores[..., -2:], targets[..., 1:], reduction="none")
         else:
             pedals = F.mse_loss(scores[..., -2:].sigmoid(), targets[..., 1:], reduction="none")
-        return nll + pedals.sum(-1)
+        return nll + self.pedal_weight * pedals.sum(-1)
 
     def metrics(self, scores, targets):
         return _errors(self.scores_to_action(scores.detach()), targets)

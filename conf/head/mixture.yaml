@@ -9,3 +9,4 @@ logit_scale: 0.1  # mixing weights learn 10x slower than the components (keeps m
 over: steer       # steer (gas and brake by sigmoid) | action (a mixture over steer, gas, brake)
 pedals: mse       # the gas and brake loss with over=steer: mse (as regression) | bce (Bernoulli likelihood)
 beta: 0.0         # beta-NLL: each sample's NLL weighted by the mixture's variance^beta (0: plain NLL; 1: MSE's gradient for the means)
+pedal_weight: 500  # the gas and brake loss x this against the steering NLL, whose gradient grows as 1/std^2 (1: the pedals starve)
