@@ -542,7 +542,7 @@ class MixtureCodec(ActionCodec):
         return torch.cat([mixture, scores[..., -2:].sigmoid()], dim=-1)
 
     def loss(self, scores, targets, weight=None):
-        """Negative log-likelihood of the demonstrated action (``over="steer"``: + ``pedal_weight`` × the pedals' loss, summed)."""
+        """The demonstrated action's NLL (``over="steer"``: + ``pedal_weight`` × the pedals' loss)."""
         nll = -self.distribution(scores).log_prob(targets[..., : self.dims])
         if self.beta:
             nll = nll * self.variance(scores).log().mean(-1).mul(self.beta).exp().detach()
