@@ -75,7 +75,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     info = {"git": git_state(), "versions": package_versions(), "data": data.manifest()}
     write_json(run_dir / "run_info.json", info)
-    run = RunState(run_dir, policy, optimizer, scheduler, generator, OmegaConf.to_container(cfg, resolve=True), info)
+    config, keep = OmegaConf.to_container(cfg, resolve=True), cfg.train.get("checkpoint", "best")
+    run = RunState(run_dir, policy, optimizer, scheduler, generator, config, info, keep=keep)
 
     first_step = run.resume(logger) if cfg.resume else 1
     steps = int(cfg.train.steps)

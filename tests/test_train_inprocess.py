@@ -9,6 +9,8 @@ import pytest
 import torch
 
 from carbc.learning.checkpoints import LAST
+from carbc.learning.policy import Policy
+from carbc.learning.trainer import RunState
 from tests.tiny import TINY, train_tiny
 
 _train = train_tiny
@@ -109,3 +111,24 @@ def test_a_run_trained_on_the_gpu_drives_and_resumes_on_the_cpu(store_path, tmp_
     assert driver.act(torch.zeros(96, 96, 3, dtype=torch.uint8).numpy()).shape == (3,)
     _train(store_path, tmp_path / "gpu", "train.device=cpu", "resume=true", "train.steps=9")
     assert torch.load(tmp_path / "gpu" / LAST, weights_only=True)["step"] == 9
+
+
+@pytest.mark.parametrize("keep, kept_step", [("best", 2), ("last", 3)])
+def test_train_checkpoint_keeps_the_lowest_validation_or_the_latest(tmp_path, keep, kept_step):
+    """``train.checkpoint``: ``checkpoint.pt`` holds the lowest validation loss's weights, or the latest ones."""
+    network = torch.nn.Linear(2, 1)
+    optimizer = torch.optim.SGD(network.parameters(), lr=0.1)
+    run = RunState(tmp_path, Policy(None, network, None, None), optimizer, None, torch.Generator(), {}, {}, keep=keep)
+    for step, value in [(1, 3.0), (2, 1.0), (3, 2.0)]:
+        with torch.no_grad():
+            network.bias.fill_(step)  # weights that say which step they are from
+        run.save(step, {"loss": value}, value)
+    kept = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert kept["step"] == kept_step and float(kept["network"]["bias"]) == kept_step
+    assert run.best == 1.0 and torch.load(tmp_path / LAST, weights_only=True)["best"] == 1.0
+
+
+def test_an_unknown_train_checkpoint_is_one_sentence(store_path, tmp_path):
+    with pytest.raises(ValueError, match=r"^train.checkpoint='worst' is not one of best, last$"):
+        _train(store_path, tmp_path, "train.checkpoint=worst")
+    assert not (tmp_path / "checkpoint.pt").exists()

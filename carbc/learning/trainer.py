@@ -53,6 +53,9 @@ def check_config(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key)
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{key}={value} must be a whole number >= 1")
+    keep = cfg.train.get("checkpoint", "best")
+    if keep not in RunState.KEEP:
+        raise ValueError(f"train.checkpoint={keep!r} is not one of {', '.join(RunState.KEEP)}")
     worker_count(cfg.workers)
     training_device(cfg)
     check_logger(cfg.logger)
@@ -123,13 +126,28 @@ class RunState:
     Every checkpoint holds the network, optimiser and scheduler states, the resolved
     ``config`` and ``info`` (git state, versions, data manifest); ``last.pt`` adds the
     RNG states and the best validation value so far.
+
+    ``keep`` (``train.checkpoint``) says which weights ``checkpoint.pt`` (what the run
+    drives with) holds: ``best``, those of the lowest validation loss; ``last``, those of
+    the latest validation. A likelihood's validation loss can bottom out early, when the
+    standard deviations are still wide but the means are poor (experiments/README.md).
     """
 
+    KEEP = ("best", "last")
+
     def __init__(
-        self, run_dir: Path, policy: Policy, optimizer, scheduler, generator: torch.Generator, config: dict, info: dict
+        self,
+        run_dir: Path,
+        policy: Policy,
+        optimizer,
+        scheduler,
+        generator: torch.Generator,
+        config: dict,
+        info: dict,
+        keep: str = "best",
     ):
         self.run_dir, self.policy, self.optimizer, self.scheduler = Path(run_dir), policy, optimizer, scheduler
-        self.generator, self.config, self.info = generator, config, info
+        self.generator, self.config, self.info, self.keep = generator, config, info, keep
         self.best = float("inf")
 
     def _state(self, step: int, **more) -> dict:
@@ -144,9 +162,10 @@ class RunState:
         }
 
     def save(self, step: int, metrics: dict, value: float) -> None:
-        """After a validation: ``checkpoint.pt`` if ``value`` is the best so far, and ``last.pt``."""
-        if value < self.best:
-            self.best = value
+        """After a validation: ``checkpoint.pt`` if ``value`` is the lowest yet (or ``keep="last"``); ``last.pt``."""
+        improved = value < self.best
+        self.best = min(self.best, value)
+        if improved or self.keep == "last":
             save_checkpoint(self.run_dir / CHECKPOINT, self._state(step, val=metrics))
         self.save_last(step, metrics)
 

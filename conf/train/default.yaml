@@ -3,6 +3,7 @@ steps: 3000             # gradient steps
 batch_size: 64          # frames per batch (recurrent networks: batch_size / sequence_length sequences)
 sequence_length: 16     # recurrent networks only: consecutive steps of one episode per sampled sequence
 eval_every: 500         # validation loss / metrics every this many steps (and at the end)
+checkpoint: best        # what checkpoint.pt keeps: best (lowest validation loss) | last (the latest validation: for likelihood heads, whose loss can bottom out early)
 log_every: 50
 threads: 2              # torch intra-op threads
 device: auto            # auto (cuda when torch sees a GPU) | cpu | cuda | cuda:<index>: batches, network, loss, optimiser
