@@ -129,8 +129,10 @@ class RunState:
 
     ``keep`` (``train.checkpoint``) says which weights ``checkpoint.pt`` (what the run
     drives with) holds: ``best``, those of the lowest validation loss; ``last``, those of
-    the latest validation. A likelihood's validation loss can bottom out early, when the
-    standard deviations are still wide but the means are poor (experiments/README.md).
+    the latest validation. A likelihood's validation loss can bottom out early on weights
+    that drive poorly: the mixture on the stochastic demonstrations had its lowest NLL at
+    step 1000 of 3000, and those weights drove 356.8 on validation-50 against the last
+    ones' 774.6 (experiments/README.md).
     """
 
     KEEP = ("best", "last")
