@@ -46,6 +46,7 @@ from carbc.learning.trainer import (
     StopAfterStep,
     TrainingInterrupted,
     check_config,
+    checkpoint_keep,
     git_state,
     make_optimizer,
     training_device,
@@ -75,8 +76,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     info = {"git": git_state(), "versions": package_versions(), "data": data.manifest()}
     write_json(run_dir / "run_info.json", info)
-    config, keep = OmegaConf.to_container(cfg, resolve=True), cfg.train.get("checkpoint", "best")
-    run = RunState(run_dir, policy, optimizer, scheduler, generator, config, info, keep=keep)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    run = RunState(run_dir, policy, optimizer, scheduler, generator, config, info, keep=checkpoint_keep(cfg))
 
     first_step = run.resume(logger) if cfg.resume else 1
     steps = int(cfg.train.steps)

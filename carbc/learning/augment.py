@@ -8,10 +8,9 @@ Two kinds (``conf/augmentation/``):
   frame whenever the row is sampled: the image of :func:`mirror_frames`' output, built as
   its dashboard redrawn by :func:`mirror_dashboard` and its road flipped on the image
   (``StackedObservation``). The road (rows 0-83) is flipped left-right and steering
-  negated; the dashboard is *not*
-  flipped but redrawn as the mirrored car would show it: steering and gyroscope bars
-  reflected about their origins (their sensors change sign), left and right ABS bars
-  swapped (wheels 0<->1, 2<->3); speed and score stay.
+  negated; the dashboard is *not* flipped but redrawn as the mirrored car would show
+  it: steering and gyroscope bars reflected about their origins (their sensors change
+  sign), left and right ABS bars swapped (wheels 0<->1, 2<->3); speed and score stay.
 * **random, at sample time** — :class:`RandomColour`, :class:`RandomShift`,
   :class:`RandomNoise`: replay-buffer transforms on the float ``observation``, drawn
   anew for every sample. A replay buffer calls ``.eval()`` on its transforms, so they

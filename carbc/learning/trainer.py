@@ -34,6 +34,7 @@ __all__ = [
     "StopAfterStep",
     "TrainingInterrupted",
     "check_config",
+    "checkpoint_keep",
     "git_state",
     "make_optimizer",
     "training_device",
@@ -53,9 +54,7 @@ def check_config(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key)
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{key}={value} must be a whole number >= 1")
-    keep = cfg.train.get("checkpoint", "best")
-    if keep not in RunState.KEEP:
-        raise ValueError(f"train.checkpoint={keep!r} is not one of {', '.join(RunState.KEEP)}")
+    checkpoint_keep(cfg)
     worker_count(cfg.workers)
     training_device(cfg)
     check_logger(cfg.logger)
@@ -64,6 +63,14 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")
     observation_channels(OmegaConf.to_container(cfg.env, resolve=True))  # env.color, env.frame_stack
     build_codec(cfg.head).check_trainable()  # the head's own checks (head.classes, head.decode, ...)
+
+
+def checkpoint_keep(cfg: DictConfig) -> str:
+    """``train.checkpoint`` (``best`` where a train config has none), checked: what :class:`RunState` keeps."""
+    keep = cfg.train.get("checkpoint", "best")
+    if keep not in RunState.KEEP:
+        raise ValueError(f"train.checkpoint={keep!r} is not one of {', '.join(RunState.KEEP)}")
+    return keep
 
 
 def training_device(cfg: DictConfig) -> torch.device:
