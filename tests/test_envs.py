@@ -17,6 +17,7 @@ from torchrl.envs import (
     ToTensorImage,
     TransformedEnv,
 )
+from torchrl.envs.transforms.functional import rgb_to_grayscale
 from torchrl.envs.utils import check_env_specs
 
 from carbc.sim.env import make_env, observation_channels, observation_transforms, torch_threads
@@ -97,7 +98,7 @@ def test_frame_image_equals_torchrls_transforms_chained(env_cfg, color, mask_sco
     fused = FrameImage(gray=color == "gray", mask_score=mask_score)
     every_value = torch.randint(0, 256, (3, 2, 96, 96, 3), generator=torch.Generator().manual_seed(0)).to(torch.uint8)
     batch = torch.randint(0, 256, (2, 25, 96, 96, 3), generator=torch.Generator().manual_seed(1)).to(torch.uint8)
-    for pixels in (frames, frames[0], every_value, batch):  # a batch of 50: converted over 2 threads
+    for pixels in (frames, frames[0], every_value, batch, batch.flip(-2)):  # the last one not contiguous
         expected = Compose(*chain)(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))["observation"].clone()
         if mask_score:
             expected[..., 84:96, 0:12] = 0
@@ -105,6 +106,14 @@ def test_frame_image_equals_torchrls_transforms_chained(env_cfg, color, mask_sco
             assert torch.equal(fused(TensorDict(pixels=pixels, batch_size=pixels.shape[:-3]))["observation"], expected)
     spec = GymEnv(env_cfg["id"]).observation_spec
     assert fused.transform_observation_spec(spec.clone()) == Compose(*chain).transform_observation_spec(spec.clone())
+
+
+def test_the_gray_conversion_equals_torchrls_on_every_colour():
+    """All 256³ colours: FrameImage's compiled gray pass = rgb_to_grayscale(ToTensorImage(.)) to the bit."""
+    levels = torch.arange(256, dtype=torch.uint8)
+    colours = torch.cartesian_prod(levels, levels, levels).to(torch.uint8).view(256 * 256, 256, 1, 3)
+    expected = rgb_to_grayscale(colours.permute(0, 3, 1, 2).float() / 255)
+    assert torch.equal(FrameImage(gray=True, mask_score=False).convert(colours), expected)
 
 
 @pytest.mark.parametrize("frame_stack", [1, 4])

@@ -170,6 +170,8 @@ class StackedObservation(Transform):
     def __init__(self, pixels: PixelTable | torch.Tensor, rows: TensorDictBase, env_cfg: Mapping, cache: bool = False):
         super().__init__(in_keys=["history"], out_keys=["observation", "sensors"])
         self.observe = observation_transforms(env_cfg, stack=False)
+        if isinstance(pixels, torch.Tensor) and len(pixels):
+            pixels = PixelTable([pixels])  # its gather: about 15 times a memory-mapped tensor's own indexing
         self.pixels, self.source, self.kind = pixels, rows["source"].long(), rows["augmentation"]
         self.images = self.sensors = None
         if cache and len(rows):

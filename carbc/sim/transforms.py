@@ -26,11 +26,7 @@ measured against the renderer's geometry), which is removed.
 
 from __future__ import annotations
 
-import functools
-import itertools
-import os
-from concurrent.futures import ThreadPoolExecutor
-
+import numba
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -155,32 +151,22 @@ class SensorStrip(Transform):
         return observation_spec
 
 
-def _gray_into(frames: np.ndarray, gray: np.ndarray, weights: np.ndarray) -> None:
-    """``gray`` ``[..., 96, 96]`` = TorchRL's ``rgb_to_grayscale`` of uint8 ``frames`` ``[..., 96, 96, 3]`` / 255.
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _gray_into(rgb: np.ndarray, gray: np.ndarray, weights: np.ndarray) -> None:
+    """``gray`` (flat float32, P values) = TorchRL's ``rgb_to_grayscale`` of flat uint8 ``rgb`` (3P values) / 255.
 
-    Each channel's ``value / 255 * weight`` on a contiguous plane of its own, then
-    ``red + green`` and ``+ blue``: the float32 operations of ``ToTensorImage`` and
-    ``rgb_to_grayscale`` in their order, so the values are theirs to the bit (all 256³ colours
-    checked once; the tests compare random ones). numpy, because its uint8 -> float32
-    conversion is about 3 times torch's on these CPUs (experiments/README.md, issue 15).
+    Each pixel's ``(r / 255 * w_r + g / 255 * w_g) + b / 255 * w_b`` in float32: the operations
+    of ``ToTensorImage`` and ``rgb_to_grayscale`` in their order (no fast-math, so LLVM may
+    neither reorder nor fuse them), so the values are theirs to the bit (all 256³ colours
+    checked in the tests). One compiled, vectorised pass: about 7 times the earlier numpy
+    conversion split over 2 threads (experiments/README.md, issue 15), and it needs no threads.
     """
-    np.copyto(gray, frames[..., 0], casting="unsafe")
-    gray /= np.float32(255)
-    gray *= weights[0]
-    for channel in (1, 2):
-        plane = frames[..., channel].astype(np.float32)
-        plane /= np.float32(255)
-        plane *= weights[channel]
-        gray += plane
-
-
-@functools.cache
-def _gray_threads() -> ThreadPoolExecutor:
-    """The threads a batch's gray conversion is split over (made on first use, in each process)."""
-    return ThreadPoolExecutor(max(1, torch.get_num_threads()), thread_name_prefix="carbc-gray")
-
-
-os.register_at_fork(after_in_child=_gray_threads.cache_clear)  # a forked child has none of its parent's threads
+    denominator = np.float32(255)
+    w_r, w_g, w_b = weights[0], weights[1], weights[2]
+    for p in range(gray.shape[0]):
+        red = np.float32(rgb[3 * p]) / denominator * w_r
+        green = np.float32(rgb[3 * p + 1]) / denominator * w_g
+        gray[p] = (red + green) + np.float32(rgb[3 * p + 2]) / denominator * w_b
 
 
 class FrameImage(ToTensorImage):
@@ -221,24 +207,15 @@ class FrameImage(ToTensorImage):
         return image
 
     _GRAY_WEIGHTS = np.array([0.2989, 0.587, 0.114], dtype=np.float32)  # rgb_to_grayscale's, as float32
-    FRAMES_PER_THREAD = 16  # a smaller batch is converted in one thread
 
     @classmethod
     def _gray(cls, pixels: torch.Tensor) -> torch.Tensor:
         """``rgb_to_grayscale(ToTensorImage(pixels))``, the same float operations in the same order
-        (:func:`_gray_into`). A batch is split over torch's intra-op thread count (numpy releases
-        the GIL): one frame in an env worker stays in its thread."""
-        frames = pixels.cpu().numpy()
-        flat = frames.reshape(-1, *frames.shape[-3:])
-        gray = np.empty(flat.shape[:-1], dtype=np.float32)
-        parts = min(torch.get_num_threads(), len(flat) // cls.FRAMES_PER_THREAD)
-        if parts > 1:
-            bounds = np.linspace(0, len(flat), parts + 1).astype(int)
-            jobs = [(flat[a:b], gray[a:b]) for a, b in itertools.pairwise(bounds)]
-            list(_gray_threads().map(lambda job: _gray_into(*job, cls._GRAY_WEIGHTS), jobs))
-        else:
-            _gray_into(flat, gray, cls._GRAY_WEIGHTS)
-        return torch.from_numpy(gray.reshape(frames.shape[:-1])).unsqueeze(-3).to(pixels.device)
+        (:func:`_gray_into`), in one compiled pass over the batch."""
+        frames = np.ascontiguousarray(pixels.cpu().numpy())
+        gray = np.empty(frames.shape[:-1], dtype=np.float32)
+        _gray_into(frames.reshape(-1), gray.reshape(-1), cls._GRAY_WEIGHTS)
+        return torch.from_numpy(gray).unsqueeze(-3).to(pixels.device)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec = super().transform_observation_spec(observation_spec)
