@@ -26,7 +26,7 @@ from carbc.learning.policy import Policy, load_policy
 from carbc.reports.plots import style_disagreement
 from carbc.sim.env import make_env, observation_transforms
 from carbc.sim.expert import ExpertAction, expert_policy
-from carbc.sim.history import history_rows, observe_history
+from carbc.sim.history import hide_older_dashboards, history_rows, masks_older_dashboards, observe_history
 
 __all__ = ["label_styles", "main", "pick_frames", "policy_outputs"]
 
@@ -69,6 +69,8 @@ def policy_outputs(policy: Policy, env_cfg: dict, pixels: torch.Tensor, steps: l
     steps = torch.as_tensor(steps)
     rows = history_rows(steps, steps, int(env_cfg["frame_stack"]))  # the episode's own rows are its steps
     observation, sensors = observe_history(observation_transforms(env_cfg, stack=False), pixels[rows])
+    if masks_older_dashboards(env_cfg):
+        hide_older_dashboards(observation, int(env_cfg["frame_stack"]))
     batch = TensorDict(observation=observation, sensors=sensors, batch_size=[len(steps)])
     return policy.scores_module(batch)["scores"]
 

@@ -81,7 +81,9 @@ def test_max_steps_truncates(env_cfg):
     assert td.shape[0] == 5 and bool(td["next", "truncated"][-1])
 
 
-@pytest.mark.parametrize("change", [{"color": "sepia"}, {"frame_stack": 0}, {"max_steps": 0}])
+@pytest.mark.parametrize(
+    "change", [{"color": "sepia"}, {"frame_stack": 0}, {"max_steps": 0}, {"mask_older_dashboards": "yes"}]
+)
 def test_bad_option_is_one_clear_error(env_cfg, change):
     with pytest.raises(ValueError, match=next(iter(change))):
         make_env(_cfg(env_cfg, **change))

@@ -217,6 +217,30 @@ def test_the_drivers_frame_history_equals_the_envs_stacks(env_rollout):
             assert torch.equal(history.push(images[t]), td["observation"][t]), (episode, t)
 
 
+def test_older_dashboards_are_hidden_alike_in_the_env_the_buffer_and_the_driver(env_rollout):
+    """env.mask_older_dashboards: every frame of a stack but the newest loses its strip, the same on every side."""
+    from carbc.sim.history import FrameHistory
+
+    cfg, plain = env_rollout
+    cfg = {**cfg, "mask_older_dashboards": True}
+    env = make_env(cfg)
+    torch.manual_seed(0)  # the fixture's random actions again: the same episode
+    td = env.rollout(30, auto_reset=False, tensordict=env.reset(seed=VALIDATION_SEED))
+    assert torch.equal(td["pixels"], plain["pixels"])
+    older, newest = td["observation"][:, :2], td["observation"][:, 2:]
+    assert (older[..., 84:, :] == 0).all() and torch.equal(older[..., :84, :], plain["observation"][:, :2, :84, :])
+    assert torch.equal(newest, plain["observation"][:, 2:]) and newest[..., 84:, 12:].any()
+    frames = _frames_of(td)
+    for cache in (False, True):
+        sample = make_buffer(build_rows(frames, [0], [], 3), frames["pixels"], cfg, batch_size=8, image_cache=cache)
+        sample = sample.sample()
+        assert torch.equal(sample["observation"], td["observation"][sample["index"]])
+    images = observation_transforms(cfg, stack=False)(TensorDict(pixels=td["pixels"], batch_size=td.batch_size))
+    history = FrameHistory(3, mask_older_dashboards=True)
+    for t in range(len(td)):
+        assert torch.equal(history.push(images["observation"][t]), td["observation"][t]), t
+
+
 def test_training_data_reads_frames_from_the_store_and_trains_as_the_image_cache_does(store_path, tmp_path):
     """No image is copied into RAM: the buffer reads the store's memory map; the cache only changes speed."""
     from tensordict import MemoryMappedTensor

@@ -28,7 +28,7 @@ from carbc.learning import registry
 from carbc.learning.checkpoints import CheckpointError, read_checkpoint
 from carbc.learning.networks import RECURRENT_STATE
 from carbc.sim.env import observation_channels, observation_transforms
-from carbc.sim.history import FrameHistory
+from carbc.sim.history import FrameHistory, masks_older_dashboards
 from carbc.sim.transforms import FrameImage, read_sensors
 
 __all__ = ["Driver", "Policy", "build_codec", "build_policy", "load_driver", "load_policy", "make_policy"]
@@ -115,7 +115,7 @@ class Driver:
         self.observe = observation_transforms(env_cfg, stack=False)  # each frame is transformed once
         self.image = next(t for t in self.observe if isinstance(t, FrameImage))
         self.network = policy.network if policy.recurrent else policy.network.for_inference()
-        self.history = FrameHistory(int(env_cfg["frame_stack"]))
+        self.history = FrameHistory(int(env_cfg["frame_stack"]), masks_older_dashboards(env_cfg))
         self.state: torch.Tensor | None = None  # a recurrent policy's hidden state
 
     def reset(self) -> None:

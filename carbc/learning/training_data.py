@@ -45,7 +45,7 @@ from carbc.demos.collection import obtain_store
 from carbc.demos.store import DemoStore, PixelTable, concat_episodes
 from carbc.learning.augment import AUGMENTATIONS, mirror_actions, mirror_dashboard, random_augmentations
 from carbc.sim.env import observation_transforms
-from carbc.sim.history import history_rows, observe_history, stack_images
+from carbc.sim.history import hide_older_dashboards, history_rows, masks_older_dashboards, observe_history, stack_images
 from carbc.sim.transforms import STRIP_TOP
 
 __all__ = [
@@ -173,6 +173,7 @@ class StackedObservation(Transform):
         if isinstance(pixels, torch.Tensor) and len(pixels):
             pixels = PixelTable([pixels])  # its gather: about 15 times a memory-mapped tensor's own indexing
         self.pixels, self.source, self.kind = pixels, rows["source"].long(), rows["augmentation"]
+        self.mask_older_dashboards = masks_older_dashboards(env_cfg)
         self.images = self.sensors = None
         if cache and len(rows):
             self.images, self.sensors = self._observe_rows(torch.arange(len(rows)))
@@ -216,6 +217,8 @@ class StackedObservation(Transform):
             observation, sensors = self._observe_stacks(history)
         else:
             observation, sensors = stack_images(self.images, history), self.sensors[history[..., -1]]
+        if self.mask_older_dashboards:  # the stacks are new tensors either way
+            hide_older_dashboards(observation, history.shape[-1])
         tensordict["observation"], tensordict["sensors"] = observation, sensors
         return tensordict
 

@@ -4,7 +4,7 @@
 
 ``pixels`` uint8 [96,96,3] -> :class:`~carbc.sim.transforms.SensorStrip` -> ``sensors`` [7]
 ``pixels`` -> :class:`~carbc.sim.transforms.FrameImage` (``ToTensorImage``, gray, score mask)
--> (``CatFrames``) -> ``observation`` float [C*N, 96, 96].
+-> (``CatFrames``, older frames' dashboards hidden?) -> ``observation`` float [C*N, 96, 96].
 
 An episode is truncated after ``max_steps`` by gymnasium's own ``TimeLimit``
 (``max_episode_steps``), which every CarRacing env has anyway. The env step does
@@ -24,6 +24,7 @@ from contextlib import contextmanager
 import torch
 from torchrl.envs import CatFrames, Compose, GymEnv, TransformedEnv
 
+from carbc.sim.history import OlderDashboardMask, masks_older_dashboards
 from carbc.sim.transforms import FrameImage, SensorStrip
 
 __all__ = ["COLORS", "CarRacingEnv", "make_env", "observation_channels", "observation_transforms", "torch_threads"]
@@ -36,6 +37,8 @@ def _check(cfg: Mapping) -> None:
         raise ValueError(f"env.color={cfg['color']!r} is not one of {COLORS}; pick env.color=rgb or env.color=gray")
     if int(cfg["frame_stack"]) < 1:
         raise ValueError(f"env.frame_stack={cfg['frame_stack']} must be >= 1 (1 = no stacking)")
+    if not isinstance(cfg.get("mask_older_dashboards", False), bool):
+        raise ValueError(f"env.mask_older_dashboards={cfg['mask_older_dashboards']!r} must be true or false")
     if int(cfg.get("max_steps", 1)) < 1:
         raise ValueError(f"env.max_steps={cfg['max_steps']} must be >= 1 (steps before an episode is truncated)")
 
@@ -50,7 +53,7 @@ def observation_transforms(cfg: Mapping, stack: bool = True) -> Compose:
     """The frame -> ``sensors`` / ``observation`` transforms, shared by env and buffer.
 
     Args:
-        cfg: the ``env`` config group (color, mask_score, frame_stack).
+        cfg: the ``env`` config group (color, mask_score, frame_stack, mask_older_dashboards).
         stack: include ``CatFrames`` (the env stacks online; a buffer that samples
             stacked slices builds stacks itself).
     """
@@ -63,6 +66,8 @@ def observation_transforms(cfg: Mapping, stack: bool = True) -> Compose:
     ]
     if stack and int(cfg["frame_stack"]) > 1:
         transforms.append(CatFrames(N=int(cfg["frame_stack"]), dim=-3, in_keys=["observation"]))
+        if masks_older_dashboards(cfg):
+            transforms.append(OlderDashboardMask(int(cfg["frame_stack"])))
     return Compose(*transforms)
 
 
