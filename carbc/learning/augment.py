@@ -63,6 +63,9 @@ def _abs_coverage() -> torch.Tensor:
     return (right - left).clamp(0, 1)
 
 
+_ABS_COVERAGE = _abs_coverage()  # a constant: made once, not at every sample (0.26 ms a batch, issue 15)
+
+
 def _reflect(pixels: torch.Tensor) -> torch.Tensor:
     """The data movement of a mirror: road flipped left-right, steering and gyroscope bars reflected."""
     out = pixels.clone()
@@ -94,7 +97,7 @@ def mirror_dashboard(strips: torch.Tensor) -> torch.Tensor:
     # ABS: redraw each wheel's bar from the column the reader uses (fully covered by it)
     profiles = torch.stack([strips[..., c, :].float() for c in ABS_COLUMNS], dim=-3)  # [..., 4, rows, 3]
     swapped = profiles[..., list(_ABS_SWAP), :, :]
-    redrawn = torch.einsum("kc,...krh->...rch", _abs_coverage(), swapped)
+    redrawn = torch.einsum("kc,...krh->...rch", _ABS_COVERAGE, swapped)
     out[..., _ABS_FIRST_COL:_ABS_LAST_COL, :] = redrawn.round().clamp(0, 255).to(torch.uint8)
     return out
 
