@@ -158,7 +158,7 @@ def _gray_into(rgb: np.ndarray, gray: np.ndarray, weights: np.ndarray) -> None:
     Each pixel's ``(r / 255 * w_r + g / 255 * w_g) + b / 255 * w_b`` in float32: the operations
     of ``ToTensorImage`` and ``rgb_to_grayscale`` in their order (no fast-math, so LLVM may
     neither reorder nor fuse them), so the values are theirs to the bit (all 256³ colours
-    checked in the tests). One compiled, vectorised pass: about 7 times the earlier numpy
+    checked in the tests). One compiled pass: about 7 times as fast as the earlier numpy
     conversion split over 2 threads (experiments/README.md, issue 15), and it needs no threads.
     """
     denominator = np.float32(255)
