@@ -14,6 +14,7 @@ from carbc.learning.augment import (
     RandomNoise,
     RandomShift,
     mirror_actions,
+    mirror_dashboards_,
     mirror_frames,
 )
 from carbc.learning.training_data import (
@@ -24,7 +25,7 @@ from carbc.learning.training_data import (
     split_tails,
 )
 from carbc.sim.env import make_env, observation_transforms
-from carbc.sim.transforms import read_sensors
+from carbc.sim.transforms import ABS_COLUMNS, read_sensors
 from tests.conftest import VALIDATION_SEED
 
 
@@ -128,7 +129,7 @@ def test_mirror_matches_the_simulator_for_a_mirrored_turn():
 
 def test_mirror_by_one_gather_equals_the_flips_it_stands_for(driven_episode):
     """mirror_frames gathers by precomputed positions: the same bytes as flipping road and bars, then the ABS redraw."""
-    from carbc.learning.augment import _reflect
+    from carbc.learning.augment import _ABS_SWAP, _abs_coverage, _reflect
 
     frames = torch.cat([torch.from_numpy(driven_episode["frame"][::7]), torch.randint(0, 256, (5, 96, 96, 3))])
     frames = frames.to(torch.uint8)
@@ -141,6 +142,17 @@ def test_mirror_by_one_gather_equals_the_flips_it_stands_for(driven_episode):
     assert torch.equal(mirror_frames(mirrored[:3])[..., :84, :, :], frames[:3, :84])  # mirroring twice: the road back
     pairs = frames[:62].reshape(2, 31, 96, 96, 3)  # any batch shape
     assert torch.equal(mirror_frames(pairs).reshape(-1, 96, 96, 3), mirrored[:62])
+    # the ABS redraw, by its definition: the swapped wheels' full columns weighted by their coverage, rounded
+    profiles = torch.stack([frames[:, 84:, c, :].float() for c in ABS_COLUMNS], dim=-3)[:, list(_ABS_SWAP)]
+    redrawn = torch.einsum("kc,...krh->...rch", _abs_coverage(), profiles).round().clamp(0, 255).to(torch.uint8)
+    assert torch.equal(mirrored[:, 84:, abs_cols, :], redrawn)
+    # in place on chosen frames of a batch (the training buffer's way): those dashboards only
+    which = torch.tensor([0, 3, 4, len(frames) - 1])
+    expected_batch = frames.clone()
+    expected_batch[which, 84:] = mirrored[which, 84:]
+    assert torch.equal(mirror_dashboards_(frames.clone(), which), expected_batch)
+    with pytest.raises(ValueError, match="mirror_dashboards_ takes"):
+        mirror_dashboards_(frames[:, :84], which)
 
 
 def test_mirror_actions_only_negate_steering():

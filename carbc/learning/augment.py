@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
+import numba
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
@@ -43,6 +45,7 @@ __all__ = [
     "RandomShift",
     "mirror_actions",
     "mirror_dashboard",
+    "mirror_dashboards_",
     "mirror_frames",
     "random_augmentations",
 ]
@@ -63,7 +66,7 @@ def _abs_coverage() -> torch.Tensor:
     return (right - left).clamp(0, 1)
 
 
-_ABS_COVERAGE = _abs_coverage()  # a constant: made once, not at every sample (0.26 ms a batch, issue 15)
+_ABS_COVERAGE_NUMPY = _abs_coverage().numpy()
 
 
 def _reflect(pixels: torch.Tensor) -> torch.Tensor:
@@ -85,6 +88,44 @@ _FRAME_SHAPE = (96, 96, 3)
 _STRIP_SHAPE = (_FRAME_SHAPE[0] - STRIP_TOP, *_FRAME_SHAPE[1:])
 _FRAME_POSITIONS = torch.arange(math.prod(_FRAME_SHAPE)).reshape(_FRAME_SHAPE)
 _STRIP_SOURCE = (_reflect(_FRAME_POSITIONS)[STRIP_TOP:] - _FRAME_POSITIONS[STRIP_TOP, 0, 0]).reshape(-1)
+_STRIP_SOURCE_NUMPY = _STRIP_SOURCE.numpy()
+_ABS_SWAPPED_COLUMNS = tuple(ABS_COLUMNS[k] for k in _ABS_SWAP)  # the column each redrawn wheel k is read from
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _mirror_strips(strips: np.ndarray, rows: np.ndarray, source: np.ndarray, coverage: np.ndarray) -> None:
+    """Mirror rows ``rows`` of uint8 ``strips`` ``[R, 12*96*3]`` (flat dashboard strips) in place.
+
+    Every value moves to where the reflection puts it (``source``: :data:`_STRIP_SOURCE`), then
+    each ABS column is redrawn from the swapped wheels' full columns, ``coverage``-weighted, and
+    rounded. The weights are multiples of 0.2 on integer pixels, so no sum comes near a
+    rounding tie, and any order of the 4-term sums rounds alike (the tests compare torch's einsum).
+    """
+    original = np.empty(strips.shape[1], dtype=np.uint8)
+    width = _STRIP_SHAPE[1] * 3
+    for row in rows:
+        strip = strips[row]
+        original[:] = strip
+        for position in range(strip.shape[0]):
+            strip[position] = original[source[position]]
+        for r in range(_STRIP_SHAPE[0]):
+            for c in range(_ABS_LAST_COL - _ABS_FIRST_COL):
+                for h in range(3):
+                    value = np.float32(0)
+                    for k in range(4):
+                        wheel_column = _ABS_SWAPPED_COLUMNS[k]
+                        value += coverage[k, c] * np.float32(original[r * width + wheel_column * 3 + h])
+                    strip[r * width + (_ABS_FIRST_COL + c) * 3 + h] = np.uint8(min(max(np.rint(value), 0.0), 255.0))
+
+
+def mirror_dashboards_(frames: torch.Tensor, which: torch.Tensor) -> torch.Tensor:
+    """Mirror the dashboards of frames ``which`` of uint8 ``frames`` ``[F, 96, 96, 3]`` in place
+    (:func:`mirror_dashboard`'s result; the road is left alone). One compiled pass, no copies."""
+    if frames.dtype != torch.uint8 or tuple(frames.shape[1:]) != _FRAME_SHAPE or not frames.is_contiguous():
+        raise ValueError(f"mirror_dashboards_ takes contiguous uint8 frames [F, 96, 96, 3], not {list(frames.shape)}")
+    flat = frames.numpy().reshape(len(frames), -1)[:, STRIP_TOP * _STRIP_SHAPE[1] * 3 :]  # a view: each frame's strip
+    _mirror_strips(flat, which.numpy().astype(np.int64), _STRIP_SOURCE_NUMPY, _ABS_COVERAGE_NUMPY)
+    return frames
 
 
 def mirror_dashboard(strips: torch.Tensor) -> torch.Tensor:
@@ -92,14 +133,10 @@ def mirror_dashboard(strips: torch.Tensor) -> torch.Tensor:
     reflected, ABS bars swapped, speed and score kept (see the module doc)."""
     if tuple(strips.shape[-3:]) != _STRIP_SHAPE:
         raise ValueError(f"mirror_dashboard takes dashboard strips [..., 12, 96, 3], not {list(strips.shape)}")
-    flat = strips.reshape(-1, _STRIP_SOURCE.numel())
-    out = torch.gather(flat, 1, _STRIP_SOURCE.expand(len(flat), -1)).reshape(strips.shape)
-    # ABS: redraw each wheel's bar from the column the reader uses (fully covered by it)
-    profiles = torch.stack([strips[..., c, :].float() for c in ABS_COLUMNS], dim=-3)  # [..., 4, rows, 3]
-    swapped = profiles[..., list(_ABS_SWAP), :, :]
-    redrawn = torch.einsum("kc,...krh->...rch", _ABS_COVERAGE, swapped)
-    out[..., _ABS_FIRST_COL:_ABS_LAST_COL, :] = redrawn.round().clamp(0, 255).to(torch.uint8)
-    return out
+    out = strips.to("cpu", torch.uint8, copy=True).contiguous()
+    flat = out.numpy().reshape(-1, _STRIP_SOURCE.numel())
+    _mirror_strips(flat, np.arange(len(flat)), _STRIP_SOURCE_NUMPY, _ABS_COVERAGE_NUMPY)
+    return out.to(strips.device)
 
 
 def mirror_frames(pixels: torch.Tensor) -> torch.Tensor:

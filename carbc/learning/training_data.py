@@ -43,7 +43,7 @@ from torchrl.modules import set_recurrent_mode
 
 from carbc.demos.collection import obtain_store
 from carbc.demos.store import DemoStore, PixelTable, concat_episodes
-from carbc.learning.augment import AUGMENTATIONS, mirror_actions, mirror_dashboard, random_augmentations
+from carbc.learning.augment import AUGMENTATIONS, mirror_actions, mirror_dashboards_, random_augmentations
 from carbc.sim.env import observation_transforms
 from carbc.sim.history import hide_older_dashboards, history_rows, masks_older_dashboards, observe_history, stack_images
 from carbc.sim.transforms import STRIP_TOP
@@ -194,15 +194,14 @@ class StackedObservation(Transform):
     def _observe_stacks(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(observation, sensors)`` of the stacks of rows ``history`` ``[..., N]``, from the raw frames.
 
-        A mirrored frame's dashboard is redrawn on its raw pixels (:func:`mirror_dashboard`),
+        A mirrored frame's dashboard is redrawn on its raw pixels (:func:`mirror_dashboards_`),
         but its road is flipped on its image: the image is made pixel by pixel, so flipping
         it equals imaging the flipped road, to the bit (tested), and costs one strided copy
         instead of a gather of the whole RGB frame and a copy back."""
         pixels = self.pixels[self.source[history]]
         mirrored = (self.kind[history] == AUGMENTATIONS["mirror"]).flatten().nonzero().squeeze(-1)
         if len(mirrored):
-            dashboards = pixels.view(-1, *pixels.shape[-3:])[:, STRIP_TOP:]
-            dashboards.index_copy_(0, mirrored, mirror_dashboard(dashboards.index_select(0, mirrored)))
+            mirror_dashboards_(pixels.view(-1, *pixels.shape[-3:]), mirrored)
         observation, sensors = observe_history(self.observe, pixels)
         if len(mirrored):
             # per frame [frames, C, 96, 96]: a view (observe_history's stacks are contiguous), written in place
