@@ -153,6 +153,8 @@ def test_mirror_by_one_gather_equals_the_flips_it_stands_for(driven_episode):
     assert torch.equal(mirror_dashboards_(frames.clone(), which), expected_batch)
     with pytest.raises(ValueError, match="mirror_dashboards_ takes"):
         mirror_dashboards_(frames[:, :84], which)
+    with pytest.raises(IndexError, match="frame indices"):
+        mirror_dashboards_(frames.clone(), torch.tensor([len(frames)]))
 
 
 def test_mirror_actions_only_negate_steering():

@@ -123,6 +123,8 @@ def mirror_dashboards_(frames: torch.Tensor, which: torch.Tensor) -> torch.Tenso
     (:func:`mirror_dashboard`'s result; the road is left alone). One compiled pass, no copies."""
     if frames.dtype != torch.uint8 or tuple(frames.shape[1:]) != _FRAME_SHAPE or not frames.is_contiguous():
         raise ValueError(f"mirror_dashboards_ takes contiguous uint8 frames [F, 96, 96, 3], not {list(frames.shape)}")
+    if len(which) and (int(which.min()) < 0 or int(which.max()) >= len(frames)):  # the kernel does not check
+        raise IndexError(f"mirror_dashboards_: frame indices must be in 0..{len(frames) - 1}")
     flat = frames.numpy().reshape(len(frames), -1)[:, STRIP_TOP * _STRIP_SHAPE[1] * 3 :]  # a view: each frame's strip
     _mirror_strips(flat, which.numpy().astype(np.int64), _STRIP_SOURCE_NUMPY, _ABS_COVERAGE_NUMPY)
     return frames
