@@ -125,6 +125,11 @@ class ConvPolicyNet(nn.Module):
         return []
 
 
+def _concatenate(*features: torch.Tensor) -> torch.Tensor:
+    """The features side by side on their last dimension."""
+    return torch.cat(features, dim=-1)
+
+
 @registry.register("network")
 class RecurrentPolicyNet(nn.Module):
     """Conv features -> GRU -> linear scores: a policy that remembers past frames.
@@ -135,6 +140,8 @@ class RecurrentPolicyNet(nn.Module):
         num_layers: stacked GRU layers.
         embedding: size of the per-frame features fed to the GRU (the conv stack's
             output, a :class:`ConvPolicyNet` with ``num_outputs=embedding``, layer-normalised).
+        skip: the scores see the current frame's features beside the GRU's output, so
+            they can follow the frame directly and memory adds to it (a skip connection).
         **encoder: the conv stack's options (channels, kernels, strides, hidden,
             batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`.
 
@@ -152,6 +159,7 @@ class RecurrentPolicyNet(nn.Module):
         hidden_size: int = 128,
         num_layers: int = 1,
         embedding: int = 128,
+        skip: bool = False,
         **encoder,
     ):
         super().__init__()
@@ -168,7 +176,8 @@ class RecurrentPolicyNet(nn.Module):
             in_keys=["embedding", RECURRENT_STATE, "is_init"],
             out_keys=["memory", ("next", RECURRENT_STATE)],
         )
-        self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size, num_outputs))
+        self.skip = skip
+        self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size + (embedding if skip else 0), num_outputs))
 
     def tensordict_module(self, in_keys: list[str]) -> TensorDictSequential:
         """The scores module: ``in_keys`` (+ ``is_init``, ``recurrent_state``) -> ``scores``.
@@ -179,7 +188,8 @@ class RecurrentPolicyNet(nn.Module):
         return TensorDictSequential(
             TensorDictModule(self.encoder, in_keys=in_keys, out_keys=["embedding"]),
             self.gru,
-            TensorDictModule(self.output, in_keys=["memory"], out_keys=["scores"]),
+            *([TensorDictModule(_concatenate, in_keys=["memory", "embedding"], out_keys=["head_input"])] if self.skip else []),
+            TensorDictModule(self.output, in_keys=["head_input" if self.skip else "memory"], out_keys=["scores"]),
         )
 
     def env_transforms(self) -> list[Transform]:
