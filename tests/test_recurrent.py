@@ -73,9 +73,12 @@ def _steps(module, observations, is_init, state=None):
 
 
 @torch.no_grad()
-def test_hidden_state_resets_at_episode_start():
+@pytest.mark.parametrize("skip", [False, True])
+def test_hidden_state_resets_at_episode_start(skip):
     torch.manual_seed(0)
-    network = RecurrentPolicyNet(1, 3, hidden_size=8, embedding=8, channels=[4], kernels=[5], strides=[8], hidden=[8])
+    network = RecurrentPolicyNet(
+        1, 3, hidden_size=8, embedding=8, skip=skip, channels=[4], kernels=[5], strides=[8], hidden=[8]
+    )
     module = network.tensordict_module(["observation"])
     observations = torch.rand(6, 1, 96, 96)
     first = [True, False, False, False, False, False]
@@ -93,6 +96,24 @@ def test_hidden_state_resets_at_episode_start():
         together = module(sequence)["scores"][0]
     stepped, _ = _steps(module, observations, is_init.tolist())
     assert torch.allclose(together, stepped, atol=1e-6)
+
+
+@torch.no_grad()
+def test_skip_connection_feeds_the_current_frame_to_the_scores():
+    """With ``skip``, the scores read the frame's features beside the memory: silence the memory and they still move."""
+    torch.manual_seed(0)
+    network = RecurrentPolicyNet(1, 3, hidden_size=8, embedding=6, skip=True, channels=[4], kernels=[5], strides=[8])
+    module = network.tensordict_module(["observation"])
+    linear = network.output[-1]
+    assert linear.in_features == 8 + 6
+    linear.weight[:, :8] = 0  # the GRU's columns: what is left is the 1-frame path
+    observations = torch.rand(4, 1, 96, 96)
+    fresh, _ = _steps(module, observations, [True] * 4)
+    carried, _ = _steps(module, observations, [True, False, False, False])
+    assert torch.allclose(fresh, carried)  # memory no longer matters ...
+    assert not torch.allclose(fresh[0], fresh[1])  # ... but the frame does
+    expected = linear(torch.nn.functional.leaky_relu(torch.cat([torch.zeros(4, 8), network.encoder(observations)], -1)))
+    assert torch.allclose(fresh, expected, atol=1e-6)
 
 
 def test_gru_input_is_normalised_whatever_the_features_scale():
