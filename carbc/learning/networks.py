@@ -185,13 +185,12 @@ class RecurrentPolicyNet(nn.Module):
         One step per call by default; under ``torchrl.modules.set_recurrent_mode(True)``
         it runs ``[B, T]`` sequences, resetting the state where ``is_init`` is set.
         """
-        skip = [TensorDictModule(_concatenate, in_keys=["memory", "embedding"], out_keys=["head_input"])]
-        return TensorDictSequential(
-            TensorDictModule(self.encoder, in_keys=in_keys, out_keys=["embedding"]),
-            self.gru,
-            *(skip if self.skip else []),
-            TensorDictModule(self.output, in_keys=["head_input" if self.skip else "memory"], out_keys=["scores"]),
-        )
+        modules = [TensorDictModule(self.encoder, in_keys=in_keys, out_keys=["embedding"]), self.gru]
+        head_input = "memory"
+        if self.skip:
+            modules.append(TensorDictModule(_concatenate, in_keys=["memory", "embedding"], out_keys=["head_input"]))
+            head_input = "head_input"
+        return TensorDictSequential(*modules, TensorDictModule(self.output, in_keys=[head_input], out_keys=["scores"]))
 
     def env_transforms(self) -> list[Transform]:
         """Fresh transforms a driving env needs: ``InitTracker`` and the state's primer."""
