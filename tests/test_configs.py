@@ -63,6 +63,17 @@ def test_experiment_recipes_compose(experiment):
     build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
 
 
+@pytest.mark.parametrize(
+    ("experiment", "measured"),
+    [("stack4", ["env.frame_stack=4"]), ("stack4_masked", ["env.frame_stack=4", "env.mask_older_dashboards=true"])],
+)
+def test_history_recipes_are_the_measured_overrides(experiment, measured):
+    """The history rows of experiments/README.md were measured as overrides of the default; the recipes equal them."""
+    recipe = OmegaConf.to_container(compose_config("train", [f"experiment={experiment}"]))
+    default = OmegaConf.to_container(compose_config("train", measured))
+    assert recipe["task_name"] == experiment and default == {**recipe, "task_name": default["task_name"]}
+
+
 def test_dagger_headline_recipe_is_the_measured_run():
     """experiment=dagger_headline pins the run measured in experiments/README.md: the rounds of `make dagger`
     on top of the default of its time (the small net, clean demonstrations)."""
