@@ -12,8 +12,8 @@ from tensordict import TensorDict
 from torchrl.modules import set_recurrent_mode
 
 from carbc.demos.store import DemoStore
-from carbc.learning.networks import RECURRENT_STATE, RecurrentPolicyNet
-from carbc.learning.policy import load_driver, load_policy
+from carbc.learning.networks import RECURRENT_STATE, RECURRENT_WINDOW, RecurrentPolicyNet
+from carbc.learning.policy import Driver, build_policy, load_driver, load_policy
 from carbc.learning.training_data import build_rows, make_buffer, trajectories
 from carbc.reports.scoring import run_episode
 from tests.tiny import train_tiny
@@ -59,15 +59,15 @@ def test_sequences_need_whole_slices_and_no_weighted_sampler(store_path, env_cfg
         make_buffer(rows, frames["pixels"], env_cfg, batch_size=8, sequence_length=4, weights=torch.ones(len(rows)))
 
 
-def _steps(module, observations, is_init, state=None):
-    """Run the module one step at a time, carrying the hidden state; scores [T, K] and the last state."""
+def _steps(module, observations, is_init, state=None, key=RECURRENT_STATE):
+    """Run the module one step at a time, carrying the state ``key``; scores [T, K] and the last state."""
     scores = []
     for observation, init in zip(observations, is_init, strict=True):
         step = TensorDict(observation=observation[None], is_init=torch.tensor([[bool(init)]]), batch_size=[1])
         if state is not None:
-            step[RECURRENT_STATE] = state
+            step[key] = state
         step = module(step)
-        state = step["next", RECURRENT_STATE]
+        state = step["next", key]
         scores.append(step["scores"][0])
     return torch.stack(scores), state
 
@@ -114,6 +114,57 @@ def test_skip_connection_feeds_the_current_frame_to_the_scores():
     assert not torch.allclose(fresh[0], fresh[1])  # ... but the frame does
     expected = linear(torch.nn.functional.leaky_relu(torch.cat([torch.zeros(4, 8), network.encoder(observations)], -1)))
     assert torch.allclose(fresh, expected, atol=1e-6)
+
+
+def _sequence_scores(module, observations):
+    """The scores of ``observations`` [T, ...] as one training sequence from a zero state: [T, K]."""
+    is_init = torch.zeros(1, len(observations), 1, dtype=torch.bool)
+    is_init[:, 0] = True
+    with set_recurrent_mode(True):
+        return module(TensorDict(observation=observations[None], is_init=is_init, batch_size=[1, len(observations)]))[
+            "scores"
+        ][0]
+
+
+@torch.no_grad()
+def test_windowed_memory_drives_as_training_sequences_see_the_frames():
+    """With ``window=W`` step t scores as the W-th step of a training sequence over the last W frames; the weights,
+    the training path and, within the first W steps, the driving are those of the carried state."""
+    torch.manual_seed(0)
+    options = {"hidden_size": 8, "embedding": 8, "channels": [4], "kernels": [5], "strides": [8], "hidden": [8]}
+    carried = RecurrentPolicyNet(1, 3, **options)
+    windowed = RecurrentPolicyNet(1, 3, window=3, **options)
+    windowed.load_state_dict(carried.state_dict())  # the same parameter names: old checkpoints load
+    assert windowed.state_key == RECURRENT_WINDOW and carried.state_key == RECURRENT_STATE
+    module, reference = windowed.tensordict_module(["observation"]), carried.tensordict_module(["observation"])
+    observations = torch.rand(7, 1, 96, 96)
+    first = [True] + [False] * 6
+    scores, window = _steps(module, observations, first, key=RECURRENT_WINDOW)
+    assert window.shape == (1, 3, 8 + 1)
+    carried_scores, _ = _steps(reference, observations, first)
+    assert torch.allclose(scores[:3], carried_scores[:3], atol=1e-6)  # the window still holds the whole episode
+    assert not torch.allclose(scores[3:], carried_scores[3:])  # then it forgets what carrying keeps
+    for t in range(7):
+        expected = _sequence_scores(reference, observations[max(0, t - 2) : t + 1])[-1]
+        assert torch.allclose(scores[t], expected, atol=1e-6)
+    # a new episode empties the window, whatever it held
+    again, _ = _steps(module, observations, first, state=window, key=RECURRENT_WINDOW)
+    assert torch.allclose(again, scores)
+    # training runs the GRU itself
+    assert torch.allclose(_sequence_scores(module, observations), _sequence_scores(reference, observations))
+    # a batch of envs at different steps of their episodes, as one module call
+    batch = TensorDict(observation=observations[:2], is_init=torch.tensor([[True], [False]]), batch_size=[2])
+    batch[RECURRENT_WINDOW] = torch.cat([torch.zeros(1, 3, 9), window])
+    batch = module(batch)
+    assert torch.allclose(batch["scores"][0], scores[0], atol=1e-6)
+    frames_kept = torch.cat([observations[5:7], observations[1:2]])
+    assert torch.allclose(batch["scores"][1], _sequence_scores(reference, frames_kept)[-1], atol=1e-6)
+
+
+@pytest.mark.parametrize("window", [0, -2, True])
+def test_window_must_be_a_positive_frame_count(window):
+    with pytest.raises(ValueError, match=rf"network window={window}: give a number of frames >= 1"):
+        RecurrentPolicyNet(1, 3, window=window, channels=[4], kernels=[5], strides=[8])
 
 
 def test_gru_input_is_normalised_whatever_the_features_scale():
@@ -171,6 +222,48 @@ def test_load_driver_carries_and_resets_the_state(gru_run):
     assert driver.state is not None
     assert np.allclose(actions[0], episode.trace["action"], atol=1e-5)
     assert np.array_equal(actions[0], actions[1])
+
+
+def test_windowed_rollout_and_driver_agree(gru_run):
+    """A trained GRU driven with ``network.window``: the env primes an empty window, the rollout carries it, each
+    step scores as a training sequence over the last frames, and the plain-numpy driver drives the same."""
+    from carbc.sim.env import make_env
+
+    trained, cfg = load_policy(gru_run)
+    policy = build_policy(cfg["env"], {**cfg["network"], "window": 4}, cfg["head"])
+    policy.network.load_state_dict(trained.network.state_dict())
+    policy.network.eval()
+    env = make_env(cfg["env"], extra_transforms=policy.env_transforms())
+    with torch.no_grad():
+        rollout = env.rollout(10, policy.actor, auto_reset=False, tensordict=env.reset(seed=1002))
+    env.close()
+    assert rollout[RECURRENT_WINDOW][0].abs().sum() == 0
+    assert torch.equal(rollout["next", RECURRENT_WINDOW][:-1], rollout[RECURRENT_WINDOW][1:])
+    assert rollout["next", RECURRENT_WINDOW][:, :, -1].sum(-1).tolist() == [1, 2, 3, 4, 4, 4, 4, 4, 4, 4]
+    with torch.no_grad():
+        for t in (2, 9):
+            frames = rollout["observation"][max(0, t - 3) : t + 1]
+            expected = _sequence_scores(trained.scores_module, frames)[-1]
+            assert torch.allclose(rollout["scores"][t], expected, atol=1e-5)
+    driver, gym_env = Driver(policy, cfg["env"]), gym.make("CarRacing-v3")
+    frame, _ = gym_env.reset(seed=1002)
+    driver.reset()
+    actions = []
+    for _ in range(10):
+        actions.append(driver(frame))
+        frame, *_ = gym_env.step(actions[-1])
+    gym_env.close()
+    assert np.allclose(np.stack(actions), rollout["action"].numpy(), atol=1e-5)
+
+
+def test_window_leaves_training_alone(gru_run, store_path, tmp_path):
+    """``network.window`` changes only how the policy drives: training with it gives the same weights."""
+    train_tiny(store_path, tmp_path, *GRU, "network.window=4")
+    windowed = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert windowed["config"]["network"]["window"] == 4
+    carried = torch.load(gru_run / "checkpoint.pt", weights_only=True)["network"]
+    assert windowed["network"].keys() == carried.keys()
+    assert all(torch.equal(windowed["network"][k], carried[k]) for k in carried)
 
 
 def test_recurrent_training_resumes_exactly(store_path, tmp_path):

@@ -9,6 +9,8 @@ by the training code from the env and head configs, so a user never repeats them
 TorchRL's ``GRUModule``, whose hidden state ``recurrent_state`` is carried across the
 steps of an episode and reset where ``is_init`` is set (the env's ``InitTracker``).
 It trains on ``[B, T]`` sequences (recurrent mode) and drives one step at a time.
+With ``window`` it drives as it trained (:class:`WindowedMemory`): each step's state is
+rebuilt from zero over the episode's last ``window`` frames.
 """
 
 from __future__ import annotations
@@ -17,18 +19,21 @@ import copy
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
-from torchrl.envs import InitTracker
+from torchrl.data import Unbounded
+from torchrl.envs import InitTracker, TensorDictPrimer
 from torchrl.envs.transforms import Transform
 from torchrl.modules import GRUModule
 
 from carbc.learning import registry
 
-__all__ = ["RECURRENT_STATE", "ConvPolicyNet", "RecurrentPolicyNet"]
+__all__ = ["RECURRENT_STATE", "RECURRENT_WINDOW", "ConvPolicyNet", "RecurrentPolicyNet", "WindowedMemory"]
 
 RECURRENT_STATE = "recurrent_state"  # the GRU's hidden state in rollouts: [num_layers, hidden_size]
+RECURRENT_WINDOW = "recurrent_window"  # WindowedMemory's state: [window, embedding + 1]
 
 
 @registry.register("network")
@@ -142,12 +147,16 @@ class RecurrentPolicyNet(nn.Module):
             output, a :class:`ConvPolicyNet` with ``num_outputs=embedding``, layer-normalised).
         skip: the scores see the current frame's features beside the GRU's output, so
             they can follow the frame directly and memory adds to it (a skip connection).
+        window: drive with the state rebuilt at every step from zero over the episode's
+            last ``window`` frames (:class:`WindowedMemory`), instead of carried over the
+            whole episode; training is the same either way.
         **encoder: the conv stack's options (channels, kernels, strides, hidden,
             batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`.
 
     It is used through :meth:`tensordict_module` (keys ``observation`` [, ``sensors``],
-    ``is_init``, ``recurrent_state`` -> ``scores``, ``("next", "recurrent_state")``);
-    driving envs need :meth:`env_transforms` so the state is primed and carried.
+    ``is_init``, ``recurrent_state`` -> ``scores``, ``("next", "recurrent_state")``;
+    ``recurrent_window`` with ``window``: :attr:`state_key`); driving envs need
+    :meth:`env_transforms` so the state is primed and carried.
     """
 
     recurrent = True
@@ -160,9 +169,12 @@ class RecurrentPolicyNet(nn.Module):
         num_layers: int = 1,
         embedding: int = 128,
         skip: bool = False,
+        window: int | None = None,
         **encoder,
     ):
         super().__init__()
+        if window is not None and (isinstance(window, bool) or int(window) < 1):
+            raise ValueError(f"network window={window}: give a number of frames >= 1, or null to carry the state")
         self.encoder = ConvPolicyNet(in_channels, embedding, **encoder)
         # The GRU's gates saturate on large inputs: unnormalised, the conv features grow
         # until every output is the same constant (experiments/README.md, history).
@@ -177,6 +189,8 @@ class RecurrentPolicyNet(nn.Module):
             out_keys=["memory", ("next", RECURRENT_STATE)],
         )
         self.skip = skip
+        self.window = None if window is None else int(window)
+        self.state_key = RECURRENT_STATE if window is None else RECURRENT_WINDOW  # what a driver carries
         self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size + (embedding if skip else 0), num_outputs))
 
     def tensordict_module(self, in_keys: list[str]) -> TensorDictSequential:
@@ -185,7 +199,7 @@ class RecurrentPolicyNet(nn.Module):
         One step per call by default; under ``torchrl.modules.set_recurrent_mode(True)``
         it runs ``[B, T]`` sequences, resetting the state where ``is_init`` is set.
         """
-        modules = [TensorDictModule(self.encoder, in_keys=in_keys, out_keys=["embedding"]), self.gru]
+        modules = [TensorDictModule(self.encoder, in_keys=in_keys, out_keys=["embedding"]), self._memory()]
         head_input = "memory"
         if self.skip:
             modules.append(TensorDictModule(_concatenate, in_keys=["memory", "embedding"], out_keys=["head_input"]))
@@ -194,8 +208,67 @@ class RecurrentPolicyNet(nn.Module):
 
     def env_transforms(self) -> list[Transform]:
         """Fresh transforms a driving env needs: ``InitTracker`` and the state's primer."""
-        return [InitTracker(), self.gru.make_tensordict_primer()]
+        return [InitTracker(), self._memory().make_tensordict_primer()]
+
+    def _memory(self) -> GRUModule | WindowedMemory:
+        """The GRU's module in a policy (built on demand: as an attribute it would repeat the GRU in the state dict)."""
+        return self.gru if self.window is None else WindowedMemory(self.gru, self.window)
 
     def initial_state(self, batch: int = 1) -> torch.Tensor:
         """The zero hidden state ``[batch, num_layers, hidden_size]``."""
         return torch.zeros(batch, self.gru.gru.num_layers, self.gru.gru.hidden_size)
+
+
+class WindowedMemory(TensorDictModuleBase):
+    """A GRU driven as it trains: at every step its state starts from zero ``window`` frames back.
+
+    Training runs the GRU from a zero state over sequences of ``train.sequence_length``
+    steps, so it never meets a state older than that. Carried over a 1000-step episode,
+    the state can go where training never took it (experiments/README.md: a GRU that
+    braked into a corner stayed at a standstill, braking, for the rest of the episode).
+    Here each step's memory is the GRU's output over the episode's last ``window``
+    frames from a zero state (fewer near the episode's start), exactly what the training
+    sequences' ``window``-th steps see. The state carried from step to step is those
+    frames' embeddings, ``recurrent_window`` ``[window, embedding + 1]``, oldest first; the
+    last column is 1 where a slot holds a frame of the current episode.
+
+    In recurrent mode (training, validation) it is the wrapped ``GRUModule`` itself.
+    """
+
+    def __init__(self, gru: GRUModule, window: int):
+        super().__init__()
+        self.gru = gru
+        self.window = int(window)
+        self.in_keys = ["embedding", RECURRENT_WINDOW, "is_init"]
+        self.out_keys = ["memory", ("next", RECURRENT_WINDOW)]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.gru.recurrent_mode:
+            return self.gru(tensordict)
+        embedding = tensordict["embedding"]
+        batch = embedding.shape[:-1]
+        slots = tensordict.get(RECURRENT_WINDOW, None)
+        if slots is None:  # a driver's first step
+            slots = embedding.new_zeros(*batch, self.window, embedding.shape[-1] + 1)
+        slots = slots.masked_fill(tensordict["is_init"].reshape(*batch, 1, 1), 0)  # a new episode forgets
+        newest = torch.cat([embedding, embedding.new_ones(*batch, 1)], dim=-1)
+        slots = torch.cat([slots[..., 1:, :], newest[..., None, :]], dim=-2)
+        flat = slots.reshape(-1, *slots.shape[-2:])
+        filled = flat[..., -1].sum(-1).long().tolist()  # frames of this episode in each window
+        if len(set(filled)) == 1:
+            memory = self._run(flat[:, self.window - filled[0] :, :-1])
+        else:
+            rows = zip(flat, filled, strict=True)
+            memory = torch.cat([self._run(row[None, self.window - n :, :-1]) for row, n in rows])
+        tensordict.set("memory", memory.reshape(*batch, -1))
+        tensordict.set(("next", RECURRENT_WINDOW), slots)
+        return tensordict
+
+    def _run(self, frames: torch.Tensor) -> torch.Tensor:
+        """The GRU's last output over ``frames`` ``[B, T, embedding]`` from a zero state: ``[B, hidden]``."""
+        return self.gru.gru(frames)[0][:, -1]
+
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        """The env's primer of an empty window (zeros) at every reset."""
+        shape = (self.window, self.gru.gru.input_size + 1)
+        return TensorDictPrimer({RECURRENT_WINDOW: Unbounded(shape=shape)}, expand_specs=True)

@@ -26,7 +26,6 @@ from torchrl.envs.transforms import Transform
 
 from carbc.learning import registry
 from carbc.learning.checkpoints import CheckpointError, read_checkpoint
-from carbc.learning.networks import RECURRENT_STATE
 from carbc.sim.env import observation_channels, observation_transforms
 from carbc.sim.history import FrameHistory, masks_older_dashboards
 from carbc.sim.transforms import FrameImage, read_sensors
@@ -116,7 +115,7 @@ class Driver:
         self.image = next(t for t in self.observe if isinstance(t, FrameImage))
         self.network = policy.network if policy.recurrent else policy.network.for_inference()
         self.history = FrameHistory(int(env_cfg["frame_stack"]), masks_older_dashboards(env_cfg))
-        self.state: torch.Tensor | None = None  # a recurrent policy's hidden state
+        self.state: torch.Tensor | None = None  # a recurrent policy's state (its network's state_key)
 
     def reset(self) -> None:
         self.history.reset()
@@ -133,9 +132,9 @@ class Driver:
             step = TensorDict(observation=observation, sensors=observed["sensors"], batch_size=[1])
             step["is_init"] = torch.tensor([[first]])
             if self.state is not None:
-                step[RECURRENT_STATE] = self.state
+                step[self.network.state_key] = self.state
             step = self.policy.scores_module(step)
-            self.state = step["next", RECURRENT_STATE]
+            self.state = step["next", self.network.state_key]
             scores = step["scores"]
         else:  # no TensorDict round trip (make bench, inference row)
             observation = self.history.push(self.image.convert(pixels)[0])[None]
