@@ -65,12 +65,16 @@ def test_experiment_recipes_compose(experiment):
 
 @pytest.mark.parametrize(
     ("experiment", "measured"),
-    [("stack4", ["env.frame_stack=4"]), ("stack4_masked", ["env.frame_stack=4", "env.mask_older_dashboards=true"])],
+    [
+        ("stack4", ["env.frame_stack=4"]),
+        ("stack4_masked", ["env.frame_stack=4", "env.mask_older_dashboards=true"]),
+        ("recurrent_window", ["experiment=recurrent_fast", "network.window=16"]),
+    ],
 )
 def test_history_recipes_are_the_measured_overrides(experiment, measured):
-    """The history rows of experiments/README.md were measured as overrides of the default; the recipes equal them."""
-    recipe = OmegaConf.to_container(compose_config("train", [f"experiment={experiment}"]))
-    default = OmegaConf.to_container(compose_config("train", measured))
+    """The history rows of experiments/README.md were measured as overrides; the recipes equal them."""
+    recipe = OmegaConf.to_container(compose_config("train", [f"experiment={experiment}"]), resolve=True)
+    default = OmegaConf.to_container(compose_config("train", measured), resolve=True)
     assert recipe["task_name"] == experiment and default == {**recipe, "task_name": default["task_name"]}
 
 
