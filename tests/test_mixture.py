@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -16,7 +15,7 @@ from carbc.learning.codecs import MixtureCodec, RegressionCodec
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import build_codec, load_driver
 from carbc.reports.scoring import run_episode
-from tests.tiny import train_tiny
+from tests.tiny import drive_gymnasium, train_tiny
 
 
 def _loss(codec, scores: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -190,12 +189,5 @@ def test_a_mixture_run_trains_and_drives_through_load_driver(store_path, tmp_pat
     assert summary["protocol"] == "tiny" and math.isfinite(summary["score"])
     episode = run_episode(({"kind": "run", "run_dir": str(tmp_path)}, 1000, 10, ("action", "scores")))
     assert episode.trace["scores"].shape == (10, 8)  # 3 K + 2: the default mixes the steering only
-    driver, env = load_driver(tmp_path), gym.make("CarRacing-v3")
-    frame, _ = env.reset(seed=1000)
-    driver.reset()
-    actions = []
-    for _ in range(10):
-        actions.append(driver(frame))
-        frame, *_ = env.step(actions[-1])
-    env.close()
-    assert np.allclose(np.stack(actions), episode.trace["action"], atol=1e-5)
+    actions = drive_gymnasium(load_driver(tmp_path), 1000, 10)
+    assert np.allclose(actions, episode.trace["action"], atol=1e-5)

@@ -16,7 +16,7 @@ from carbc.learning.networks import RECURRENT_STATE, RECURRENT_WINDOW, Recurrent
 from carbc.learning.policy import Driver, build_policy, load_driver, load_policy
 from carbc.learning.training_data import build_rows, make_buffer, trajectories
 from carbc.reports.scoring import run_episode
-from tests.tiny import train_tiny
+from tests.tiny import drive_gymnasium, train_tiny
 
 GRU = ["network=gru", "train.sequence_length=4"]
 
@@ -206,18 +206,9 @@ def test_rollout_primes_and_carries_the_state(gru_run, env_cfg):
 def test_load_driver_carries_and_resets_the_state(gru_run):
     """The plain-numpy driver drives exactly as the TorchRL rollout, and reset() forgets the episode."""
     episode = run_episode(({"kind": "run", "run_dir": str(gru_run)}, 1001, 15, ("action",)))
-    driver = load_driver(gru_run)
-    env = gym.make("CarRacing-v3")
-    actions = []
-    for _ in range(2):  # the second episode repeats the first only if reset() clears the hidden state
-        frame, _ = env.reset(seed=1001)
-        driver.reset()
-        run = []
-        for _ in range(15):
-            action = driver(frame)
-            run.append(action)
-            frame, *_ = env.step(action)
-        actions.append(np.stack(run))
+    driver, env = load_driver(gru_run), gym.make("CarRacing-v3")
+    # the second episode repeats the first only if reset() clears the hidden state
+    actions = [drive_gymnasium(driver, 1001, 15, env) for _ in range(2)]
     env.close()
     assert driver.state is not None
     assert np.allclose(actions[0], episode.trace["action"], atol=1e-5)
@@ -245,15 +236,8 @@ def test_windowed_rollout_and_driver_agree(gru_run):
             frames = rollout["observation"][max(0, t - 3) : t + 1]
             expected = _sequence_scores(trained.scores_module, frames)[-1]
             assert torch.allclose(rollout["scores"][t], expected, atol=1e-5)
-    driver, gym_env = Driver(policy, cfg["env"]), gym.make("CarRacing-v3")
-    frame, _ = gym_env.reset(seed=1002)
-    driver.reset()
-    actions = []
-    for _ in range(10):
-        actions.append(driver(frame))
-        frame, *_ = gym_env.step(actions[-1])
-    gym_env.close()
-    assert np.allclose(np.stack(actions), rollout["action"].numpy(), atol=1e-5)
+    actions = drive_gymnasium(Driver(policy, cfg["env"]), 1002, 10)
+    assert np.allclose(actions, rollout["action"].numpy(), atol=1e-5)
 
 
 def test_window_leaves_training_alone(gru_run, store_path, tmp_path):

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
+
 from carbc.config import compose_config, group_dict
 from carbc.demos.collection import collect_expert
 from carbc.demos.store import DemoStore
 from carbc.train import run_training
 
-__all__ = ["TINY", "tiny_store", "train_tiny"]
+__all__ = ["TINY", "drive_gymnasium", "tiny_store", "train_tiny"]
 
 TINY = [
     "train.steps=6",
@@ -40,3 +43,18 @@ def train_tiny(store: Path, run_dir: Path, *overrides: str) -> dict:
     cfg = compose_config("train", [*TINY, f"data.store={store}", f"paths.root_dir='{run_dir}'", *overrides])
     run_dir.mkdir(parents=True, exist_ok=True)
     return run_training(cfg, run_dir)
+
+
+def drive_gymnasium(driver, seed: int, steps: int, env: gym.Env | None = None) -> np.ndarray:
+    """The actions ``[steps, 3]`` of a ``Driver`` on plain gymnasium's episode ``seed`` (reset first)."""
+    own = env is None
+    env = gym.make("CarRacing-v3") if own else env
+    frame, _ = env.reset(seed=seed)
+    driver.reset()
+    actions = []
+    for _ in range(steps):
+        actions.append(driver(frame))
+        frame, *_ = env.step(actions[-1])
+    if own:
+        env.close()
+    return np.stack(actions)
