@@ -161,7 +161,7 @@ def test_windowed_memory_drives_as_training_sequences_see_the_frames():
     assert torch.allclose(batch["scores"][1], _sequence_scores(reference, frames_kept)[-1], atol=1e-6)
 
 
-@pytest.mark.parametrize("window", [0, -2, True])
+@pytest.mark.parametrize("window", [0, -2, True, 2.5, "16"])
 def test_window_must_be_a_positive_frame_count(window):
     with pytest.raises(ValueError, match=rf"network window={window}: give a number of frames >= 1"):
         RecurrentPolicyNet(1, 3, window=window, channels=[4], kernels=[5], strides=[8])

@@ -173,7 +173,7 @@ class RecurrentPolicyNet(nn.Module):
         **encoder,
     ):
         super().__init__()
-        if window is not None and (isinstance(window, bool) or int(window) < 1):
+        if window is not None and (not isinstance(window, int) or isinstance(window, bool) or window < 1):
             raise ValueError(f"network window={window}: give a number of frames >= 1, or null to carry the state")
         self.encoder = ConvPolicyNet(in_channels, embedding, **encoder)
         # The GRU's gates saturate on large inputs: unnormalised, the conv features grow
@@ -189,7 +189,7 @@ class RecurrentPolicyNet(nn.Module):
             out_keys=["memory", ("next", RECURRENT_STATE)],
         )
         self.skip = skip
-        self.window = None if window is None else int(window)
+        self.window = window
         self.state_key = RECURRENT_STATE if window is None else RECURRENT_WINDOW  # what a driver carries
         self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size + (embedding if skip else 0), num_outputs))
 
@@ -227,10 +227,11 @@ class WindowedMemory(TensorDictModuleBase):
     the state can go where training never took it (experiments/README.md: a GRU that
     braked into a corner stayed at a standstill, braking, for the rest of the episode).
     Here each step's memory is the GRU's output over the episode's last ``window``
-    frames from a zero state (fewer near the episode's start), exactly what the training
-    sequences' ``window``-th steps see. The state carried from step to step is those
-    frames' embeddings, ``recurrent_window`` ``[window, embedding + 1]``, oldest first; the
-    last column is 1 where a slot holds a frame of the current episode.
+    frames from a zero state (fewer near the episode's start): with ``window`` ≤
+    ``train.sequence_length``, exactly what a training sequence's ``window``-th step sees.
+    The state carried from step to step is those frames' embeddings, ``recurrent_window``
+    ``[window, embedding + 1]``, oldest first; the last column is 1 where a slot holds a
+    frame of the current episode.
 
     In recurrent mode (training, validation) it is the wrapped ``GRUModule`` itself.
     """
