@@ -120,10 +120,9 @@ def _sequence_scores(module, observations):
     """The scores of ``observations`` [T, ...] as one training sequence from a zero state: [T, K]."""
     is_init = torch.zeros(1, len(observations), 1, dtype=torch.bool)
     is_init[:, 0] = True
+    sequence = TensorDict(observation=observations[None], is_init=is_init, batch_size=[1, len(observations)])
     with set_recurrent_mode(True):
-        return module(TensorDict(observation=observations[None], is_init=is_init, batch_size=[1, len(observations)]))[
-            "scores"
-        ][0]
+        return module(sequence)["scores"][0]
 
 
 @torch.no_grad()
