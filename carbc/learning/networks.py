@@ -190,8 +190,12 @@ class RecurrentPolicyNet(nn.Module):
         )
         self.skip = skip
         self.window = window
-        self.state_key = RECURRENT_STATE if window is None else RECURRENT_WINDOW  # what a driver carries
         self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size + (embedding if skip else 0), num_outputs))
+
+    @property
+    def state_key(self) -> str:
+        """The key of the state that a driver carries from step to step."""
+        return RECURRENT_STATE if self.window is None else RECURRENT_WINDOW
 
     def tensordict_module(self, in_keys: list[str]) -> TensorDictSequential:
         """The scores module: ``in_keys`` (+ ``is_init``, ``recurrent_state``) -> ``scores``.
@@ -213,10 +217,6 @@ class RecurrentPolicyNet(nn.Module):
     def _memory(self) -> GRUModule | WindowedMemory:
         """The GRU's module in a policy (built on demand: as an attribute it would repeat the GRU in the state dict)."""
         return self.gru if self.window is None else WindowedMemory(self.gru, self.window)
-
-    def initial_state(self, batch: int = 1) -> torch.Tensor:
-        """The zero hidden state ``[batch, num_layers, hidden_size]``."""
-        return torch.zeros(batch, self.gru.gru.num_layers, self.gru.gru.hidden_size)
 
 
 class WindowedMemory(TensorDictModuleBase):
