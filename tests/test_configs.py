@@ -69,6 +69,8 @@ def test_experiment_recipes_compose(experiment):
         ("stack4", ["env.frame_stack=4"]),
         ("stack4_masked", ["env.frame_stack=4", "env.mask_older_dashboards=true"]),
         ("recurrent_window", ["experiment=recurrent_fast", "network.window=16"]),
+        ("stops", ["data.noise.stop_every=400"]),
+        ("recurrent_stops", ["experiment=recurrent_window", "data.noise.stop_every=400"]),
     ],
 )
 def test_history_recipes_are_the_measured_overrides(experiment, measured):
@@ -111,4 +113,8 @@ def test_store_names_say_how_the_demonstrations_were_recorded():
     assert compose_config("train").data.name == "expert-dart0.1-rho0.9-20x1000-seed100000"
     assert compose_config("collect").name == compose_config("train").data.name
     assert compose_config("train", ["data.noise.steer=0"]).data.name == "expert-20x1000-seed100000"
+    stops = ["data.noise.stop_every=400"]
+    assert compose_config("train", stops).data.name == "expert-dart0.1-rho0.9-stops400-20x1000-seed100000"
+    assert compose_config("train", [*stops, "data.noise.steer=0"]).data.name == "expert-stops400-20x1000-seed100000"
+    assert compose_config("collect", ["noise.stop_every=400"]).name == compose_config("train", stops).data.name
     assert compose_config("collect", ["source=folder", "path=x"]).name == "folder-20x1000-seed100000"

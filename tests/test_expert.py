@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from carbc.sim.env import make_env
-from carbc.sim.expert import ExpertAction, ExpertConfig, expert_policy, expert_rollout
+from carbc.sim.expert import STOP_BRAKE, ExpertAction, ExpertConfig, ForcedStops, expert_policy, expert_rollout
 from tests.conftest import VALIDATION_SEED
 
 
@@ -99,3 +99,45 @@ def test_dart_stores_record_their_noise_and_are_not_mixed_up_with_clean_ones(env
     with pytest.raises(StoreMismatch, match="recording noise"):
         collect_expert_store(tmp_path / "clean", env_cfg, expert_cfg, [100000], 30, workers=1, noise=NOISE)
     assert collect_expert_store(tmp_path / "noisy", env_cfg, expert_cfg, [100000], 30, 1, noise=NOISE)[1] is False
+
+
+def test_forced_stops_brake_for_their_length_and_leave_the_steering():
+    stops, label = ForcedStops(every=5, steps=3, seed=7), torch.tensor([0.3, 1.0, 0.0])
+    executed = torch.stack([stops(label) for _ in range(200)])
+    braking = (executed[:, 2] == STOP_BRAKE).tolist()
+    assert torch.equal(executed[:, 0], label[0].expand(200)) and (executed[braking, 1] == 0).all()
+    runs = [len(run) for run in "".join("x" if b else " " for b in braking).split()]
+    assert len(runs) > 10 and 3 in runs and all(run % 3 == 0 for run in runs[:-1])  # back-to-back stops: 6, 9
+    again = ForcedStops(every=5, steps=3, seed=7)
+    assert torch.equal(torch.stack([again(label) for _ in range(200)]), executed)  # seeded by the episode
+    with pytest.raises(ValueError, match="stop_every"):
+        ForcedStops(every=0.5, steps=3)
+
+
+def test_forced_stops_show_the_expert_driving_off_from_a_standstill(env_cfg, expert_cfg):
+    """A recording with stops stands still mid-track; there the label is the expert's gas, and the car drives off."""
+    stops = {"steer": 0.0, "correlation": 0.0, "stop_every": 60, "stop_steps": 30}
+    rollout = expert_rollout(env_cfg, expert_cfg, VALIDATION_SEED, 260, stops)
+    speed, labels, executed = rollout["sensors"][:, 0], rollout["expert_action"], rollout["action"]
+    forced = (executed[:, 2] == STOP_BRAKE) & (labels[:, 2] != STOP_BRAKE)
+    standing = (speed < 0.02) & (torch.arange(len(speed)) > 60)  # past the start's own standstill
+    assert forced.any() and standing.any()
+    assert (labels[standing, 1] > 0).any()  # standing still, the expert says: gas
+    assert speed[int(standing.nonzero()[-1]) :].max() > 0.05  # and it drives off again
+    assert torch.equal(executed[~forced], labels[~forced])  # no other noise asked for: elsewhere it drives itself
+
+
+def test_stores_with_stops_record_them_and_bad_stops_are_refused():
+    from carbc.demos.collection import DemoDataError, recording_noise
+
+    assert recording_noise(NOISE) == NOISE  # stores recorded before stops keep their manifests
+    assert recording_noise({"steer": 0.0, "stop_every": 400}) == {
+        "steer": 0.0,
+        "correlation": 0.0,
+        "stop_every": 400.0,
+        "stop_steps": 30,
+    }
+    assert recording_noise({"steer": 0.0, "stop_every": 0}) is None
+    for bad in ({"stop_every": 0.5}, {"stop_every": 400, "stop_steps": 0}, {"stop_every": 400, "stop_steps": 2.5}):
+        with pytest.raises(DemoDataError, match="stop_every"):
+            recording_noise(bad)

@@ -152,11 +152,22 @@ def collection_lock(path: str | Path) -> Iterator[None]:
 
 
 def recording_noise(noise) -> dict | None:
-    """DART's recording noise of a ``noise`` config node (``steer``, ``correlation``), or ``None`` for none."""
+    """The recording noise of a ``noise`` config node, or ``None`` for none: DART's steering noise
+    (``steer``, ``correlation``) and forced stops (``stop_every``, ``stop_steps``; recorded only when
+    ``stop_every`` is set, so the stores recorded before stops existed keep their manifests)."""
     noise = OmegaConf.to_container(noise, resolve=True) if isinstance(noise, DictConfig) else dict(noise or {})
-    if not noise or not float(noise.get("steer", 0.0)):
+    steer, stop_every = float(noise.get("steer", 0.0)), float(noise.get("stop_every", 0) or 0)
+    if not steer and not stop_every:
         return None
-    return {"steer": float(noise["steer"]), "correlation": float(noise.get("correlation", 0.0))}
+    recorded = {"steer": steer, "correlation": float(noise.get("correlation", 0.0))}
+    if stop_every:
+        recorded |= {"stop_every": stop_every, "stop_steps": noise.get("stop_steps", 30)}
+        if stop_every < 1 or not (type(recorded["stop_steps"]) is int and recorded["stop_steps"] >= 1):
+            raise DemoDataError(
+                f"noise.stop_every={stop_every:g} and noise.stop_steps={recorded['stop_steps']!r}: give the mean steps "
+                "between forced stops (>= 1; 0 for none) and each stop's length in steps (a whole number >= 1)"
+            )
+    return recorded
 
 
 def _recorded_settings(env_cfg: dict, expert_cfg: dict, seeds: list[int], max_steps: int, noise: dict | None) -> dict:

@@ -44,10 +44,14 @@ def job_dir_name(num: int | str, override_dirname: str) -> str:
     return f"{num}_{name}"
 
 
-def dart_tag(steer, correlation, source: str = "expert") -> str:
-    """The part of a store's name that says how it was recorded: ``-dart<steer>-rho<correlation>``, or
-    nothing for clean expert demonstrations (their names stay as they were) and for imports (no noise)."""
-    return f"-dart{steer}-rho{correlation}" if source == "expert" and float(steer) else ""
+def dart_tag(steer, correlation, source: str = "expert", stop_every=0) -> str:
+    """The part of a store's name that says how it was recorded: ``-dart<steer>-rho<correlation>``, then
+    ``-stops<stop_every>`` with forced stops; nothing for clean expert demonstrations (their names
+    stay as they were) and for imports (no noise)."""
+    if source != "expert":
+        return ""
+    dart = f"-dart{steer}-rho{correlation}" if float(steer) else ""
+    return dart + (f"-stops{stop_every}" if float(stop_every) else "")
 
 
 def register_resolvers() -> None:

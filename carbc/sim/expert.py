@@ -47,7 +47,16 @@ from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
-__all__ = ["ExpertAction", "ExpertConfig", "NoisySteering", "ScriptedExpert", "expert_policy", "expert_rollout"]
+__all__ = [
+    "ExpertAction",
+    "ExpertConfig",
+    "ForcedStops",
+    "NoisySteering",
+    "ScriptedExpert",
+    "expert_policy",
+    "expert_rollout",
+    "recording_drive",
+]
 
 WHEELBASE = 3.24  # front-to-rear axle distance of CarRacing's car (car_dynamics WHEELPOS)
 REAR_AXLE = 1.64  # rear axle behind the hull's origin
@@ -362,10 +371,62 @@ class NoisySteering:
         return action
 
 
+STOP_BRAKE = 0.8  # a forced stop's brake: a standstill in 14-20 steps from 60-90 speed, below the wheel lock at 0.9
+
+
+class ForcedStops:
+    """Now and then the executed action brakes the car to a standstill; the labels stay the expert's.
+
+    The DART idea applied to speed: a policy that brakes too hard, or too long, ends up
+    standing in the middle of the track, a state no clean demonstration shows. Here a
+    stop starts with probability ``1 / every`` at each step outside one (so on average
+    ``every`` steps apart), and for ``steps`` steps the executed gas is 0 and the brake
+    :data:`STOP_BRAKE`; the car stops, stands, and then the expert drives off again. The
+    stored label of every one of those frames is still the expert's own action, so the
+    demonstrations show what to do when standing still mid-track. Seeded per episode.
+    """
+
+    def __init__(self, every: float, steps: int, seed: int = 0):
+        if not (every >= 1 and steps >= 1):
+            raise ValueError(f"noise.stop_every={every} must be >= 1 (0: no stops) and noise.stop_steps={steps} >= 1")
+        self.every, self.steps = float(every), int(steps)
+        self.rng = np.random.default_rng((int(seed), 1))  # its own stream: the steering noise stays as it was
+        self.left = 0
+
+    def __call__(self, label: torch.Tensor) -> torch.Tensor:
+        if not self.left and self.rng.random() < 1.0 / self.every:
+            self.left = self.steps
+        if not self.left:
+            return label.clone()
+        self.left -= 1
+        action = label.clone()
+        action[..., 1], action[..., 2] = 0.0, STOP_BRAKE
+        return action
+
+
+def recording_drive(noise: Mapping | None, seed: int = 0):
+    """The executed action as a function of the expert's label: DART's noise (``noise``: ``steer``,
+    ``correlation``; :class:`NoisySteering`) and forced stops (``stop_every``, ``stop_steps``;
+    :class:`ForcedStops`), each when it is asked for; the label itself when ``noise`` is empty."""
+    noise = noise or {}
+    parts = []
+    if float(noise.get("steer", 0.0)):
+        parts.append(NoisySteering(noise["steer"], noise.get("correlation", 0.0), seed))
+    if float(noise.get("stop_every", 0)):
+        parts.append(ForcedStops(noise["stop_every"], noise.get("stop_steps", 30), seed))
+
+    def drive(label: torch.Tensor) -> torch.Tensor:
+        action = label.clone()
+        for part in parts:
+            action = part(action)
+        return action
+
+    return drive
+
+
 def expert_policy(in_key: str = "expert_action", noise: Mapping | None = None, seed: int = 0) -> TensorDictModule:
-    """A TorchRL policy that drives with the label :class:`ExpertAction` wrote (plus :class:`NoisySteering`'s)."""
-    drive = NoisySteering(noise["steer"], noise.get("correlation", 0.0), seed) if noise else (lambda a: a.clone())
-    return TensorDictModule(drive, in_keys=[in_key], out_keys=["action"])
+    """A TorchRL policy that drives with the label :class:`ExpertAction` wrote, through :func:`recording_drive`."""
+    return TensorDictModule(recording_drive(noise, seed), in_keys=[in_key], out_keys=["action"])
 
 
 def expert_rollout(
@@ -374,8 +435,9 @@ def expert_rollout(
     """One episode (``env.reset(seed=seed)``) driven by the expert, as a TorchRL rollout.
 
     It stops after ``max_steps`` or when the episode ends (lap done, off the playfield).
-    With ``noise`` (``{"steer": std, "correlation": rho}``) the executed steering carries
-    :class:`NoisySteering`'s noise; ``expert_action`` stays the expert's clean label.
+    With ``noise`` (``{"steer": std, "correlation": rho}``, and ``stop_every``, ``stop_steps``)
+    the executed action carries :func:`recording_drive`'s noise and stops; ``expert_action``
+    stays the expert's clean label.
     """
     from carbc.sim.env import make_env  # envs does not depend on the expert
 
