@@ -51,7 +51,7 @@ def record_expert_episode(job: tuple[dict, dict, int, int, int, str | None, dict
     """One expert episode as store frames: ``job = (env_cfg, expert_cfg, seed, max_steps, index, save_to, noise)``.
 
     Each frame's action is the expert's clean label for it; with ``noise`` the executed
-    steering carries DART's noise (:class:`~carbc.sim.expert.NoisySteering`). With
+    action carries DART's steering noise and forced stops (:func:`~carbc.sim.expert.recording_drive`). With
     ``save_to`` (a :class:`~carbc.demos.store.PartialStore` directory) the finished
     episode is also saved there, atomically, as soon as it ends.
     """
@@ -76,7 +76,7 @@ def collect_expert(
 
     With ``partial``, every episode is saved there as it finishes, and the episodes an
     earlier, interrupted call left there are reused: only the missing seeds are driven.
-    ``noise``: DART's noise on the executed steering (:func:`recording_noise`).
+    ``noise``: the recording noise on the executed action (:func:`recording_noise`).
     """
     finished = partial.start() if partial is not None else {}
     for note in partial.discarded if partial is not None else []:
@@ -217,8 +217,8 @@ def collect_expert_store(
     * Interruption: finished episodes wait in a :class:`~carbc.demos.store.PartialStore`
       beside ``path`` (kept if this call fails or is killed); the same call made again
       collects only the missing seeds, and the store it writes equals an uninterrupted one.
-    * ``noise``: DART's noise on the executed steering (:func:`recording_noise`); the
-      stored labels are the expert's clean actions.
+    * ``noise``: DART's noise on the executed steering, and forced stops
+      (:func:`recording_noise`); the stored labels are the expert's clean actions.
     """
     path = Path(path)
     noise = recording_noise(noise)
