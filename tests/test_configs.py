@@ -117,4 +117,8 @@ def test_store_names_say_how_the_demonstrations_were_recorded():
     assert compose_config("train", stops).data.name == "expert-dart0.1-rho0.9-stops400-20x1000-seed100000"
     assert compose_config("train", [*stops, "data.noise.steer=0"]).data.name == "expert-stops400-20x1000-seed100000"
     assert compose_config("collect", ["noise.stop_every=400"]).name == compose_config("train", stops).data.name
+    stochastic = compose_config("train", ["experiment=stochastic_demos"]).data.name
+    assert stochastic == "expert-stochastic-20x1000-seed100000"  # as recorded before stops existed
+    stochastic_stops = compose_config("train", ["experiment=stochastic_demos", *stops]).data.name
+    assert stochastic_stops == "expert-stochastic-stops400-20x1000-seed100000"
     assert compose_config("collect", ["source=folder", "path=x"]).name == "folder-20x1000-seed100000"
