@@ -19,7 +19,7 @@ noise:                  # source=expert, DART: noise on the executed steering wh
   stop_every: 0         # forced stops: on average this many steps apart, the executed action brakes to a standstill (0: none)
   stop_steps: 30        # each stop's steps of braking (gas 0, brake 0.8): the car stops and stands; the expert then drives off
 workers: auto              # episode worker processes
-name: ${source}${carbc_dart_tag:${noise.steer},${noise.correlation},${source},${noise.stop_every}}-${episodes}x${max_steps}-seed${first_seed}
+name: ${source}${carbc_dart_tag:${noise.steer},${noise.correlation},${source},${noise.stop_every},${noise.stop_steps}}-${episodes}x${max_steps}-seed${first_seed}
 task_name: collect
 store: ${paths.demos_dir}/${name}
 overwrite: false        # replace an existing store of the same name

@@ -114,11 +114,13 @@ def test_store_names_say_how_the_demonstrations_were_recorded():
     assert compose_config("collect").name == compose_config("train").data.name
     assert compose_config("train", ["data.noise.steer=0"]).data.name == "expert-20x1000-seed100000"
     stops = ["data.noise.stop_every=400"]
-    assert compose_config("train", stops).data.name == "expert-dart0.1-rho0.9-stops400-20x1000-seed100000"
-    assert compose_config("train", [*stops, "data.noise.steer=0"]).data.name == "expert-stops400-20x1000-seed100000"
+    assert compose_config("train", stops).data.name == "expert-dart0.1-rho0.9-stops400x30-20x1000-seed100000"
+    assert compose_config("train", [*stops, "data.noise.steer=0"]).data.name == "expert-stops400x30-20x1000-seed100000"
     assert compose_config("collect", ["noise.stop_every=400"]).name == compose_config("train", stops).data.name
     stochastic = compose_config("train", ["experiment=stochastic_demos"]).data.name
     assert stochastic == "expert-stochastic-20x1000-seed100000"  # as recorded before stops existed
     stochastic_stops = compose_config("train", ["experiment=stochastic_demos", *stops]).data.name
-    assert stochastic_stops == "expert-stochastic-stops400-20x1000-seed100000"
+    assert stochastic_stops == "expert-stochastic-stops400x30-20x1000-seed100000"
+    pulses = compose_config("train", [*stops, "data.noise.stop_steps=10"]).data.name
+    assert pulses == "expert-dart0.1-rho0.9-stops400x10-20x1000-seed100000"  # not the 30-step stops' store
     assert compose_config("collect", ["source=folder", "path=x"]).name == "folder-20x1000-seed100000"

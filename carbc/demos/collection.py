@@ -30,7 +30,7 @@ from carbc.demos.store import (
     package_versions,
     save_episode,
 )
-from carbc.sim.expert import expert_rollout
+from carbc.sim.expert import STOP_STEPS, expert_rollout
 from carbc.sim.workers import map_episodes, worker_count
 
 __all__ = [
@@ -161,7 +161,7 @@ def recording_noise(noise) -> dict | None:
         return None
     recorded = {"steer": steer, "correlation": float(noise.get("correlation", 0.0))}
     if stop_every:
-        recorded |= {"stop_every": stop_every, "stop_steps": noise.get("stop_steps", 30)}
+        recorded |= {"stop_every": stop_every, "stop_steps": noise.get("stop_steps", STOP_STEPS)}
         if stop_every < 1 or not (type(recorded["stop_steps"]) is int and recorded["stop_steps"] >= 1):
             raise DemoDataError(
                 f"noise.stop_every={stop_every:g} and noise.stop_steps={recorded['stop_steps']!r}: give the mean steps "

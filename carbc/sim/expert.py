@@ -372,6 +372,7 @@ class NoisySteering:
 
 
 STOP_BRAKE = 0.8  # a forced stop's brake: a standstill in 14-20 steps from 60-90 speed, below the wheel lock at 0.9
+STOP_STEPS = 30  # a forced stop's steps when the config names none: the car stops and stands
 
 
 class ForcedStops:
@@ -413,7 +414,7 @@ def recording_drive(noise: Mapping | None, seed: int = 0):
     if float(noise.get("steer", 0.0)):
         parts.append(NoisySteering(noise["steer"], noise.get("correlation", 0.0), seed))
     if float(noise.get("stop_every", 0)):
-        parts.append(ForcedStops(noise["stop_every"], noise.get("stop_steps", 30), seed))
+        parts.append(ForcedStops(noise["stop_every"], noise.get("stop_steps", STOP_STEPS), seed))
 
     def drive(label: torch.Tensor) -> torch.Tensor:
         action = label.clone()
