@@ -146,6 +146,20 @@ def test_reductions(head):
     torch.testing.assert_close(values["none"].sum(), values["sum"])
 
 
+def test_sample_weights_scale_each_samples_loss(head):
+    """A batch's ``sample_weight`` (keyframe weighting) multiplies each sample's loss; none leaves it as it was."""
+    policy = make_policy(head)
+    batch = make_batch()
+    key = LOSS_KEYS[head]
+    loss = CloningLoss(policy.scores_module, policy.codec, reduction="none")
+    plain = loss(batch)[key]
+    weights = torch.linspace(0.0, 2.0, B)
+    weighted = loss(batch.clone().set("sample_weight", weights))[key]
+    torch.testing.assert_close(weighted, plain * weights)
+    mean = CloningLoss(policy.scores_module, policy.codec)(batch.clone().set("sample_weight", weights))[key]
+    torch.testing.assert_close(mean, (plain * weights).mean())
+
+
 def test_invalid_reduction_raises(head):
     policy = make_policy(head)
     with pytest.raises(ValueError, match="reduction"):

@@ -249,6 +249,15 @@ def test_window_leaves_training_alone(gru_run, store_path, tmp_path):
     assert all(torch.equal(windowed["network"][k], carried[k]) for k in carried)
 
 
+def test_keyframe_weighting_reaches_the_sequences_loss(gru_run, store_path, tmp_path):
+    """``train.keyframe_weight`` weights each step of the ``[B, T]`` sequences: other weights than without it."""
+    train_tiny(store_path, tmp_path, *GRU, "train.keyframe_weight=1")
+    weighted = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["network"]
+    plain = torch.load(gru_run / "checkpoint.pt", weights_only=True)["network"]
+    assert weighted.keys() == plain.keys()
+    assert not all(torch.equal(weighted[k], plain[k]) for k in plain)
+
+
 def test_recurrent_training_resumes_exactly(store_path, tmp_path):
     """Sequence sampling draws from the saved RNG too: an interrupted run resumed matches a whole one."""
     common = (*GRU, "train.scheduler=null")

@@ -20,6 +20,7 @@ from carbc.learning.augment import (
 from carbc.learning.training_data import (
     StackedObservation,
     build_rows,
+    keyframe_weights,
     make_buffer,
     split_episodes,
     split_tails,
@@ -217,6 +218,29 @@ def test_weighted_sampler_prefers_heavy_rows(env_rollout):
     assert (buffer.sample()["index"] < 3).float().mean() > 0.8
 
 
+def test_keyframe_weights_stress_the_experts_changes_of_action(driven_episode):
+    """Rows where the expert's label changes weigh more, as the change; the mean weight is 1; mirrors weigh alike."""
+    n = len(driven_episode["action"])
+    actions = torch.as_tensor(np.stack(driven_episode["action"]), dtype=torch.float32)
+    frames = episode_frames(torch.zeros(n, 96, 96, 3, dtype=torch.uint8), actions, torch.zeros(n), 0)
+    frames = torch.cat([frames, episode_frames(frames["pixels"], actions, torch.zeros(n), 1)])
+    rows = build_rows(frames, [0, 1], ["mirror"], frame_stack=1)
+    weights = keyframe_weights(rows, 1.0)
+    torch.testing.assert_close(weights.mean(), torch.tensor(1.0))
+    change = torch.zeros(len(rows))
+    change[1:] = (rows["action"][1:] - rows["action"][:-1]).abs().sum(-1)
+    first = rows["is_init"][:, 0]
+    assert first.sum() == 4 and (weights[first] == weights.min()).all()  # no previous step: the least weight
+    inside = ~first
+    assert torch.equal(weights[inside].argsort(stable=True), change[inside].argsort(stable=True))  # more change, more weight
+    changed = change > 0.5  # the expert's gas and brake switch on and off
+    assert changed.any() and weights[changed].min() > 3 * weights[inside & ~changed].max() / 2
+    torch.testing.assert_close(weights[: 2 * n], weights[2 * n :])  # a mirrored copy changes as its source
+    assert torch.equal(keyframe_weights(rows, 0.0), torch.ones(len(rows)))
+    with pytest.raises(ValueError, match="train.keyframe_weight=-1"):
+        keyframe_weights(rows, -1.0)
+
+
 def test_the_drivers_frame_history_equals_the_envs_stacks(env_rollout):
     """``FrameHistory`` (the driver's, frame by frame) gives ``CatFrames``' stacks, also after a reset."""
     from carbc.sim.history import FrameHistory
@@ -278,6 +302,12 @@ def test_training_data_reads_frames_from_the_store_and_trains_as_the_image_cache
             assert all(isinstance(part, MemoryMappedTensor) for part in stack.pixels.parts)
         batches[cache] = [data.buffer.sample() for _ in range(3)]
     for plain, cached in zip(batches[False], batches[True], strict=True):
+        assert "sample_weight" not in plain.keys()  # train.keyframe_weight=0: unweighted
         assert torch.equal(plain["observation"], cached["observation"])
         assert torch.equal(plain["sensors"], cached["sensors"])
         assert torch.equal(plain["action"], cached["action"])
+    cfg = compose_config("train", [*TINY, f"data.store={store_path}", "train.keyframe_weight=1"])
+    data = make_training_data(cfg, make_policy(cfg), torch.Generator().manual_seed(0))
+    rows = data.buffer.storage[:]
+    torch.testing.assert_close(rows["sample_weight"], keyframe_weights(rows, 1.0))
+    assert data.buffer.sample()["sample_weight"].shape == (int(cfg.train.batch_size),)

@@ -12,7 +12,8 @@ Class imbalance is handled by an optional loss ``weight`` (what ``codec.balance`
 gives: per-class CE weights, per-label BCE positive weights), or upstream by a
 balanced sampler. With weights, ``"mean"`` is the plain mean of the weighted
 per-sample losses (not PyTorch's division by the summed weights), so its scale does
-not depend on the batch. Following TorchRL's conventions (``BCLoss``): keys are
+not depend on the batch. A batch may also carry a per-sample ``sample_weight`` (keyframe
+weighting, ``train.keyframe_weight``): each sample's loss is multiplied by it. Following TorchRL's conventions (``BCLoss``): keys are
 configurable through ``_AcceptedKeys`` / :meth:`set_keys`, the reduction is
 ``"mean"``, ``"sum"`` or ``"none"``, and the output is a TensorDict of the loss plus
 detached metrics.
@@ -51,10 +52,13 @@ class CloningLoss(LossModule):
         Attributes:
             action: the demonstrated action ``[..., 3]`` (the target). Default ``"action"``.
             scores: where the network writes its raw scores. Default ``"scores"``.
+            sample_weight: optional per-sample loss weights (used where the batch has them).
+                Default ``"sample_weight"``.
         """
 
         action: NestedKey = "action"
         scores: NestedKey = "scores"
+        sample_weight: NestedKey = "sample_weight"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -103,6 +107,9 @@ class CloningLoss(LossModule):
         scores = tensordict.get(self.tensor_keys.scores)
         targets = self.codec.targets(tensordict.get(self.tensor_keys.action))
         loss = self.codec.loss(scores, targets, self.weight)
+        sample_weight = tensordict.get(self.tensor_keys.sample_weight, None)
+        if sample_weight is not None:
+            loss = loss * sample_weight.to(loss.dtype).reshape(loss.shape)
         with torch.no_grad():
             metrics = self.codec.metrics(scores.detach(), targets)
         return TensorDict({self.loss_key: _reduce(loss, self.reduction), **metrics}, batch_size=[])

@@ -55,6 +55,7 @@ __all__ = [
     "WeightedSampler",
     "build_rows",
     "configured_buffer",
+    "keyframe_weights",
     "make_buffer",
     "make_training_data",
     "split_episodes",
@@ -140,6 +141,27 @@ def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequenc
     rows["is_init"] = (rows["step"] == 0)[:, None]
     rows["trajectory"] = rows["is_init"][:, 0].long().cumsum(0) - 1  # whole episodes: each starts at step 0
     return rows
+
+
+def keyframe_weights(rows: TensorDictBase, strength: float) -> torch.Tensor:
+    """Per-row loss weights that stress the frames where the expert's action changes (keyframes).
+
+    Against copycat policies (Wen et al. 2021, keyframe-focused imitation): most labels
+    equal the previous step's, so a policy that repeats its last action, readable from the
+    dashboard or from memory, already fits them; the frames where the expert starts or stops
+    braking, or lifts off the gas, are the ones copying gets wrong. Each row's weight is
+    ``1 + strength * change / mean change``, ``change`` being the L1 distance between its
+    label and the previous step's (0 at an episode's first step), scaled to a mean of 1 so
+    the loss keeps its size. ``strength`` 0 gives every row 1.
+    """
+    if not strength >= 0:
+        raise ValueError(f"train.keyframe_weight={strength} must be >= 0 (0: every frame weighs the same)")
+    action = rows["action"]
+    change = torch.zeros(len(rows), dtype=action.dtype)
+    change[1:] = (action[1:] - action[:-1]).abs().sum(-1)
+    change[rows["is_init"][:, 0]] = 0.0  # no previous step in this trajectory
+    weights = 1.0 + strength * change / change.mean().clamp_min(1e-12)
+    return weights / weights.mean()
 
 
 def trajectories(rows: TensorDictBase) -> list[TensorDictBase]:
@@ -440,6 +462,9 @@ def make_training_data(cfg, policy, generator: torch.Generator) -> TrainingData:
         if val_eps
         else None
     )
+    strength = float(cfg.train.get("keyframe_weight", 0.0))
+    if strength:
+        rows["sample_weight"] = keyframe_weights(rows, strength)
     loss_weight, sample_weights = policy.codec.balance(rows["action"], cfg.data.balance)
     buffer = configured_buffer(rows, pixels, cfg, generator, sample_weights, policy.recurrent)
     return TrainingData(
