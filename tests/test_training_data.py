@@ -232,12 +232,13 @@ def test_keyframe_weights_stress_the_experts_changes_of_action(driven_episode):
     first = rows["is_init"][:, 0]
     assert first.sum() == 4 and (weights[first] == weights.min()).all()  # no previous step: the least weight
     inside = ~first
-    assert torch.equal(weights[inside].argsort(stable=True), change[inside].argsort(stable=True))  # more change, more weight
+    by_change = weights[inside][change[inside].argsort()]
+    assert (by_change.diff() >= 0).all()  # more change, more weight
     changed = change > 0.5  # the expert's gas and brake switch on and off
     assert changed.any() and weights[changed].min() > 3 * weights[inside & ~changed].max() / 2
     torch.testing.assert_close(weights[: 2 * n], weights[2 * n :])  # a mirrored copy changes as its source
     assert torch.equal(keyframe_weights(rows, 0.0), torch.ones(len(rows)))
-    with pytest.raises(ValueError, match="train.keyframe_weight=-1"):
+    with pytest.raises(ValueError, match=r"train\.keyframe_weight=-1"):
         keyframe_weights(rows, -1.0)
 
 

@@ -13,10 +13,10 @@ gives: per-class CE weights, per-label BCE positive weights), or upstream by a
 balanced sampler. With weights, ``"mean"`` is the plain mean of the weighted
 per-sample losses (not PyTorch's division by the summed weights), so its scale does
 not depend on the batch. A batch may also carry a per-sample ``sample_weight`` (keyframe
-weighting, ``train.keyframe_weight``): each sample's loss is multiplied by it. Following TorchRL's conventions (``BCLoss``): keys are
-configurable through ``_AcceptedKeys`` / :meth:`set_keys`, the reduction is
-``"mean"``, ``"sum"`` or ``"none"``, and the output is a TensorDict of the loss plus
-detached metrics.
+weighting, ``train.keyframe_weight``): each sample's loss is multiplied by it. Following
+TorchRL's conventions (``BCLoss``): keys are configurable through ``_AcceptedKeys`` /
+:meth:`set_keys`, the reduction is ``"mean"``, ``"sum"`` or ``"none"``, and the output
+is a TensorDict of the loss plus detached metrics.
 """
 
 from __future__ import annotations
