@@ -71,6 +71,8 @@ def test_experiment_recipes_compose(experiment):
         ("recurrent_window", ["experiment=recurrent_fast", "network.window=16"]),
         ("stops", ["data.noise.stop_every=400"]),
         ("recurrent_stops", ["experiment=recurrent_window", "data.noise.stop_every=400"]),
+        ("keyframes", ["experiment=stops", "train.keyframe_weight=1"]),
+        ("recurrent_keyframes", ["experiment=recurrent_stops", "train.keyframe_weight=1"]),
     ],
 )
 def test_history_recipes_are_the_measured_overrides(experiment, measured):
