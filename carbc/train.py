@@ -10,7 +10,8 @@
 4. **train** — ``train.steps`` gradient steps, metrics to ``metrics/`` (a TorchRL
    logger from ``conf/logger/``: CSV by default, TensorBoard by config), validation
    every ``train.eval_every`` steps, the best validation checkpoint kept as
-   ``checkpoint.pt`` and the latest state as ``last.pt`` (``resume=true``);
+   ``checkpoint.pt`` and the latest state as ``last.pt`` (``resume=true``); with
+   ``train.ema_decay`` > 0, validation and ``checkpoint.pt`` use the weights' moving average;
    Ctrl-C (or SIGTERM) finishes the current step, saves it to ``last.pt`` and stops
    (exit code 130; 143 for SIGTERM) with the command that continues the run;
 5. **score** — the course leaderboard (``protocol``), printed, saved to
@@ -25,6 +26,7 @@ import shlex
 import signal
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import hydra
@@ -37,6 +39,7 @@ from tqdm.auto import tqdm
 from carbc.config import user_errors
 from carbc.demos.store import DemoDataError, package_versions
 from carbc.files import write_json
+from carbc.learning.averaging import WeightAverage
 from carbc.learning.checkpoints import LAST, CheckpointError
 from carbc.learning.loggers import close_logger, make_logger
 from carbc.learning.loss import CloningLoss
@@ -73,11 +76,15 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     policy.network.to(device)
     loss = CloningLoss(policy.scores_module, policy.codec, weight=data.loss_weight).to(device)
     optimizer, scheduler = make_optimizer(cfg, policy.network)
+    decay = float(cfg.train.get("ema_decay", 0.0))
+    average = WeightAverage(policy.network, decay) if decay > 0 else None
     logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     info = {"git": git_state(), "versions": package_versions(), "data": data.manifest()}
     write_json(run_dir / "run_info.json", info)
     config = OmegaConf.to_container(cfg, resolve=True)
-    run = RunState(run_dir, policy, optimizer, scheduler, generator, config, info, keep=checkpoint_keep(cfg))
+    run = RunState(
+        run_dir, policy, optimizer, scheduler, generator, config, info, keep=checkpoint_keep(cfg), average=average
+    )
 
     first_step = run.resume(logger) if cfg.resume else 1
     steps = int(cfg.train.steps)
@@ -104,6 +111,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
             optimizer.step()
             if scheduler is not None:
                 scheduler.step()
+            if average is not None:
+                average.update(policy.network)
             if step % int(cfg.train.log_every) == 0:
                 out = out.detach()
                 bar.set_postfix({k: f"{float(v):.3f}" for k, v in out.items()})
@@ -111,7 +120,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                     logger.log_scalar(f"train/{key}", float(value), step=step)
             evaluated = step % int(cfg.train.eval_every) == 0 or step == steps
             if evaluated:
-                metrics = data.validation(loss, device) if data.validation is not None else {}
+                with average.applied(policy.network) if average is not None else nullcontext():
+                    metrics = data.validation(loss, device) if data.validation is not None else {}
                 for key, value in metrics.items():
                     logger.log_scalar(f"val/{key}", value, step=step)
                 run.save(step, metrics, metrics.get(loss.loss_key, -float(step)))  # no validation: keep the latest

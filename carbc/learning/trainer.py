@@ -3,7 +3,8 @@
 * :func:`check_config` refuses a bad configuration before anything is collected or written;
 * :func:`make_optimizer` builds the optimiser (``_partial_: true``) and the optional LR schedule;
 * :class:`RunState` writes ``checkpoint.pt`` (best validation) and ``last.pt`` (everything
-  ``resume=true`` needs: weights, optimiser, scheduler, RNG, step, best value) and restores them;
+  ``resume=true`` needs: weights, optimiser, scheduler, RNG, step, best value, the weights'
+  average) and restores them;
 * :class:`StopAfterStep` turns Ctrl-C / SIGTERM into a stop after the current step
   (:class:`TrainingInterrupted`).
 """
@@ -23,6 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import CSVLogger
 
 from carbc.files import atomic_write_text
+from carbc.learning.averaging import WeightAverage, check_decay
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.loggers import check_logger
 from carbc.learning.policy import Policy, build_codec
@@ -55,6 +57,7 @@ def check_config(cfg: DictConfig) -> None:
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{key}={value} must be a whole number >= 1")
     checkpoint_keep(cfg)
+    check_decay(cfg.train.get("ema_decay", 0.0))
     worker_count(cfg.workers)
     training_device(cfg)
     check_logger(cfg.logger)
@@ -134,6 +137,9 @@ class RunState:
     ``config`` and ``info`` (git state, versions, data manifest); ``last.pt`` adds the
     RNG states and the best validation value so far.
 
+    With a weight ``average`` (``train.ema_decay``), ``checkpoint.pt`` holds the average
+    (what was validated) and ``last.pt`` the trained weights beside the average's state.
+
     ``keep`` (``train.checkpoint``) says which weights ``checkpoint.pt`` (what the run
     drives with) holds: ``best``, those of the lowest validation loss; ``last``, those of
     the latest validation. A likelihood's validation loss can bottom out early on weights
@@ -154,14 +160,16 @@ class RunState:
         config: dict,
         info: dict,
         keep: str = "best",
+        average: WeightAverage | None = None,
     ):
         self.run_dir, self.policy, self.optimizer, self.scheduler = Path(run_dir), policy, optimizer, scheduler
         self.generator, self.config, self.info, self.keep = generator, config, info, keep
+        self.average = average
         self.best = float("inf")
 
-    def _state(self, step: int, **more) -> dict:
+    def _state(self, step: int, network: dict | None = None, **more) -> dict:
         return {
-            "network": self.policy.network.state_dict(),
+            "network": self.policy.network.state_dict() if network is None else network,
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict() if self.scheduler is not None else {},
             "config": self.config,
@@ -175,14 +183,16 @@ class RunState:
         improved = value < self.best
         self.best = min(self.best, value)
         if improved or self.keep == "last":
-            save_checkpoint(self.run_dir / CHECKPOINT, self._state(step, val=metrics))
+            driving = self.average.weights if self.average is not None else None
+            save_checkpoint(self.run_dir / CHECKPOINT, self._state(step, network=driving, val=metrics))
         self.save_last(step, metrics)
 
     def save_last(self, step: int, metrics: dict) -> None:
         rng = {"torch": torch.get_rng_state(), "generator": self.generator.get_state()}
         if torch.cuda.is_available():  # dropout on a GPU draws from its own generator
             rng["cuda"] = torch.cuda.get_rng_state_all()
-        save_checkpoint(self.run_dir / LAST, self._state(step, best=self.best, rng=rng, val=metrics))
+        average = {"average": self.average.state_dict()} if self.average is not None else {}
+        save_checkpoint(self.run_dir / LAST, self._state(step, best=self.best, rng=rng, val=metrics, **average))
 
     def resume(self, logger) -> int:
         """Restore ``last.pt`` if there is one; returns the first step to train (1 without one)."""
@@ -198,11 +208,20 @@ class RunState:
         missing = [key for key in ("optimizer", "scheduler", "rng", "step", "best") if key not in last]
         if missing:
             raise CheckpointError(f"{file} is not a readable carbc checkpoint: it lacks {', '.join(missing)}; {advice}")
+        saved = float(last["average"]["decay"]) if "average" in last else 0.0
+        wanted = self.average.decay if self.average is not None else 0.0
+        if saved != wanted:
+            raise CheckpointError(
+                f"{file} was trained with train.ema_decay={saved:g}, this config has train.ema_decay={wanted:g}; "
+                f"resume with the overrides that started the run, or {advice}"
+            )
         try:
             self.policy.network.load_state_dict(last["network"])
             self.optimizer.load_state_dict(last["optimizer"])
             if self.scheduler is not None:
                 self.scheduler.load_state_dict(last["scheduler"])
+            if self.average is not None:
+                self.average.load_state_dict(last["average"])
             torch.set_rng_state(last["rng"]["torch"])
             self.generator.set_state(last["rng"]["generator"])
             if "cuda" in last["rng"] and torch.cuda.is_available():
