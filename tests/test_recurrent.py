@@ -160,6 +160,56 @@ def test_windowed_memory_drives_as_training_sequences_see_the_frames():
     assert torch.allclose(batch["scores"][1], _sequence_scores(reference, frames_kept)[-1], atol=1e-6)
 
 
+def _sequence_of(module, observations, sensors):
+    """Scores [T, K] of one training sequence from a zero state, with the frames' ``sensors`` [T, 7]."""
+    is_init = torch.zeros(1, len(observations), 1, dtype=torch.bool)
+    is_init[:, 0] = True
+    sequence = TensorDict(
+        observation=observations[None], sensors=sensors[None], is_init=is_init, batch_size=[1, len(observations)]
+    )
+    with set_recurrent_mode(True):
+        return module(sequence)["scores"][0]
+
+
+@torch.no_grad()
+def test_a_road_only_memory_remembers_no_dashboard():
+    """``memory_dashboard=False``: no dashboard pixel reaches the scores, the current sensors do and past ones do
+    not, and the road of past frames still does (the memory works)."""
+    torch.manual_seed(0)
+    options = {"hidden_size": 8, "embedding": 8, "channels": [4], "kernels": [5], "strides": [8], "hidden": [8]}
+    network = RecurrentPolicyNet(1, 3, memory_dashboard=False, **options)
+    assert network.use_sensors and network.output[0].in_features == 8 + 7
+    module = network.tensordict_module(["observation", "sensors"])
+    observations, sensors = torch.rand(5, 1, 96, 96), torch.rand(5, 7) * 2 - 1
+    scores = _sequence_of(module, observations, sensors)
+    other_dashboards = observations.clone()
+    other_dashboards[..., 84:, :] = torch.rand(5, 1, 12, 96)
+    assert torch.equal(_sequence_of(module, other_dashboards, sensors), scores)
+    past_sensors = sensors.clone()
+    past_sensors[:4] = 0  # only the newest step's sensors kept
+    assert torch.equal(_sequence_of(module, observations, past_sensors)[-1], scores[-1])
+    now = sensors.clone()
+    now[-1, 0] += 1.0  # the current speed
+    assert not torch.allclose(_sequence_of(module, observations, now)[-1], scores[-1])
+    other_road = observations.clone()
+    other_road[0, :, :84] = torch.rand(1, 84, 96)
+    assert not torch.allclose(_sequence_of(module, other_road, sensors)[-1], scores[-1])
+    # the default memory sees the dashboard
+    seeing = RecurrentPolicyNet(1, 3, **options).tensordict_module(["observation"])
+    assert not torch.allclose(_sequence_scores(seeing, other_dashboards), _sequence_scores(seeing, observations))
+
+
+def test_a_road_only_memory_trains_and_drives_as_it_rolls_out(store_path, tmp_path):
+    """Trained with ``network.memory_dashboard=false`` (and a window), the env rollout and the plain-numpy
+    driver, each reading the sensors from the frame, drive the same."""
+    train_tiny(store_path, tmp_path, *GRU, "network.memory_dashboard=false", "network.window=4")
+    policy, cfg = load_policy(tmp_path)
+    assert cfg["network"]["memory_dashboard"] is False and policy.network.use_sensors
+    episode = run_episode(({"kind": "run", "run_dir": str(tmp_path)}, 1003, 12, ("action",)))
+    actions = drive_gymnasium(load_driver(tmp_path), 1003, 12)
+    assert np.allclose(actions, episode.trace["action"], atol=1e-5)
+
+
 @pytest.mark.parametrize("window", [0, -2, True, 2.5, "16"])
 def test_window_must_be_a_positive_frame_count(window):
     with pytest.raises(ValueError, match=rf"network window={window}: give a number of frames >= 1"):

@@ -10,7 +10,9 @@ TorchRL's ``GRUModule``, whose hidden state ``recurrent_state`` is carried acros
 steps of an episode and reset where ``is_init`` is set (the env's ``InitTracker``).
 It trains on ``[B, T]`` sequences (recurrent mode) and drives one step at a time.
 With ``window`` it drives as it trained (:class:`WindowedMemory`): each step's state is
-rebuilt from zero over the episode's last ``window`` frames.
+rebuilt from zero over the episode's last ``window`` frames. With ``memory_dashboard=False``
+the memory sees the road only (every frame's dashboard strip zeroed) and the current
+frame's sensors join at the head, so no past steering or gyroscope reading is remembered.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from torchrl.envs.transforms import Transform
 from torchrl.modules import GRUModule
 
 from carbc.learning import registry
+from carbc.sim.transforms import STRIP_TOP
 
 __all__ = ["RECURRENT_STATE", "RECURRENT_WINDOW", "ConvPolicyNet", "RecurrentPolicyNet", "WindowedMemory"]
 
@@ -135,6 +138,18 @@ def _concatenate(*features: torch.Tensor) -> torch.Tensor:
     return torch.cat(features, dim=-1)
 
 
+def _rectified_with(features: torch.Tensor, sensors: torch.Tensor) -> torch.Tensor:
+    """``features`` through a leaky ReLU, with ``sensors`` beside them as they are (their signs matter)."""
+    return torch.cat([nn.functional.leaky_relu(features), sensors], dim=-1)
+
+
+def _without_dashboard(observation: torch.Tensor) -> torch.Tensor:
+    """A copy of ``observation`` ``[..., C, 96, 96]`` with every channel's dashboard strip zeroed."""
+    road = observation.clone()
+    road[..., STRIP_TOP:, :] = 0
+    return road
+
+
 @registry.register("network")
 class RecurrentPolicyNet(nn.Module):
     """Conv features -> GRU -> linear scores: a policy that remembers past frames.
@@ -150,6 +165,11 @@ class RecurrentPolicyNet(nn.Module):
         window: drive with the state rebuilt at every step from zero over the episode's
             last ``window`` frames (:class:`WindowedMemory`), instead of carried over the
             whole episode; training is the same either way.
+        memory_dashboard: ``False``: the encoder (and so the GRU) sees every frame with its
+            dashboard strip (rows 84-95) zeroed, and the current frame's ``sensors`` (speed,
+            ABS, steering, gyroscope) join the memory at the head, through one hidden layer of
+            ``hidden_size``. The strip shows the last actions, and a memory of it lets the net
+            copy them (copycat, de Haan et al. 2019); the road alone does not show them.
         **encoder: the conv stack's options (channels, kernels, strides, hidden,
             batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`.
 
@@ -170,6 +190,7 @@ class RecurrentPolicyNet(nn.Module):
         embedding: int = 128,
         skip: bool = False,
         window: int | None = None,
+        memory_dashboard: bool = True,
         **encoder,
     ):
         super().__init__()
@@ -180,7 +201,8 @@ class RecurrentPolicyNet(nn.Module):
         # until every output is the same constant (experiments/README.md, history).
         # A layer norm keeps each frame's features at scale 1.
         self.encoder.head.append(nn.LayerNorm(embedding))
-        self.use_sensors = self.encoder.use_sensors
+        self.memory_dashboard = bool(memory_dashboard)
+        self.use_sensors = self.encoder.use_sensors or not self.memory_dashboard
         self.gru = GRUModule(
             input_size=embedding,
             hidden_size=hidden_size,
@@ -190,7 +212,14 @@ class RecurrentPolicyNet(nn.Module):
         )
         self.skip = skip
         self.window = window
-        self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size + (embedding if skip else 0), num_outputs))
+        width = hidden_size + (embedding if skip else 0)
+        if self.memory_dashboard:
+            self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(width, num_outputs))
+        else:  # [rectified memory, sensors] -> hidden -> scores (sensors keep their sign)
+            num_sensors = encoder.get("num_sensors", 7)
+            self.output = nn.Sequential(
+                nn.Linear(width + num_sensors, hidden_size), nn.LeakyReLU(), nn.Linear(hidden_size, num_outputs)
+            )
 
     @property
     def state_key(self) -> str:
@@ -203,10 +232,17 @@ class RecurrentPolicyNet(nn.Module):
         One step per call by default; under ``torchrl.modules.set_recurrent_mode(True)``
         it runs ``[B, T]`` sequences, resetting the state where ``is_init`` is set.
         """
-        modules = [TensorDictModule(self.encoder, in_keys=in_keys, out_keys=["embedding"]), self._memory()]
+        modules = []
+        if not self.memory_dashboard:
+            modules.append(TensorDictModule(_without_dashboard, in_keys=["observation"], out_keys=["road"]))
+            in_keys = ["road", *(["sensors"] if self.encoder.use_sensors else [])]
+        modules += [TensorDictModule(self.encoder, in_keys=in_keys, out_keys=["embedding"]), self._memory()]
         head_input = "memory"
         if self.skip:
             modules.append(TensorDictModule(_concatenate, in_keys=["memory", "embedding"], out_keys=["head_input"]))
+            head_input = "head_input"
+        if not self.memory_dashboard:
+            modules.append(TensorDictModule(_rectified_with, in_keys=[head_input, "sensors"], out_keys=["head_input"]))
             head_input = "head_input"
         return TensorDictSequential(*modules, TensorDictModule(self.output, in_keys=[head_input], out_keys=["scores"]))
 
