@@ -69,6 +69,7 @@ def test_experiment_recipes_compose(experiment):
         ("stack4", ["env.frame_stack=4"]),
         ("stack4_masked", ["env.frame_stack=4", "env.mask_older_dashboards=true"]),
         ("recurrent_window", ["experiment=recurrent_fast", "network.window=16"]),
+        ("recurrent_short", ["experiment=recurrent_window", "train.sequence_length=4"]),
         ("stops", ["data.noise.stop_every=400"]),
         ("recurrent_stops", ["experiment=recurrent_window", "data.noise.stop_every=400"]),
         ("keyframes", ["experiment=stops", "train.keyframe_weight=1"]),
