@@ -153,13 +153,18 @@ def collection_lock(path: str | Path) -> Iterator[None]:
 
 def recording_noise(noise) -> dict | None:
     """The recording noise of a ``noise`` config node, or ``None`` for none: DART's steering noise
-    (``steer``, ``correlation``) and forced stops (``stop_every``, ``stop_steps``; recorded only when
-    ``stop_every`` is set, so the stores recorded before stops existed keep their manifests)."""
+    (``steer``, ``correlation``), delayed pedals (``pedal_delay``) and forced stops (``stop_every``,
+    ``stop_steps``); the last two are recorded only when set, so older stores keep their manifests."""
     noise = OmegaConf.to_container(noise, resolve=True) if isinstance(noise, DictConfig) else dict(noise or {})
     steer, stop_every = float(noise.get("steer", 0.0)), float(noise.get("stop_every", 0) or 0)
-    if not steer and not stop_every:
+    pedal_delay = noise.get("pedal_delay", 0) or 0
+    if not steer and not stop_every and not pedal_delay:
         return None
     recorded = {"steer": steer, "correlation": float(noise.get("correlation", 0.0))}
+    if pedal_delay:
+        if not (type(pedal_delay) is int and pedal_delay >= 1):
+            raise DemoDataError(f"noise.pedal_delay={pedal_delay!r}: give the pedals' lag in steps (a whole number >= 1; 0 for none)")
+        recorded["pedal_delay"] = pedal_delay
     if stop_every:
         recorded |= {"stop_every": stop_every, "stop_steps": noise.get("stop_steps", STOP_STEPS)}
         if stop_every < 1 or not (type(recorded["stop_steps"]) is int and recorded["stop_steps"] >= 1):

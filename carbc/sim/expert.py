@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 
@@ -405,12 +406,42 @@ class ForcedStops:
         return action
 
 
+class DelayedPedals:
+    """The executed gas and brake are the expert's own, ``delay`` steps late; the labels stay on time.
+
+    The DART idea applied to the pedals' timing. A policy with history can read its last
+    pedals off the screen (the speed's change from frame to frame) and copy them: it
+    brakes for as long as it has been braking and stays off the gas after a brake, a
+    copycat's inertia (de Haan et al., 2019) that clean demonstrations reward, since the
+    expert's pedals come in runs. Here the executed pedals lag the label by ``delay``
+    steps, so the car brakes late and long and waits for the gas, and in every such
+    frame the stored label is already the expert's next move: releasing the brake while
+    the car still brakes, braking while it still accelerates. Copying the past pedals is
+    then wrong exactly where they change. The first ``delay`` steps of an episode drive
+    with no pedals (the car rolls off on the next step's gas).
+    """
+
+    def __init__(self, delay: int):
+        if not (type(delay) is int and delay >= 1):
+            raise ValueError(f"noise.pedal_delay={delay!r} must be a whole number of steps >= 1 (0: none)")
+        self.pending = deque([(0.0, 0.0)] * delay, maxlen=delay)
+
+    def __call__(self, label: torch.Tensor) -> torch.Tensor:
+        action = label.clone()
+        action[..., 1], action[..., 2] = self.pending[0]
+        self.pending.append((float(label[..., 1]), float(label[..., 2])))
+        return action
+
+
 def recording_drive(noise: Mapping | None, seed: int = 0):
     """The executed action as a function of the expert's label: DART's noise (``noise``: ``steer``,
-    ``correlation``; :class:`NoisySteering`) and forced stops (``stop_every``, ``stop_steps``;
-    :class:`ForcedStops`), each when it is asked for; the label itself when ``noise`` is empty."""
+    ``correlation``; :class:`NoisySteering`), delayed pedals (``pedal_delay``; :class:`DelayedPedals`)
+    and forced stops (``stop_every``, ``stop_steps``; :class:`ForcedStops`, last: a stop overrides
+    the pedals), each when it is asked for; the label itself when ``noise`` is empty."""
     noise = noise or {}
     parts = []
+    if int(noise.get("pedal_delay", 0) or 0):
+        parts.append(DelayedPedals(noise["pedal_delay"]))
     if float(noise.get("steer", 0.0)):
         parts.append(NoisySteering(noise["steer"], noise.get("correlation", 0.0), seed))
     if float(noise.get("stop_every", 0)):
