@@ -18,9 +18,10 @@ noise:                  # source=expert, DART: noise on the executed steering wh
   correlation: 0.9      # of successive values: slow drifts that the expert corrects
   stop_every: 0         # forced stops: on average this many steps apart, the executed action brakes to a standstill (0: none)
   stop_steps: 30        # each stop's steps of braking (gas 0, brake 0.8): the car stops and stands; the expert then drives off
+  stop_min_steer: 0     # a stop starts only where the steering is at least this (0: anywhere; 0.3: in bends)
   pedal_delay: 0        # delayed pedals: the executed gas and brake are the expert's, this many steps late (0: on time)
 workers: auto              # episode worker processes
-name: ${source}${carbc_dart_tag:${noise.steer},${noise.correlation},${source},${noise.stop_every},${noise.stop_steps},${noise.pedal_delay}}-${episodes}x${max_steps}-seed${first_seed}
+name: ${source}${carbc_dart_tag:${noise.steer},${noise.correlation},${source},${noise.stop_every},${noise.stop_steps},${noise.pedal_delay},${noise.stop_min_steer}}-${episodes}x${max_steps}-seed${first_seed}
 task_name: collect
 store: ${paths.demos_dir}/${name}
 overwrite: false        # replace an existing store of the same name

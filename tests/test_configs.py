@@ -126,4 +126,7 @@ def test_store_names_say_how_the_demonstrations_were_recorded():
     assert stochastic_stops == "expert-stochastic-stops400x30-20x1000-seed100000"
     pulses = compose_config("train", [*stops, "data.noise.stop_steps=10"]).data.name
     assert pulses == "expert-dart0.1-rho0.9-stops400x10-20x1000-seed100000"  # not the 30-step stops' store
+    delayed = compose_config("train", ["data.noise.pedal_delay=3", *stops]).data.name
+    assert delayed == "expert-dart0.1-rho0.9-delay3-stops400x30-20x1000-seed100000"
+    assert compose_config("collect", ["noise.pedal_delay=3"]).name == "expert-dart0.1-rho0.9-delay3-20x1000-seed100000"
     assert compose_config("collect", ["source=folder", "path=x"]).name == "folder-20x1000-seed100000"

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from carbc.sim.env import make_env
-from carbc.sim.expert import STOP_BRAKE, ExpertAction, ExpertConfig, ForcedStops, expert_policy, expert_rollout
+from carbc.sim.expert import STOP_BRAKE, DelayedPedals, ExpertAction, ExpertConfig, ForcedStops, expert_policy, expert_rollout
 from tests.conftest import VALIDATION_SEED
 
 
@@ -127,6 +127,26 @@ def test_forced_stops_show_the_expert_driving_off_from_a_standstill(env_cfg, exp
     assert torch.equal(executed[~forced], labels[~forced])  # no other noise asked for: elsewhere it drives itself
 
 
+def test_delayed_pedals_lag_the_labels_by_their_delay_and_leave_the_steering():
+    delayed = DelayedPedals(3)
+    labels = torch.tensor([[0.1 * t, t % 2, t / 10] for t in range(12)], dtype=torch.float32)
+    executed = torch.stack([delayed(label) for label in labels])
+    assert torch.equal(executed[:, 0], labels[:, 0])
+    assert torch.equal(executed[3:, 1:], labels[:-3, 1:]) and not executed[:3, 1:].any()  # no pedals before the first label
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="pedal_delay"):
+            DelayedPedals(bad)
+
+
+def test_delayed_pedals_drive_the_real_car_late_and_label_it_on_time(env_cfg, expert_cfg):
+    """Recorded with a delay, the car's pedals are the expert's labels of three steps before; steering is its own."""
+    rollout = expert_rollout(env_cfg, expert_cfg, VALIDATION_SEED, 150, {"steer": 0.0, "pedal_delay": 3})
+    labels, executed = rollout["expert_action"], rollout["action"]
+    assert torch.equal(executed[3:, 1:], labels[:-3, 1:]) and torch.equal(executed[:, 0], labels[:, 0])
+    parted = (executed[:, 1:] != labels[:, 1:]).any(-1)
+    assert 3 < parted.sum() < len(parted) // 2  # they part where the expert's pedals change, not everywhere
+
+
 def test_stores_with_stops_record_them_and_bad_stops_are_refused():
     from carbc.demos.collection import DemoDataError, recording_noise
 
@@ -138,6 +158,11 @@ def test_stores_with_stops_record_them_and_bad_stops_are_refused():
         "stop_steps": 30,
     }
     assert recording_noise({"steer": 0.0, "stop_every": 0}) is None
+    assert recording_noise({"steer": 0.0, "pedal_delay": 3}) == {"steer": 0.0, "correlation": 0.0, "pedal_delay": 3}
+    assert recording_noise({**NOISE, "pedal_delay": 0}) == NOISE
+    for bad in (2.5, -1, "3"):
+        with pytest.raises(DemoDataError, match="pedal_delay"):
+            recording_noise({"pedal_delay": bad})
     for bad in ({"stop_every": 0.5}, {"stop_every": 400, "stop_steps": 0}, {"stop_every": 400, "stop_steps": 2.5}):
         with pytest.raises(DemoDataError, match="stop_every"):
             recording_noise(bad)

@@ -154,7 +154,8 @@ def collection_lock(path: str | Path) -> Iterator[None]:
 def recording_noise(noise) -> dict | None:
     """The recording noise of a ``noise`` config node, or ``None`` for none: DART's steering noise
     (``steer``, ``correlation``), delayed pedals (``pedal_delay``) and forced stops (``stop_every``,
-    ``stop_steps``); the last two are recorded only when set, so older stores keep their manifests."""
+    ``stop_steps``, ``stop_min_steer``); all but the first are recorded only when set, so older
+    stores keep their manifests."""
     noise = OmegaConf.to_container(noise, resolve=True) if isinstance(noise, DictConfig) else dict(noise or {})
     steer, stop_every = float(noise.get("steer", 0.0)), float(noise.get("stop_every", 0) or 0)
     pedal_delay = noise.get("pedal_delay", 0) or 0
@@ -172,6 +173,11 @@ def recording_noise(noise) -> dict | None:
                 f"noise.stop_every={stop_every:g} and noise.stop_steps={recorded['stop_steps']!r}: give the mean steps "
                 "between forced stops (>= 1; 0 for none) and each stop's length in steps (a whole number >= 1)"
             )
+        min_steer = noise.get("stop_min_steer", 0.0) or 0.0
+        if min_steer:
+            if not (isinstance(min_steer, (int, float)) and not isinstance(min_steer, bool) and 0 < min_steer < 1):
+                raise DemoDataError(f"noise.stop_min_steer={min_steer!r}: give the steering a stop needs to start, in [0, 1)")
+            recorded["stop_min_steer"] = float(min_steer)
     return recorded
 
 

@@ -44,15 +44,19 @@ def job_dir_name(num: int | str, override_dirname: str) -> str:
     return f"{num}_{name}"
 
 
-def dart_tag(steer, correlation, source: str = "expert", stop_every=0, stop_steps=None, pedal_delay=0) -> str:
+def dart_tag(
+    steer, correlation, source: str = "expert", stop_every=0, stop_steps=None, pedal_delay=0, stop_min_steer=0
+) -> str:
     """The part of a store's name that says how it was recorded: ``-dart<steer>-rho<correlation>``, then
     ``-delay<pedal_delay>`` with delayed pedals and ``-stops<stop_every>x<stop_steps>`` with forced
-    stops; nothing for clean expert demonstrations (their names stay as they were) and for imports."""
+    stops (``-bend<stop_min_steer>`` after it when they start only in bends); nothing for clean
+    expert demonstrations (their names stay as they were) and for imports."""
     if source != "expert":
         return ""
     dart = f"-dart{steer}-rho{correlation}" if float(steer) else ""
     delay = f"-delay{pedal_delay}" if pedal_delay and float(pedal_delay) else ""
-    return dart + delay + (f"-stops{stop_every}x{stop_steps}" if float(stop_every) else "")
+    bends = f"-bend{stop_min_steer}" if stop_min_steer and float(stop_min_steer) else ""
+    return dart + delay + (f"-stops{stop_every}x{stop_steps}{bends}" if float(stop_every) else "")
 
 
 def register_resolvers() -> None:

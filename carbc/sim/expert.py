@@ -386,17 +386,26 @@ class ForcedStops:
     :data:`STOP_BRAKE`; the car stops, stands, and then the expert drives off again. The
     stored label of every one of those frames is still the expert's own action, so the
     demonstrations show what to do when standing still mid-track. Seeded per episode.
+
+    With ``min_steer`` a stop starts only at a step whose steering is at least that large
+    (``every`` then counts those steps alone): the car stops in a bend, wheels turned,
+    where a policy that learnt "no gas while steering hard" from the fast expert stalls
+    (experiments/README.md, session 18), and the expert drives off from there.
     """
 
-    def __init__(self, every: float, steps: int, seed: int = 0):
-        if not (every >= 1 and steps >= 1):
-            raise ValueError(f"noise.stop_every={every} must be >= 1 (0: no stops) and noise.stop_steps={steps} >= 1")
-        self.every, self.steps = float(every), int(steps)
+    def __init__(self, every: float, steps: int, seed: int = 0, min_steer: float = 0.0):
+        if not (every >= 1 and steps >= 1 and 0 <= min_steer < 1):
+            raise ValueError(
+                f"noise.stop_every={every} must be >= 1 (0: no stops), noise.stop_steps={steps} >= 1 "
+                f"and noise.stop_min_steer={min_steer} in [0, 1)"
+            )
+        self.every, self.steps, self.min_steer = float(every), int(steps), float(min_steer)
         self.rng = np.random.default_rng((int(seed), 1))  # its own stream: the steering noise stays as it was
         self.left = 0
 
     def __call__(self, label: torch.Tensor) -> torch.Tensor:
-        if not self.left and self.rng.random() < 1.0 / self.every:
+        may_start = not self.left and abs(float(label[..., 0])) >= self.min_steer
+        if may_start and self.rng.random() < 1.0 / self.every:
             self.left = self.steps
         if not self.left:
             return label.clone()
@@ -436,7 +445,7 @@ class DelayedPedals:
 def recording_drive(noise: Mapping | None, seed: int = 0):
     """The executed action as a function of the expert's label: DART's noise (``noise``: ``steer``,
     ``correlation``; :class:`NoisySteering`), delayed pedals (``pedal_delay``; :class:`DelayedPedals`)
-    and forced stops (``stop_every``, ``stop_steps``; :class:`ForcedStops`, last: a stop overrides
+    and forced stops (``stop_every``, ``stop_steps``, ``stop_min_steer``; :class:`ForcedStops`, last: a stop overrides
     the pedals), each when it is asked for; the label itself when ``noise`` is empty."""
     noise = noise or {}
     parts = []
@@ -445,7 +454,9 @@ def recording_drive(noise: Mapping | None, seed: int = 0):
     if float(noise.get("steer", 0.0)):
         parts.append(NoisySteering(noise["steer"], noise.get("correlation", 0.0), seed))
     if float(noise.get("stop_every", 0)):
-        parts.append(ForcedStops(noise["stop_every"], noise.get("stop_steps", STOP_STEPS), seed))
+        parts.append(
+            ForcedStops(noise["stop_every"], noise.get("stop_steps", STOP_STEPS), seed, noise.get("stop_min_steer", 0.0))
+        )
 
     def drive(label: torch.Tensor) -> torch.Tensor:
         action = label.clone()
