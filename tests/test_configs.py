@@ -129,4 +129,7 @@ def test_store_names_say_how_the_demonstrations_were_recorded():
     delayed = compose_config("train", ["data.noise.pedal_delay=3", *stops]).data.name
     assert delayed == "expert-dart0.1-rho0.9-delay3-stops400x30-20x1000-seed100000"
     assert compose_config("collect", ["noise.pedal_delay=3"]).name == "expert-dart0.1-rho0.9-delay3-20x1000-seed100000"
+    bends = compose_config("train", ["data.noise.stop_every=35", "data.noise.stop_min_steer=0.3"]).data.name
+    assert bends == "expert-dart0.1-rho0.9-stops35x30-bend0.3-20x1000-seed100000"
+    assert compose_config("collect", ["noise.stop_every=35", "noise.stop_min_steer=0.3"]).name == bends
     assert compose_config("collect", ["source=folder", "path=x"]).name == "folder-20x1000-seed100000"

@@ -114,6 +114,17 @@ def test_forced_stops_brake_for_their_length_and_leave_the_steering():
         ForcedStops(every=0.5, steps=3)
 
 
+def test_bend_stops_start_only_where_the_steering_is_hard():
+    stops = ForcedStops(every=2, steps=4, seed=3, min_steer=0.3)
+    steering = [0.1] * 40 + [-0.4] * 40 + [0.2] * 40
+    executed = torch.stack([stops(torch.tensor([steer, 1.0, 0.0])) for steer in steering])
+    braking = (executed[:, 2] == STOP_BRAKE).nonzero().flatten()
+    assert len(braking) > 8 and braking.min() >= 40 and braking.max() < 80 + 4  # a stop begun at 79 runs on
+    assert torch.equal(executed[:, 0], torch.tensor(steering))
+    with pytest.raises(ValueError, match="stop_min_steer"):
+        ForcedStops(every=2, steps=4, min_steer=1.0)
+
+
 def test_forced_stops_show_the_expert_driving_off_from_a_standstill(env_cfg, expert_cfg):
     """A recording with stops stands still mid-track; there the label is the expert's gas, and the car drives off."""
     stops = {"steer": 0.0, "correlation": 0.0, "stop_every": 60, "stop_steps": 30}
@@ -163,6 +174,12 @@ def test_stores_with_stops_record_them_and_bad_stops_are_refused():
     for bad in (2.5, -1, "3"):
         with pytest.raises(DemoDataError, match="pedal_delay"):
             recording_noise({"pedal_delay": bad})
+    bends = {**NOISE, "stop_every": 35, "stop_steps": 30, "stop_min_steer": 0.3}
+    assert recording_noise(bends) == {**NOISE, "stop_every": 35.0, "stop_steps": 30, "stop_min_steer": 0.3}
+    assert "stop_min_steer" not in recording_noise({**bends, "stop_min_steer": 0})  # the stops-anywhere stores' manifests
+    for bad in (1.5, -0.2, "0.3"):
+        with pytest.raises(DemoDataError, match="stop_min_steer"):
+            recording_noise({**bends, "stop_min_steer": bad})
     for bad in ({"stop_every": 0.5}, {"stop_every": 400, "stop_steps": 0}, {"stop_every": 400, "stop_steps": 2.5}):
         with pytest.raises(DemoDataError, match="stop_every"):
             recording_noise(bad)
