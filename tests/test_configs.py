@@ -63,6 +63,9 @@ def test_experiment_recipes_compose(experiment):
     build_policy(group_dict(cfg, "env"), cfg.network, cfg.head)
 
 
+BEND_STOPS_RECURRENT = ["experiment=recurrent_short", "data.noise.stop_every=35", "data.noise.stop_min_steer=0.3"]
+
+
 @pytest.mark.parametrize(
     ("experiment", "measured"),
     [
@@ -74,6 +77,8 @@ def test_experiment_recipes_compose(experiment):
         ("recurrent_stops", ["experiment=recurrent_window", "data.noise.stop_every=400"]),
         ("keyframes", ["experiment=stops", "train.keyframe_weight=1"]),
         ("recurrent_keyframes", ["experiment=recurrent_stops", "train.keyframe_weight=1"]),
+        ("bend_stops", ["data.noise.stop_every=35", "data.noise.stop_min_steer=0.3"]),
+        ("recurrent_bend_stops", BEND_STOPS_RECURRENT),
     ],
 )
 def test_history_recipes_are_the_measured_overrides(experiment, measured):

@@ -7,7 +7,15 @@ import pytest
 import torch
 
 from carbc.sim.env import make_env
-from carbc.sim.expert import STOP_BRAKE, DelayedPedals, ExpertAction, ExpertConfig, ForcedStops, expert_policy, expert_rollout
+from carbc.sim.expert import (
+    STOP_BRAKE,
+    DelayedPedals,
+    ExpertAction,
+    ExpertConfig,
+    ForcedStops,
+    expert_policy,
+    expert_rollout,
+)
 from tests.conftest import VALIDATION_SEED
 
 
@@ -143,7 +151,8 @@ def test_delayed_pedals_lag_the_labels_by_their_delay_and_leave_the_steering():
     labels = torch.tensor([[0.1 * t, t % 2, t / 10] for t in range(12)], dtype=torch.float32)
     executed = torch.stack([delayed(label) for label in labels])
     assert torch.equal(executed[:, 0], labels[:, 0])
-    assert torch.equal(executed[3:, 1:], labels[:-3, 1:]) and not executed[:3, 1:].any()  # no pedals before the first label
+    assert torch.equal(executed[3:, 1:], labels[:-3, 1:])
+    assert not executed[:3, 1:].any()  # no pedals before the first label
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="pedal_delay"):
             DelayedPedals(bad)
@@ -176,7 +185,8 @@ def test_stores_with_stops_record_them_and_bad_stops_are_refused():
             recording_noise({"pedal_delay": bad})
     bends = {**NOISE, "stop_every": 35, "stop_steps": 30, "stop_min_steer": 0.3}
     assert recording_noise(bends) == {**NOISE, "stop_every": 35.0, "stop_steps": 30, "stop_min_steer": 0.3}
-    assert "stop_min_steer" not in recording_noise({**bends, "stop_min_steer": 0})  # the stops-anywhere stores' manifests
+    anywhere = recording_noise({**bends, "stop_min_steer": 0})
+    assert "stop_min_steer" not in anywhere  # the stops-anywhere stores keep their manifests
     for bad in (1.5, -0.2, "0.3"):
         with pytest.raises(DemoDataError, match="stop_min_steer"):
             recording_noise({**bends, "stop_min_steer": bad})

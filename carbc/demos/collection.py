@@ -164,7 +164,9 @@ def recording_noise(noise) -> dict | None:
     recorded = {"steer": steer, "correlation": float(noise.get("correlation", 0.0))}
     if pedal_delay:
         if not (type(pedal_delay) is int and pedal_delay >= 1):
-            raise DemoDataError(f"noise.pedal_delay={pedal_delay!r}: give the pedals' lag in steps (a whole number >= 1; 0 for none)")
+            raise DemoDataError(
+                f"noise.pedal_delay={pedal_delay!r}: give the pedals' lag in steps (a whole number >= 1; 0 for none)"
+            )
         recorded["pedal_delay"] = pedal_delay
     if stop_every:
         recorded |= {"stop_every": stop_every, "stop_steps": noise.get("stop_steps", STOP_STEPS)}
@@ -176,7 +178,9 @@ def recording_noise(noise) -> dict | None:
         min_steer = noise.get("stop_min_steer", 0.0) or 0.0
         if min_steer:
             if not (isinstance(min_steer, (int, float)) and not isinstance(min_steer, bool) and 0 < min_steer < 1):
-                raise DemoDataError(f"noise.stop_min_steer={min_steer!r}: give the steering a stop needs to start, in [0, 1)")
+                raise DemoDataError(
+                    f"noise.stop_min_steer={min_steer!r}: give the steering a stop needs to start, in [0, 1)"
+                )
             recorded["stop_min_steer"] = float(min_steer)
     return recorded
 

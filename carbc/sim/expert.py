@@ -454,9 +454,8 @@ def recording_drive(noise: Mapping | None, seed: int = 0):
     if float(noise.get("steer", 0.0)):
         parts.append(NoisySteering(noise["steer"], noise.get("correlation", 0.0), seed))
     if float(noise.get("stop_every", 0)):
-        parts.append(
-            ForcedStops(noise["stop_every"], noise.get("stop_steps", STOP_STEPS), seed, noise.get("stop_min_steer", 0.0))
-        )
+        steps, min_steer = noise.get("stop_steps", STOP_STEPS), noise.get("stop_min_steer", 0.0)
+        parts.append(ForcedStops(noise["stop_every"], steps, seed, min_steer))
 
     def drive(label: torch.Tensor) -> torch.Tensor:
         action = label.clone()
