@@ -91,7 +91,12 @@ def close_logger(logger) -> None:
     """Finish the tracker's run (W&B ``finish``, MLflow ``end_run``); CSV and TensorBoard flush."""
     kind = type(logger).__name__
     if kind == "WandbLogger":
+        import wandb
+
         logger.experiment.finish()
+        # finish() can return before W&B's service has written the run's records (offline: its
+        # .wandb file held only its header under load); teardown waits for the service to exit
+        wandb.teardown()
     elif kind == "MLFlowLogger":
         import mlflow
 
