@@ -21,7 +21,7 @@ noise:                  # source=expert, DART: noise on the executed steering wh
   stop_min_steer: 0     # a stop starts only where the steering is at least this (0: anywhere; 0.3: in bends)
   pedal_delay: 0        # delayed pedals: the executed gas and brake are the expert's, this many steps late (0: on time)
 workers: auto              # episode worker processes
-name: ${source}${carbc_dart_tag:${noise.steer},${noise.correlation},${source},${noise.stop_every},${noise.stop_steps},${noise.pedal_delay},${noise.stop_min_steer}}-${episodes}x${max_steps}-seed${first_seed}
+name: ${source}${carbc_dart_tag:${noise},${source}}-${episodes}x${max_steps}-seed${first_seed}
 task_name: collect
 store: ${paths.demos_dir}/${name}
 overwrite: false        # replace an existing store of the same name

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import re
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -44,19 +45,21 @@ def job_dir_name(num: int | str, override_dirname: str) -> str:
     return f"{num}_{name}"
 
 
-def dart_tag(
-    steer, correlation, source: str = "expert", stop_every=0, stop_steps=None, pedal_delay=0, stop_min_steer=0
-) -> str:
-    """The part of a store's name that says how it was recorded: ``-dart<steer>-rho<correlation>``, then
-    ``-delay<pedal_delay>`` with delayed pedals and ``-stops<stop_every>x<stop_steps>`` with forced
-    stops (``-bend<stop_min_steer>`` after it when they start only in bends); nothing for clean
-    expert demonstrations (their names stay as they were) and for imports."""
+def dart_tag(noise: Mapping, source: str = "expert") -> str:
+    """The part of a store's name that says how it was recorded, from its ``noise`` config node:
+    ``-dart<steer>-rho<correlation>``, then ``-delay<pedal_delay>`` with delayed pedals and
+    ``-stops<stop_every>x<stop_steps>`` with forced stops (``-bend<stop_min_steer>`` after it when
+    they start only in bends); nothing for clean expert demonstrations (their names stay as they
+    were) and for imports."""
     if source != "expert":
         return ""
-    dart = f"-dart{steer}-rho{correlation}" if float(steer) else ""
-    delay = f"-delay{pedal_delay}" if pedal_delay and float(pedal_delay) else ""
-    bends = f"-bend{stop_min_steer}" if stop_min_steer and float(stop_min_steer) else ""
-    return dart + delay + (f"-stops{stop_every}x{stop_steps}{bends}" if float(stop_every) else "")
+    steer, delay, every = noise.get("steer", 0), noise.get("pedal_delay", 0), noise.get("stop_every", 0)
+    tag = f"-dart{steer}-rho{noise.get('correlation')}" if steer else ""
+    tag += f"-delay{delay}" if delay else ""
+    if every:
+        tag += f"-stops{every}x{noise.get('stop_steps')}"
+        tag += f"-bend{noise['stop_min_steer']}" if noise.get("stop_min_steer", 0) else ""
+    return tag
 
 
 def register_resolvers() -> None:

@@ -6,7 +6,7 @@ episodes: 20
 first_seed: 100000      # demo seeds first_seed + i: disjoint from course, validation, check seeds
 max_steps: 1000
 # the store under paths.demos_dir, e.g. expert-dart0.1-rho0.9-20x1000-seed100000 (clean: expert-20x1000-seed100000)
-name: expert${carbc_dart_tag:${data.noise.steer},${data.noise.correlation},expert,${data.noise.stop_every},${data.noise.stop_steps},${data.noise.pedal_delay},${data.noise.stop_min_steer}}-${data.episodes}x${data.max_steps}-seed${data.first_seed}
+name: expert${carbc_dart_tag:${data.noise},expert}-${data.episodes}x${data.max_steps}-seed${data.first_seed}
 noise:                  # DART: noise on the executed steering while recording; labels stay the expert's clean actions
   steer: 0.1            # its standard deviation (0: none, clean demonstrations)
   correlation: 0.9      # of successive values: slow drifts that the expert corrects (experiments/README.md, issue 15)

@@ -8,5 +8,5 @@ data:
   noise:            # the stochastic expert's own steering noise only, no DART noise on top
     steer: 0.0
     correlation: 0.0
-  name: expert-stochastic${carbc_dart_tag:${data.noise.steer},${data.noise.correlation},expert,${data.noise.stop_every},${data.noise.stop_steps},${data.noise.pedal_delay},${data.noise.stop_min_steer}}-${data.episodes}x${data.max_steps}-seed${data.first_seed}
+  name: expert-stochastic${carbc_dart_tag:${data.noise},expert}-${data.episodes}x${data.max_steps}-seed${data.first_seed}
 task_name: stochastic_demos
