@@ -210,6 +210,68 @@ def test_a_road_only_memory_trains_and_drives_as_it_rolls_out(store_path, tmp_pa
     assert np.allclose(actions, episode.trace["action"], atol=1e-5)
 
 
+@torch.no_grad()
+@pytest.mark.parametrize("head", ["regression", "multilabel", "mixture"])
+def test_pedals_from_the_frame_forget_the_past_and_the_steering_remembers(env_cfg, head):
+    """``pedals_from_frame``: the head's gas and brake scores depend on the current frame alone, the
+    other scores (the steering's) on the past frames too, and the scores keep the head's layout."""
+    torch.manual_seed(0)
+    network_cfg = {
+        "_target_": "carbc.learning.networks.RecurrentPolicyNet",
+        "pedals_from_frame": True,
+        "hidden_size": 8,
+        "embedding": 8,
+        "channels": [4],
+        "kernels": [5],
+        "strides": [8],
+        "hidden": [8],
+    }
+    head_cfg = {
+        "_target_": {
+            "regression": "carbc.learning.codecs.RegressionCodec",
+            "multilabel": "carbc.learning.codecs.MultiLabelCodec",
+            "mixture": "carbc.learning.codecs.MixtureCodec",
+        }[head]
+    }
+    if head == "mixture":
+        head_cfg["over"] = "steer"
+    policy = build_policy({**env_cfg, "frame_stack": 1}, network_cfg, head_cfg)
+    pedals = list(policy.codec.pedal_outputs)
+    steering = [i for i in range(policy.codec.num_outputs) if i not in pedals]
+    observations = torch.rand(5, 1, 96, 96)
+    scores = _sequence_scores(policy.scores_module, observations)
+    assert scores.shape == (5, policy.codec.num_outputs)
+    other_past = observations.clone()
+    other_past[:4] = torch.rand(4, 1, 96, 96)
+    changed = _sequence_scores(policy.scores_module, other_past)
+    assert torch.equal(changed[-1, pedals], scores[-1, pedals])
+    assert not torch.allclose(changed[-1, steering], scores[-1, steering])
+    network = policy.network
+    frame_pedals = network.frame_output(network.encoder(observations[-1:]))[0]
+    assert torch.allclose(scores[-1, pedals], frame_pedals)
+
+
+def test_pedals_from_the_frame_need_their_own_scores(env_cfg):
+    network_cfg = {"_target_": "carbc.learning.networks.RecurrentPolicyNet", "pedals_from_frame": True}
+    with pytest.raises(ValueError, match=r"pedals_from_frame=true needs a head whose gas and brake"):
+        build_policy(env_cfg, network_cfg, {"_target_": "carbc.learning.codecs.ClassCodec"})
+    with pytest.raises(ValueError, match=r"needs network\.memory_dashboard=true"):
+        build_policy(
+            env_cfg, {**network_cfg, "memory_dashboard": False}, {"_target_": "carbc.learning.codecs.RegressionCodec"}
+        )
+
+
+def test_pedals_from_the_frame_train_and_drive_as_they_roll_out(store_path, tmp_path):
+    """Trained with ``network.pedals_from_frame=true`` (and a window), the env rollout and the plain-numpy
+    driver drive the same."""
+    train_tiny(store_path, tmp_path, *GRU, "network.pedals_from_frame=true", "network.window=4")
+    policy, cfg = load_policy(tmp_path)
+    assert cfg["network"]["pedals_from_frame"] is True and policy.network.pedal_outputs == [1, 2]
+    episode = run_episode(({"kind": "run", "run_dir": str(tmp_path)}, 1003, 12, ("action",)))
+    actions = drive_gymnasium(load_driver(tmp_path), 1003, 12)
+    assert np.allclose(actions, episode.trace["action"], atol=1e-5)
+
+
 @pytest.mark.parametrize("window", [0, -2, True, 2.5, "16"])
 def test_window_must_be_a_positive_frame_count(window):
     with pytest.raises(ValueError, match=rf"network window={window}: give a number of frames >= 1"):

@@ -77,12 +77,14 @@ class ActionCodec:
     Subclasses set ``kind`` (a label for reports), ``loss_key`` (the loss's name in
     metrics, e.g. ``loss_ce``) and ``num_outputs``, and define :meth:`targets`,
     :meth:`scores_to_action`, :meth:`loss` and :meth:`metrics`; heads with classes
-    also :meth:`balance`.
+    also :meth:`balance`. A head whose gas and brake are decoded from scores of their own
+    names them in ``pedal_outputs`` (score indices), so a network can compute them apart.
     """
 
     kind: str
     loss_key: str
     num_outputs: int
+    pedal_outputs: tuple[int, ...] | None = None  # None: the pedals share their scores with the steering
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         """Training targets of demonstrated actions ``[..., 3]``."""
@@ -298,6 +300,7 @@ class MultiLabelCodec(ActionCodec):
     loss_key = "loss_bce"
     names = FLAG_NAMES
     DECODINGS = ("threshold", "expectation", "expectation_threshold_brake")
+    pedal_outputs = (2, 3)
 
     def __init__(
         self,
@@ -379,6 +382,7 @@ class RegressionCodec(ActionCodec):
     loss_key = "loss_mse"
     names = ACTION_NAMES
     num_outputs = 3
+    pedal_outputs = (1, 2)
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         return actions.float()
@@ -493,6 +497,11 @@ class MixtureCodec(ActionCodec):
     @property
     def num_outputs(self) -> int:
         return (1 + 2 * self.dims) * self.components + 3 - self.dims
+
+    @property
+    def pedal_outputs(self) -> tuple[int, ...] | None:
+        """The last two scores (gas, brake) over the steering alone; none over the whole action."""
+        return (self.num_outputs - 2, self.num_outputs - 1) if self.over == "steer" else None
 
     def parameters(self, scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(logits [..., K], means [..., K, D], stds [..., K, D])`` of the mixture's raw scores (D = 1 or 3)."""

@@ -170,6 +170,12 @@ class RecurrentPolicyNet(nn.Module):
             ABS, steering, gyroscope) join the memory at the head, through one hidden layer of
             ``hidden_size``. The strip shows the last actions, and a memory of it lets the net
             copy them (copycat, de Haan et al. 2019); the road alone does not show them.
+        pedals_from_frame: the gas and brake scores (``pedal_outputs``) come from the current
+            frame's features alone, through a layer of their own, as a single-frame policy's
+            do; the memory gives the steering. A GRU that remembers its approach braked harder
+            into bends than the single frame and lost time (experiments/README.md).
+        pedal_outputs: the indices of the head's gas and brake scores (the codec's
+            ``pedal_outputs``, given by :func:`carbc.learning.policy.build_policy`).
         **encoder: the conv stack's options (channels, kernels, strides, hidden,
             batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`.
 
@@ -191,11 +197,23 @@ class RecurrentPolicyNet(nn.Module):
         skip: bool = False,
         window: int | None = None,
         memory_dashboard: bool = True,
+        pedals_from_frame: bool = False,
+        pedal_outputs: Sequence[int] | None = None,
         **encoder,
     ):
         super().__init__()
         if window is not None and (not isinstance(window, int) or isinstance(window, bool) or window < 1):
             raise ValueError(f"network window={window}: give a number of frames >= 1, or null to carry the state")
+        if pedals_from_frame and not pedal_outputs:
+            raise ValueError(
+                "network.pedals_from_frame=true needs a head whose gas and brake have scores of their own "
+                "(regression, multilabel, or a mixture over the steering); this head mixes them"
+            )
+        if pedals_from_frame and not memory_dashboard:
+            raise ValueError(
+                "network.pedals_from_frame=true reads the pedals off the current frame, dashboard included: "
+                "it needs network.memory_dashboard=true"
+            )
         self.encoder = ConvPolicyNet(in_channels, embedding, **encoder)
         # The GRU's gates saturate on large inputs: unnormalised, the conv features grow
         # until every output is the same constant (experiments/README.md, history).
@@ -213,6 +231,13 @@ class RecurrentPolicyNet(nn.Module):
         self.skip = skip
         self.window = window
         width = hidden_size + (embedding if skip else 0)
+        self.pedal_outputs = list(pedal_outputs) if pedals_from_frame else []
+        if self.pedal_outputs:  # memory -> the other scores; frame -> the pedals'; then the head's order again
+            self.frame_output = nn.Sequential(nn.LeakyReLU(), nn.Linear(embedding, len(self.pedal_outputs)))
+            others = [i for i in range(num_outputs) if i not in self.pedal_outputs]
+            order = torch.tensor(others + self.pedal_outputs)
+            self.register_buffer("_score_order", torch.argsort(order), persistent=False)
+            num_outputs = len(others)
         if self.memory_dashboard:
             self.output = nn.Sequential(nn.LeakyReLU(), nn.Linear(width, num_outputs))
         else:  # [rectified memory, sensors] -> hidden -> scores (sensors keep their sign)
@@ -244,7 +269,20 @@ class RecurrentPolicyNet(nn.Module):
         if not self.memory_dashboard:
             modules.append(TensorDictModule(_rectified_with, in_keys=[head_input, "sensors"], out_keys=["head_input"]))
             head_input = "head_input"
-        return TensorDictSequential(*modules, TensorDictModule(self.output, in_keys=[head_input], out_keys=["scores"]))
+        if not self.pedal_outputs:
+            return TensorDictSequential(
+                *modules, TensorDictModule(self.output, in_keys=[head_input], out_keys=["scores"])
+            )
+        return TensorDictSequential(
+            *modules,
+            TensorDictModule(self.output, in_keys=[head_input], out_keys=["memory_scores"]),
+            TensorDictModule(self.frame_output, in_keys=["embedding"], out_keys=["pedal_scores"]),
+            TensorDictModule(self._in_head_order, in_keys=["memory_scores", "pedal_scores"], out_keys=["scores"]),
+        )
+
+    def _in_head_order(self, memory_scores: torch.Tensor, pedal_scores: torch.Tensor) -> torch.Tensor:
+        """The memory's scores and the frame's pedal scores, side by side in the head's order."""
+        return torch.cat([memory_scores, pedal_scores], dim=-1)[..., self._score_order]
 
     def env_transforms(self) -> list[Transform]:
         """Fresh transforms a driving env needs: ``InitTracker`` and the state's primer."""

@@ -60,8 +60,9 @@ def build_codec(head_cfg):
 def build_policy(env_cfg, network_cfg, head_cfg) -> Policy:
     """Codec and network from their configs; input channels follow the env config."""
     codec = build_codec(head_cfg)
+    pedals = {"pedal_outputs": codec.pedal_outputs} if network_cfg.get("pedals_from_frame") else {}
     network = registry.build(
-        "network", network_cfg, in_channels=observation_channels(env_cfg), num_outputs=codec.num_outputs
+        "network", network_cfg, in_channels=observation_channels(env_cfg), num_outputs=codec.num_outputs, **pedals
     )
     scores_module = network.tensordict_module(["observation", "sensors"] if network.use_sensors else ["observation"])
     decode = TensorDictModule(codec.scores_to_action, in_keys=["scores"], out_keys=["action"])

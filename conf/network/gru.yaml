@@ -8,6 +8,7 @@ embedding: 128          # per-frame features fed to the GRU
 skip: false             # true: the scores also see the current frame's features (a skip past the GRU)
 window: null            # N: drive with the state rebuilt each step over the last N frames, as training sees it
 memory_dashboard: true  # false: the GRU sees the road only (dashboards zeroed); the current sensors join at the head
+pedals_from_frame: false  # true: gas and brake from the current frame's features, the memory steers
 channels: [16, 32, 32]
 kernels: [5, 5, 3]
 strides: [2, 2, 2]
