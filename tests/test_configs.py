@@ -64,6 +64,12 @@ def test_experiment_recipes_compose(experiment):
 
 
 BEND_STOPS_RECURRENT = ["experiment=recurrent_short", "data.noise.stop_every=35", "data.noise.stop_min_steer=0.3"]
+STOCHASTIC_BEND_STOPS = [
+    "data.noise.steer=0.1",
+    "data.noise.correlation=0.9",
+    "data.noise.stop_every=35",
+    "data.noise.stop_min_steer=0.3",
+]
 
 
 @pytest.mark.parametrize(
@@ -79,6 +85,8 @@ BEND_STOPS_RECURRENT = ["experiment=recurrent_short", "data.noise.stop_every=35"
         ("recurrent_keyframes", ["experiment=recurrent_stops", "train.keyframe_weight=1"]),
         ("bend_stops", ["data.noise.stop_every=35", "data.noise.stop_min_steer=0.3"]),
         ("recurrent_bend_stops", BEND_STOPS_RECURRENT),
+        ("stochastic_bend_stops", ["experiment=stochastic_demos", *STOCHASTIC_BEND_STOPS]),
+        ("stochastic_bend_mixture", ["experiment=stochastic_mixture", *STOCHASTIC_BEND_STOPS]),
     ],
 )
 def test_history_recipes_are_the_measured_overrides(experiment, measured):
