@@ -51,10 +51,11 @@ from carbc.learning.trainer import (
     check_config,
     checkpoint_keep,
     git_state,
+    history_dropout,
     make_optimizer,
     training_device,
 )
-from carbc.learning.training_data import make_training_data
+from carbc.learning.training_data import drop_history, make_training_data
 from carbc.reports.protocols import evaluate_protocol, write_report
 from carbc.reports.scoring import print_scores
 from carbc.sim.workers import worker_count
@@ -71,6 +72,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 
     device = training_device(cfg)  # batches, network, loss and optimiser; envs stay on CPU workers
     policy = make_policy(cfg)
+    dropout = history_dropout(cfg, policy.recurrent)
     generator = torch.Generator().manual_seed(int(cfg.seed))
     data = make_training_data(cfg, policy, generator)
     policy.network.to(device)
@@ -102,6 +104,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     ):
         for step in bar:
             batch = data.buffer.sample() if sequence is None else data.buffer.sample().reshape(-1, sequence)
+            if dropout:
+                batch = drop_history(batch, dropout, generator)
             if device.type != "cpu":  # sampled on the CPU; no per-step copy there
                 batch = batch.to(device, non_blocking=True)
             with set_recurrent_mode(True):  # a recurrent policy trains on [B, T] sequences

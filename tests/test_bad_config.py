@@ -185,6 +185,17 @@ def test_a_validation_tail_must_be_a_fraction(store, tmp_path, value):
     assert message == f"data.val_tail={value} must be between 0 and 1 (a fraction of each run)"
 
 
+@pytest.mark.parametrize("value", [1.0, -0.1, "'half'"])
+def test_history_dropout_must_be_a_probability(store, tmp_path, value):
+    message = _refused(store, tmp_path, ValueError, "network=gru", f"train.history_dropout={value}")
+    assert message.startswith("train.history_dropout=") and message.endswith("must be a probability in [0, 1) (0 turns it off)")
+
+
+def test_history_dropout_needs_a_memory(store, tmp_path):
+    message = _refused(store, tmp_path, ValueError, "train.history_dropout=0.5")
+    assert message.startswith("train.history_dropout=0.5 cuts a recurrent network's training sequences;")
+
+
 def test_init_from_a_directory_without_checkpoint(store, tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()

@@ -14,7 +14,7 @@ from torchrl.modules import set_recurrent_mode
 from carbc.demos.store import DemoStore
 from carbc.learning.networks import RECURRENT_STATE, RECURRENT_WINDOW, RecurrentPolicyNet
 from carbc.learning.policy import Driver, build_policy, load_driver, load_policy
-from carbc.learning.training_data import build_rows, make_buffer, trajectories
+from carbc.learning.training_data import build_rows, drop_history, make_buffer, trajectories
 from carbc.reports.scoring import run_episode
 from tests.tiny import drive_gymnasium, train_tiny
 
@@ -370,9 +370,49 @@ def test_keyframe_weighting_reaches_the_sequences_loss(gru_run, store_path, tmp_
     assert not all(torch.equal(weighted[k], plain[k]) for k in plain)
 
 
-def test_recurrent_training_resumes_exactly(store_path, tmp_path):
-    """Sequence sampling draws from the saved RNG too: an interrupted run resumed matches a whole one."""
-    common = (*GRU, "train.scheduler=null")
+def test_history_dropout_cuts_sequences_at_random_steps():
+    """Each step is also marked ``is_init`` with the probability; sequence starts stay marked; seeded draws repeat."""
+    is_init = torch.zeros(2000, 4, 1, dtype=torch.bool)
+    is_init[:, 0] = True
+
+    def cut(probability, seed=0):
+        batch = TensorDict(is_init=is_init.clone(), batch_size=[2000, 4])
+        return drop_history(batch, probability, torch.Generator().manual_seed(seed))["is_init"]
+
+    assert torch.equal(cut(0.0), is_init)
+    half = cut(0.5)
+    assert half[:, 0].all() and abs(half[:, 1:].float().mean().item() - 0.5) < 0.03
+    assert torch.equal(half, cut(0.5)) and not torch.equal(half, cut(0.5, seed=1))
+
+
+@torch.no_grad()
+def test_a_cut_sequence_remembers_nothing_before_the_cut():
+    """Where history dropout marks a step, the GRU's scores from there on are those of a sequence starting there."""
+    torch.manual_seed(0)
+    module = RecurrentPolicyNet(1, 3, hidden_size=16, embedding=16, channels=[4], kernels=[5], strides=[4], hidden=[8])
+    module = module.tensordict_module(["observation"]).eval()
+    observations = torch.rand(6, 1, 96, 96)
+    is_init = torch.zeros(1, 6, 1, dtype=torch.bool)
+    is_init[:, [0, 3]] = True
+    sequence = TensorDict(observation=observations[None], is_init=is_init, batch_size=[1, 6])
+    with set_recurrent_mode(True):
+        scores = module(sequence)["scores"][0]
+    assert torch.allclose(scores[3:], _sequence_scores(module, observations[3:]), atol=1e-6)
+    assert not torch.allclose(scores[:3], _sequence_scores(module, observations[1:4]), atol=1e-3)
+
+
+def test_history_dropout_reaches_the_training_sequences(gru_run, store_path, tmp_path):
+    """``train.history_dropout`` changes what the GRU trains on: other weights than without it."""
+    train_tiny(store_path, tmp_path, *GRU, "train.history_dropout=0.5")
+    cut = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["network"]
+    plain = torch.load(gru_run / "checkpoint.pt", weights_only=True)["network"]
+    assert not all(torch.equal(cut[k], plain[k]) for k in plain)
+
+
+@pytest.mark.parametrize("dropout", ["0", "0.5"])
+def test_recurrent_training_resumes_exactly(store_path, tmp_path, dropout):
+    """Sequence sampling and history dropout draw from the saved RNG too: an interrupted run resumed matches a whole one."""
+    common = (*GRU, "train.scheduler=null", f"train.history_dropout={dropout}")
     train_tiny(store_path, tmp_path / "whole", *common)
     train_tiny(store_path, tmp_path / "split", *common, "train.steps=3")
     train_tiny(store_path, tmp_path / "split", *common, "resume=true", "seed=5")

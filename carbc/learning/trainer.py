@@ -38,6 +38,7 @@ __all__ = [
     "check_config",
     "checkpoint_keep",
     "git_state",
+    "history_dropout",
     "make_optimizer",
     "training_device",
 ]
@@ -57,6 +58,7 @@ def check_config(cfg: DictConfig) -> None:
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{key}={value} must be a whole number >= 1")
     checkpoint_keep(cfg)
+    history_dropout(cfg)
     check_decay(cfg.train.get("ema_decay", 0.0))
     worker_count(cfg.workers)
     training_device(cfg)
@@ -74,6 +76,23 @@ def checkpoint_keep(cfg: DictConfig) -> str:
     if keep not in RunState.KEEP:
         raise ValueError(f"train.checkpoint={keep!r} is not one of {', '.join(RunState.KEEP)}")
     return keep
+
+
+def history_dropout(cfg: DictConfig, recurrent: bool | None = None) -> float:
+    """``train.history_dropout`` (0 where a train config has none), checked: a probability in ``[0, 1)``.
+
+    Given ``recurrent`` (whether the policy's network has a memory), a value above 0 for a
+    network without one is refused too: there is no history to drop.
+    """
+    value = cfg.train.get("history_dropout", 0.0)
+    if not (isinstance(value, int | float) and not isinstance(value, bool) and 0 <= value < 1):
+        raise ValueError(f"train.history_dropout={value} must be a probability in [0, 1) (0 turns it off)")
+    if value and recurrent is False:
+        raise ValueError(
+            f"train.history_dropout={value} cuts a recurrent network's training sequences; this network has no "
+            "memory: use a recurrent one (network=gru or network=gru_fast) or train.history_dropout=0"
+        )
+    return float(value)
 
 
 def training_device(cfg: DictConfig) -> torch.device:

@@ -55,6 +55,7 @@ __all__ = [
     "WeightedSampler",
     "build_rows",
     "configured_buffer",
+    "drop_history",
     "keyframe_weights",
     "make_buffer",
     "make_training_data",
@@ -168,6 +169,22 @@ def trajectories(rows: TensorDictBase) -> list[TensorDictBase]:
     """The rows of each trajectory (episode copy), in order."""
     counts = torch.unique_consecutive(rows["trajectory"], return_counts=True)[1]
     return list(rows.split(counts.tolist(), 0))
+
+
+def drop_history(batch: TensorDictBase, probability: float, generator: torch.Generator) -> TensorDictBase:
+    """History dropout (``train.history_dropout``): cut ``[B, T]`` training sequences at random steps.
+
+    Each step is also marked ``is_init`` with ``probability``, so the recurrent state
+    starts from zero there and that step sees only its own frame and the ones after the
+    cut. The net must then drive from short histories as well, and cannot lean on a
+    memory of the dashboard's past actions to copy them (copycat, de Haan et al. 2019;
+    Wen et al. 2020). Draws from ``generator`` (saved with the run, so a resumed run
+    draws the same cuts); ``batch`` is changed in place and returned.
+    """
+    init = batch["is_init"]
+    cut = torch.rand(init.shape, generator=generator) < probability
+    batch.set("is_init", init | cut.to(init.device))
+    return batch
 
 
 class StackedObservation(Transform):

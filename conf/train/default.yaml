@@ -3,6 +3,7 @@ steps: 3000             # gradient steps
 batch_size: 64          # frames per batch (recurrent networks: batch_size / sequence_length sequences)
 sequence_length: 16     # recurrent networks only: consecutive steps of one episode per sampled sequence
 eval_every: 500         # validation loss / metrics every this many steps (and at the end)
+history_dropout: 0.0    # recurrent networks: each training step also starts the memory from zero with this probability (history dropout, against copying the dashboard's past actions)
 keyframe_weight: 0.0    # > 0: each frame's loss x (1 + this x its label's change from the previous step's / the mean change), mean 1 (against copycat policies)
 ema_decay: 0.0          # > 0 (e.g. 0.999): validate and keep (checkpoint.pt) an exponential moving average of the weights
 checkpoint: best        # what checkpoint.pt keeps: best (lowest validation loss) | last (the latest validation: for likelihood heads, whose loss can bottom out early)
