@@ -188,7 +188,8 @@ def test_a_validation_tail_must_be_a_fraction(store, tmp_path, value):
 @pytest.mark.parametrize("value", [1.0, -0.1, "'half'"])
 def test_history_dropout_must_be_a_probability(store, tmp_path, value):
     message = _refused(store, tmp_path, ValueError, "network=gru", f"train.history_dropout={value}")
-    assert message.startswith("train.history_dropout=") and message.endswith("must be a probability in [0, 1) (0 turns it off)")
+    assert message.startswith("train.history_dropout=")
+    assert message.endswith("must be a probability in [0, 1) (0 turns it off)")
 
 
 def test_history_dropout_needs_a_memory(store, tmp_path):
