@@ -411,7 +411,7 @@ def test_history_dropout_reaches_the_training_sequences(gru_run, store_path, tmp
 
 @pytest.mark.parametrize("dropout", ["0", "0.5"])
 def test_recurrent_training_resumes_exactly(store_path, tmp_path, dropout):
-    """Sequence sampling and history dropout draw from the saved RNG: a run interrupted and resumed matches a whole one."""
+    """Sequences and history dropout draw from the saved RNG: a run interrupted and resumed matches a whole one."""
     common = (*GRU, "train.scheduler=null", f"train.history_dropout={dropout}")
     train_tiny(store_path, tmp_path / "whole", *common)
     train_tiny(store_path, tmp_path / "split", *common, "train.steps=3")
