@@ -52,6 +52,7 @@ from carbc.learning.trainer import (
     checkpoint_keep,
     git_state,
     history_dropout,
+    machine_state,
     make_optimizer,
     training_device,
 )
@@ -81,7 +82,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     decay = float(cfg.train.get("ema_decay", 0.0))
     average = WeightAverage(policy.network, decay) if decay > 0 else None
     logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
-    info = {"git": git_state(), "versions": package_versions(), "data": data.manifest()}
+    info = {"git": git_state(), "machine": machine_state(), "versions": package_versions(), "data": data.manifest()}
     write_json(run_dir / "run_info.json", info)
     config = OmegaConf.to_container(cfg, resolve=True)
     run = RunState(

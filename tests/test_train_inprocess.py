@@ -25,7 +25,8 @@ def test_every_head_trains_and_drives(store_path, tmp_path, head):
     summary = _train(store_path, tmp_path, f"head={head}", "data.balance=sampler", "env.frame_stack=2")
     assert summary["protocol"] == "tiny" and isinstance(summary["score"], float)
     checkpoint = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
-    assert {"network", "optimizer", "scheduler", "config", "versions", "data", "git"} <= set(checkpoint)
+    assert {"network", "optimizer", "scheduler", "config", "versions", "data", "git", "machine"} <= set(checkpoint)
+    assert checkpoint["machine"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert checkpoint["config"]["head"]["_target_"].endswith(
         {"classification": "ClassCodec", "multilabel": "MultiLabelCodec", "regression": "RegressionCodec"}[head]
     )

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import os
+import platform
 import signal
 import subprocess
 import sys
@@ -39,6 +40,7 @@ __all__ = [
     "checkpoint_keep",
     "git_state",
     "history_dropout",
+    "machine_state",
     "make_optimizer",
     "training_device",
 ]
@@ -147,6 +149,26 @@ def git_state() -> dict:
     except (OSError, subprocess.SubprocessError):
         commit, dirty = "unknown", None
     return {"commit": commit, "dirty": dirty}
+
+
+def machine_state() -> dict:
+    """The CPU that trained: its model and the vector instructions torch's kernels use (``AVX2``, ``AVX512``).
+
+    CPU training is bit-identical run to run on one kind of CPU, but another kind rounds
+    differently (torch, MKL and oneDNN pick other kernels): the default recipe's store,
+    code and pins gave a best validation loss of 0.0359516 (leaderboard 860.41) on earlier
+    machines and 0.0356095 (853.71) on an AMD EPYC with AVX2 (experiments/README.md).
+    Recorded so that two runs that differ can be told apart by their machines.
+    """
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.partition(":")[2].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": model, "cpu_capability": torch.backends.cpu.get_cpu_capability(), "threads": torch.get_num_threads()}
 
 
 class RunState:
