@@ -87,7 +87,7 @@ STOCHASTIC_BEND_STOPS = [
         ("recurrent_bend_stops", BEND_STOPS_RECURRENT),
         ("recurrent_frame_pedals", [*BEND_STOPS_RECURRENT, "network.pedals_from_frame=true"]),
         ("recurrent_history_dropout", ["experiment=recurrent_frame_pedals", "train.history_dropout=0.5"]),
-        ("stochastic_bend_stops", ["experiment=stochastic_demos", *STOCHASTIC_BEND_STOPS]),
+        ("stochastic_bend_stops", ["experiment=stochastic_demos", *STOCHASTIC_BEND_STOPS, "train.checkpoint=last"]),
         ("stochastic_bend_mixture", ["experiment=stochastic_mixture", *STOCHASTIC_BEND_STOPS]),
     ],
 )
