@@ -66,7 +66,7 @@ from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, save_checkpoint
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import build_policy, load_driver, make_policy
-from carbc.learning.trainer import make_optimizer
+from carbc.learning.trainer import machine_state, make_optimizer
 from carbc.learning.training_data import StackedObservation, build_rows, configured_buffer, make_training_data
 from carbc.reports.scoring import score
 from carbc.sim.env import make_env, observation_channels, torch_threads
@@ -701,7 +701,7 @@ def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
         "batch_size": int(cfg.train.batch_size),
         "train_threads": int(cfg.train.threads),
         "memory_peaks": peaks,
-        "machine": {"cpus": torch.get_num_threads(), "platform": platform.platform(), "python": sys.version.split()[0]},
+        "machine": {**machine_state(), "platform": platform.platform(), "python": sys.version.split()[0]},
         "versions": package_versions(),
     }
     return [*(rows[name] for name in ROW_ORDER), *scaling], settings

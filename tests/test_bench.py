@@ -37,6 +37,7 @@ def test_quick_bench_writes_every_row_as_json(quick_bench):
     assert written["failed"] == [row["name"] for row in written["rows"] if row["passed"] is False]
     assert written["settings"]["overrides"][0] == "paths.root_dir=."
     assert written["settings"]["env"]["frame_stack"] == 1  # the default pipeline
+    assert {"cpu", "cpu_capability", "threads", "platform", "python"} <= set(written["settings"]["machine"])
 
 
 def test_stored_bytes_per_step_are_about_one_frame(quick_bench):

@@ -155,9 +155,8 @@ def machine_state() -> dict:
     """The CPU that trained: its model and the vector instructions torch's kernels use (``AVX2``, ``AVX512``).
 
     CPU training is bit-identical run to run on one kind of CPU, but another kind rounds
-    differently (torch, MKL and oneDNN pick other kernels): the default recipe's store,
-    code and pins gave a best validation loss of 0.0359516 (leaderboard 860.41) on earlier
-    machines and 0.0356095 (853.71) on an AMD EPYC with AVX2 (experiments/README.md).
+    differently (torch, MKL and oneDNN pick other kernels), so the same store, code and
+    pins can train other weights (measured in experiments/README.md, session 21).
     Recorded so that two runs that differ can be told apart by their machines.
     """
     model = platform.processor() or platform.machine()
