@@ -89,6 +89,7 @@ STOCHASTIC_BEND_STOPS = [
         ("recurrent_history_dropout", ["experiment=recurrent_frame_pedals", "train.history_dropout=0.5"]),
         ("stochastic_bend_stops", ["experiment=stochastic_demos", *STOCHASTIC_BEND_STOPS, "train.checkpoint=last"]),
         ("stochastic_bend_mixture", ["experiment=stochastic_mixture", *STOCHASTIC_BEND_STOPS]),
+        ("stochastic_mean_mixture", ["experiment=stochastic_bend_mixture", "head.mean_weight=500"]),
     ],
 )
 def test_history_recipes_are_the_measured_overrides(experiment, measured):

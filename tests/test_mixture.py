@@ -142,6 +142,29 @@ def test_beta_nll_weights_each_sample_by_its_variance():
     torch.testing.assert_close(raw.grad[:, 1:2], expected)
 
 
+@pytest.mark.parametrize("over", ["steer", "action"])
+def test_mean_weight_adds_the_decoded_means_squared_error(over):
+    """mean_weight: + λ × (the mixture's mean − the demonstrated action)², the mean being what decode=mean drives."""
+    torch.manual_seed(4)
+    plain = MixtureCodec(components=3, over=over, pedal_weight=7.0)
+    weighted = MixtureCodec(components=3, over=over, pedal_weight=7.0, mean_weight=20.0, decode="mean")
+    scores = torch.randn(6, plain.num_outputs)
+    actions = torch.rand(6, 3) * torch.tensor([2.0, 1.0, 1.0]) - torch.tensor([1.0, 0, 0])
+    logits, means, _ = plain.parameters(scores)
+    mean = (logits.softmax(-1)[..., None] * means).sum(-2)  # [6, D]
+    d = mean.shape[-1]
+    torch.testing.assert_close(weighted.scores_to_action(scores)[:, :d], mean)
+    squared_error = (mean - actions[:, :d]).square().mean(-1)
+    torch.testing.assert_close(
+        _loss(weighted, scores, actions)["loss_nll"], _loss(plain, scores, actions)["loss_nll"] + 20.0 * squared_error
+    )
+    raw = scores.clone().requires_grad_(True)  # the term reaches the mixing weights, not only the means
+    MixtureCodec(components=3, over=over, mean_weight=1.0).loss(raw, actions).sum().backward()
+    plain_raw = scores.clone().requires_grad_(True)
+    MixtureCodec(components=3, over=over).loss(plain_raw, actions).sum().backward()
+    assert not torch.allclose(raw.grad[:, :3], plain_raw.grad[:, :3])
+
+
 def test_mode_is_the_densest_mean_not_the_heaviest_components():
     """A heavy component wide in steering loses to a lighter, sharp one: the mode is where the density peaks."""
     codec = MixtureCodec(components=2, logit_scale=1.0, over="action")
@@ -176,6 +199,7 @@ def test_sampled_actions_stay_in_the_action_box(over):
         ("pedals", "l1", "head.pedals"),
         ("beta", 1.5, "head.beta"),
         ("pedal_weight", 0.0, "head.pedal_weight"),
+        ("mean_weight", -1.0, "head.mean_weight"),
     ],
 )
 def test_bad_mixture_options_are_one_sentence(option, value, match):

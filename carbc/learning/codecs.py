@@ -451,6 +451,12 @@ class MixtureCodec(ActionCodec):
             confident frames and neglects the bends where it is unsure: a mixture trained
             so collapsed to one component and drove worse than MSE regression
             (experiments/README.md). β = 1 gives each component's mean MSE's gradient.
+        mean_weight: > 0 adds this × the squared error of the mixture's mean (the weighted
+            mean of its components' means, what ``decode="mean"`` drives) to the loss. The
+            mean of the true conditional mixture is the conditional mean, which is what MSE
+            estimates, so the term keeps the fit consistent; it trains the decoded mean
+            directly, where the likelihood alone lets the weights shift the mean from frame
+            to frame (jerkier steering than regression's, experiments/README.md).
     """
 
     kind = "mixture"
@@ -470,6 +476,7 @@ class MixtureCodec(ActionCodec):
         pedals: str = "mse",
         beta: float = 0.0,
         pedal_weight: float = 1.0,
+        mean_weight: float = 0.0,
     ):
         if not (isinstance(components, int) and components >= 1):
             raise ValueError(f"head.components={components!r} must be a whole number >= 1")
@@ -487,6 +494,9 @@ class MixtureCodec(ActionCodec):
             raise ValueError(f"head.beta={beta} must be from 0 (plain NLL) to 1")
         if not pedal_weight > 0:
             raise ValueError(f"head.pedal_weight={pedal_weight} must be > 0")
+        if not mean_weight >= 0:
+            raise ValueError(f"head.mean_weight={mean_weight} must be >= 0 (0: the likelihood alone)")
+        self.mean_weight = float(mean_weight)
         self.pedals, self.beta, self.pedal_weight = pedals, float(beta), float(pedal_weight)
         self.components, self.min_std, self.decode = components, float(min_std), decode
         self.logit_scale, self.over = float(logit_scale), over
@@ -524,6 +534,11 @@ class MixtureCodec(ActionCodec):
         mean = (weights * means).sum(-2)
         return (weights * (stds.square() + means.square())).sum(-2) - mean.square()
 
+    def mean(self, scores: torch.Tensor) -> torch.Tensor:
+        """The mixture's mean ``[..., D]``: its components' means weighted by their mixing weights."""
+        logits, means, _ = self.parameters(scores)
+        return (logits.softmax(-1)[..., None] * means).sum(-2)
+
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         return actions.float()
 
@@ -538,7 +553,7 @@ class MixtureCodec(ActionCodec):
             best = density.argmax(-1, keepdim=True)[..., None].expand(*logits.shape[:-1], 1, self.dims)
             return means.gather(-2, best).squeeze(-2)
         if self.decode == "mean":
-            return (logits.softmax(-1)[..., None] * means).sum(-2)
+            return self.mean(scores)
         sample = self.distribution(scores).sample()
         low, high = torch.tensor(ACTION_LOW[: self.dims]), torch.tensor(ACTION_HIGH[: self.dims])
         return torch.maximum(torch.minimum(sample, high.to(sample)), low.to(sample))
@@ -551,10 +566,13 @@ class MixtureCodec(ActionCodec):
         return torch.cat([mixture, scores[..., -2:].sigmoid()], dim=-1)
 
     def loss(self, scores, targets, weight=None):
-        """The demonstrated action's NLL (``over="steer"``: + ``pedal_weight`` × the pedals' loss)."""
+        """The demonstrated action's NLL (+ ``mean_weight`` × the mean's squared error; ``over="steer"``:
+        + ``pedal_weight`` × the pedals' loss)."""
         nll = -self.distribution(scores).log_prob(targets[..., : self.dims])
         if self.beta:
             nll = nll * self.variance(scores).log().mean(-1).mul(self.beta).exp().detach()
+        if self.mean_weight:
+            nll = nll + self.mean_weight * (self.mean(scores) - targets[..., : self.dims]).square().mean(-1)
         if self.dims == 3:
             return nll
         if self.pedals == "bce":

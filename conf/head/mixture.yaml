@@ -10,3 +10,4 @@ over: steer       # steer (gas and brake by sigmoid) | action (a mixture over st
 pedals: mse       # the gas and brake loss with over=steer: mse (as regression) | bce (Bernoulli likelihood)
 beta: 0.0         # beta-NLL: each sample's NLL weighted by the mixture's variance^beta (0: plain NLL; 1: MSE's gradient for the means)
 pedal_weight: 500  # the gas and brake loss x this against the steering NLL, whose gradient grows as 1/std^2 (1: the pedals starve)
+mean_weight: 0.0   # > 0: + this x the squared error of the mixture's mean (what decode=mean drives) beside the NLL
