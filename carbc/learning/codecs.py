@@ -403,6 +403,11 @@ def squash(scores: torch.Tensor) -> torch.Tensor:
     return torch.cat([scores[..., :1].tanh(), scores[..., 1:].sigmoid()], dim=-1)
 
 
+def _weighted(logits: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """``values [..., K, D]`` averaged over the K components by the mixing weights ``softmax(logits [..., K])``."""
+    return (logits.softmax(-1)[..., None] * values).sum(-2)
+
+
 @registry.register("head")
 class MixtureCodec(ActionCodec):
     """A mixture of ``components`` Gaussians over the steering, or over the whole action.
@@ -496,8 +501,8 @@ class MixtureCodec(ActionCodec):
             raise ValueError(f"head.pedal_weight={pedal_weight} must be > 0")
         if not mean_weight >= 0:
             raise ValueError(f"head.mean_weight={mean_weight} must be >= 0 (0: the likelihood alone)")
-        self.mean_weight = float(mean_weight)
         self.pedals, self.beta, self.pedal_weight = pedals, float(beta), float(pedal_weight)
+        self.mean_weight = float(mean_weight)
         self.components, self.min_std, self.decode = components, float(min_std), decode
         self.logit_scale, self.over = float(logit_scale), over
         self.dims = 1 if over == "steer" else 3  # the mixture's event size
@@ -530,14 +535,12 @@ class MixtureCodec(ActionCodec):
     def variance(self, scores: torch.Tensor) -> torch.Tensor:
         """The mixture's variance in each of its dimensions ``[..., D]``."""
         logits, means, stds = self.parameters(scores)
-        weights = logits.softmax(-1)[..., None]
-        mean = (weights * means).sum(-2)
-        return (weights * (stds.square() + means.square())).sum(-2) - mean.square()
+        return _weighted(logits, stds.square() + means.square()) - _weighted(logits, means).square()
 
     def mean(self, scores: torch.Tensor) -> torch.Tensor:
         """The mixture's mean ``[..., D]``: its components' means weighted by their mixing weights."""
         logits, means, _ = self.parameters(scores)
-        return (logits.softmax(-1)[..., None] * means).sum(-2)
+        return _weighted(logits, means)
 
     def targets(self, actions: torch.Tensor) -> torch.Tensor:
         return actions.float()
