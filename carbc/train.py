@@ -10,7 +10,8 @@
 4. **train** — ``train.steps`` gradient steps, metrics to ``metrics/`` (a TorchRL
    logger from ``conf/logger/``: CSV by default, TensorBoard by config), validation
    every ``train.eval_every`` steps, the best validation checkpoint kept as
-   ``checkpoint.pt`` and the latest state as ``last.pt`` (``resume=true``); with
+   ``checkpoint.pt`` (``train.checkpoint``: the lowest loss, the latest, or the best
+   driver on ``train.selection``'s seeds) and the latest state as ``last.pt`` (``resume=true``); with
    ``train.ema_decay`` > 0, validation and ``checkpoint.pt`` use the weights' moving average;
    Ctrl-C (or SIGTERM) finishes the current step, saves it to ``last.pt`` and stops
    (exit code 130; 143 for SIGTERM) with the command that continues the run;
@@ -54,6 +55,7 @@ from carbc.learning.trainer import (
     history_dropout,
     machine_state,
     make_optimizer,
+    selection_protocol,
     training_device,
 )
 from carbc.learning.training_data import drop_history, make_training_data
@@ -85,9 +87,9 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     info = {"git": git_state(), "machine": machine_state(), "versions": package_versions(), "data": data.manifest()}
     write_json(run_dir / "run_info.json", info)
     config = OmegaConf.to_container(cfg, resolve=True)
-    run = RunState(
-        run_dir, policy, optimizer, scheduler, generator, config, info, keep=checkpoint_keep(cfg), average=average
-    )
+    keep = checkpoint_keep(cfg)
+    selection = selection_protocol(cfg) if keep == "driving" else None
+    run = RunState(run_dir, policy, optimizer, scheduler, generator, config, info, keep=keep, average=average)
 
     first_step = run.resume(logger) if cfg.resume else 1
     steps = int(cfg.train.steps)
@@ -127,9 +129,13 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
             if evaluated:
                 with average.applied(policy.network) if average is not None else nullcontext():
                     metrics = data.validation(loss, device) if data.validation is not None else {}
+                rank = metrics.get(loss.loss_key, -float(step))  # lowest is kept; no validation: the latest
+                if selection is not None:  # train.checkpoint=driving: the best driver is kept
+                    metrics["driving"] = run.drive(step, metrics, selection, worker_count(cfg.workers))
+                    rank = -metrics["driving"]
                 for key, value in metrics.items():
                     logger.log_scalar(f"val/{key}", value, step=step)
-                run.save(step, metrics, metrics.get(loss.loss_key, -float(step)))  # no validation: keep the latest
+                run.save(step, metrics, rank)
             if stop.requested:  # Ctrl-C: this step is complete; save it (once) and stop
                 if not evaluated:
                     run.save_last(step, {})
@@ -146,7 +152,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     summary = {
         "score": total,
         "protocol": protocol["name"],
-        "best_val_loss": run.best,
+        "best_val_loss": run.best if selection is None else None,
+        **({"best_driving": -run.best} if selection is not None else {}),
         "train_seconds": train_seconds,
         "total_seconds": time.perf_counter() - started,
     }

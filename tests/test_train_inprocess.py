@@ -10,7 +10,7 @@ import torch
 
 from carbc.learning.checkpoints import LAST
 from carbc.learning.policy import Policy
-from carbc.learning.trainer import RunState
+from carbc.learning.trainer import RunState, driving_score
 from tests.tiny import TINY, train_tiny
 
 _train = train_tiny
@@ -130,6 +130,40 @@ def test_train_checkpoint_keeps_the_lowest_validation_or_the_latest(tmp_path, ke
 
 
 def test_an_unknown_train_checkpoint_is_one_sentence(store_path, tmp_path):
-    with pytest.raises(ValueError, match=r"^train.checkpoint='worst' is not one of best, last$"):
+    with pytest.raises(ValueError, match=r"^train.checkpoint='worst' is not one of best, last, driving$"):
         _train(store_path, tmp_path, "train.checkpoint=worst")
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+SELECTION = ("train.checkpoint=driving", "train.selection.count=2", "train.selection.max_steps=30")
+
+
+def test_train_checkpoint_driving_keeps_the_validation_that_drove_best(store_path, tmp_path):
+    """``train.checkpoint=driving``: every validation's weights drive the selection seeds; the best driver is kept."""
+    summary = _train(store_path, tmp_path, *SELECTION)
+    logged = (tmp_path / "metrics" / "scalars" / "val" / "driving.csv").read_text().split()
+    driven = {int(step): float(value) for step, value in (line.split(",") for line in logged)}
+    assert list(driven) == [3, 6]  # every validation drove
+    best = max(driven.values())
+    kept = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert kept["step"] == min(step for step, value in driven.items() if value == best)  # the first of the best
+    assert summary["best_driving"] == best == kept["val"]["driving"] and summary["best_val_loss"] is None
+    assert math.isfinite(kept["val"]["loss_mse"])  # the validation loss is still measured and kept
+    # the kept weights drive the two selection seeds (700000, 700001) to the recorded score again
+    protocol = {"seeds": [700000, 700001], "max_steps": 30}
+    assert driving_score(tmp_path / "checkpoint.pt", protocol, workers=1) == best
+    assert not (tmp_path / RunState.CANDIDATE).exists()
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("train.selection.count=0", r"^train.selection.count=0 must be a whole number >= 1$"),
+        ("train.selection.max_steps=-5", r"^train.selection.max_steps=-5 must be a whole number >= 1$"),
+        ("train.selection.seeds=[]", r"^train.selection.seeds=\[\] names no episode"),
+    ],
+)
+def test_a_bad_train_selection_is_one_sentence(store_path, tmp_path, override, message):
+    with pytest.raises(ValueError, match=message):
+        _train(store_path, tmp_path, *SELECTION, override)
     assert not (tmp_path / "checkpoint.pt").exists()

@@ -5,6 +5,8 @@
 * :class:`RunState` writes ``checkpoint.pt`` (best validation) and ``last.pt`` (everything
   ``resume=true`` needs: weights, optimiser, scheduler, RNG, step, best value, the weights'
   average) and restores them;
+* :func:`driving_score` drives a validation's weights on ``train.selection``'s seeds
+  (``train.checkpoint=driving``: the checkpoint chosen by driving, not by its loss);
 * :class:`StopAfterStep` turns Ctrl-C / SIGTERM into a stop after the current step
   (:class:`TrainingInterrupted`).
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 import os
 import platform
 import signal
+import statistics
 import subprocess
 import sys
 import threading
@@ -29,6 +32,7 @@ from carbc.learning.averaging import WeightAverage, check_decay
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.loggers import check_logger
 from carbc.learning.policy import Policy, build_codec
+from carbc.reports.scoring import protocol_seeds, score
 from carbc.sim.env import observation_channels
 from carbc.sim.workers import worker_count
 
@@ -38,6 +42,7 @@ __all__ = [
     "TrainingInterrupted",
     "check_config",
     "checkpoint_keep",
+    "driving_score",
     "git_state",
     "history_dropout",
     "machine_state",
@@ -77,7 +82,37 @@ def checkpoint_keep(cfg: DictConfig) -> str:
     keep = cfg.train.get("checkpoint", "best")
     if keep not in RunState.KEEP:
         raise ValueError(f"train.checkpoint={keep!r} is not one of {', '.join(RunState.KEEP)}")
+    if keep == "driving":
+        selection_protocol(cfg)
     return keep
+
+
+def selection_protocol(cfg: DictConfig) -> dict:
+    """``train.selection`` (``train.checkpoint=driving``'s episodes) as a protocol dict, checked."""
+    selection = cfg.train.get("selection")
+    if selection is None:
+        raise ValueError("train.checkpoint=driving needs train.selection (name, first_seed, count, max_steps)")
+    protocol = OmegaConf.to_container(selection, resolve=True)
+    for key in ("max_steps",) if protocol.get("seeds") is not None else ("first_seed", "count", "max_steps"):
+        value = protocol.get(key)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= (0 if key == "first_seed" else 1)):
+            raise ValueError(f"train.selection.{key}={value} must be a whole number >= {int(key != 'first_seed')}")
+    if not protocol_seeds(protocol):
+        raise ValueError("train.selection.seeds=[] names no episode; give seeds or first_seed and count")
+    return protocol
+
+
+def driving_score(checkpoint: Path, protocol: dict, workers: int) -> float:
+    """The mean score of ``checkpoint``'s weights on ``protocol``'s seeds (episodes over ``workers`` processes).
+
+    What ``train.checkpoint=driving`` keeps the best of: a low validation loss can
+    belong to weights that drive worse (a likelihood that bottoms out early, a net that
+    copies its previous action), so the checkpoint is chosen by how it drives, on seeds
+    of its own (``train.selection``: 700000 + i, used by nothing else).
+    """
+    driver = {"kind": "run", "run_dir": str(checkpoint)}
+    episodes = score(driver, protocol_seeds(protocol), int(protocol["max_steps"]), workers, desc="selection episodes")
+    return statistics.fmean(e.reward for e in episodes)
 
 
 def history_dropout(cfg: DictConfig, recurrent: bool | None = None) -> float:
@@ -181,14 +216,16 @@ class RunState:
     (what was validated) and ``last.pt`` the trained weights beside the average's state.
 
     ``keep`` (``train.checkpoint``) says which weights ``checkpoint.pt`` (what the run
-    drives with) holds: ``best``, those of the lowest validation loss; ``last``, those of
-    the latest validation. A likelihood's validation loss can bottom out early on weights
-    that drive poorly: the mixture on the stochastic demonstrations had its lowest NLL at
-    step 1000 of 3000, and those weights drove 356.8 on validation-50 against the last
-    ones' 774.6 (experiments/README.md).
+    drives with) holds: ``best``, those of the lowest ``value`` (the validation loss;
+    for ``driving``, minus the score on ``train.selection``'s seeds, see :meth:`drive`);
+    ``last``, those of the latest validation. A likelihood's validation loss can bottom
+    out early on weights that drive poorly: the mixture on the stochastic demonstrations
+    had its lowest NLL at step 1000 of 3000, and those weights drove 356.8 on
+    validation-50 against the last ones' 774.6 (experiments/README.md).
     """
 
-    KEEP = ("best", "last")
+    KEEP = ("best", "last", "driving")
+    CANDIDATE = "candidate.pt"  # a validation's weights while train.checkpoint=driving drives them
 
     def __init__(
         self,
@@ -218,14 +255,26 @@ class RunState:
             **more,
         }
 
+    def _kept(self, step: int, metrics: dict) -> dict:
+        """What ``checkpoint.pt`` holds for this validation: the weights evaluated (the average, if any)."""
+        return self._state(step, network=self.average.weights if self.average is not None else None, val=metrics)
+
     def save(self, step: int, metrics: dict, value: float) -> None:
         """After a validation: ``checkpoint.pt`` if ``value`` is the lowest yet (or ``keep="last"``); ``last.pt``."""
         improved = value < self.best
         self.best = min(self.best, value)
         if improved or self.keep == "last":
-            driving = self.average.weights if self.average is not None else None
-            save_checkpoint(self.run_dir / CHECKPOINT, self._state(step, network=driving, val=metrics))
+            save_checkpoint(self.run_dir / CHECKPOINT, self._kept(step, metrics))
         self.save_last(step, metrics)
+
+    def drive(self, step: int, metrics: dict, protocol: dict, workers: int) -> float:
+        """:func:`driving_score` of the weights :meth:`save` would keep now (in ``candidate.pt``, removed after)."""
+        candidate = self.run_dir / self.CANDIDATE
+        save_checkpoint(candidate, self._kept(step, metrics))
+        try:
+            return driving_score(candidate, protocol, workers)
+        finally:
+            candidate.unlink(missing_ok=True)
 
     def save_last(self, step: int, metrics: dict) -> None:
         rng = {"torch": torch.get_rng_state(), "generator": self.generator.get_state()}

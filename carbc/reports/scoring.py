@@ -8,7 +8,7 @@ by :class:`WheelsOnGrass`).
 
 Drivers are plain dicts, so they travel to worker processes:
 ``{"kind": "expert", "env": ..., "expert": ...}`` (the scripted expert) or
-``{"kind": "run", "run_dir": ...}`` (a trained policy rebuilt from its run directory).
+``{"kind": "run", "run_dir": ...}`` (a trained policy rebuilt from its run directory, or from one checkpoint file).
 Episodes run over worker processes (:func:`carbc.sim.workers.map_episodes`); results
 come back in seed order and do not depend on the number of workers.
 """
@@ -121,8 +121,11 @@ def _cached_policy(run_dir: str, version: tuple):
 
 
 def _run_policy(run_dir: str):
-    """:func:`_cached_policy` of the checkpoint as it is now: a run re-trained in place is loaded again."""
-    file = Path(run_dir) / CHECKPOINT
+    """:func:`_cached_policy` of the checkpoint as it is now: a run re-trained in place is loaded again.
+
+    ``run_dir`` is a run directory (its ``checkpoint.pt``) or a checkpoint file.
+    """
+    file = Path(run_dir) if Path(run_dir).is_file() else Path(run_dir) / CHECKPOINT
     stat = file.stat() if file.is_file() else None
     return _cached_policy(run_dir, (stat.st_ino, stat.st_mtime_ns, stat.st_size) if stat else None)
 

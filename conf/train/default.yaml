@@ -6,7 +6,13 @@ eval_every: 500         # validation loss / metrics every this many steps (and a
 history_dropout: 0.0    # recurrent networks: each training step also starts the memory from zero with this probability (history dropout, against copying the dashboard's past actions)
 keyframe_weight: 0.0    # > 0: each frame's loss x (1 + this x its label's change from the previous step's / the mean change), mean 1 (against copycat policies)
 ema_decay: 0.0          # > 0 (e.g. 0.999): validate and keep (checkpoint.pt) an exponential moving average of the weights
-checkpoint: best        # what checkpoint.pt keeps: best (lowest validation loss) | last (the latest validation: for likelihood heads, whose loss can bottom out early)
+checkpoint: best        # what checkpoint.pt keeps: best (lowest validation loss) | last (the latest validation: for likelihood heads, whose loss can bottom out early) | driving (the highest mean score on train.selection's seeds, driven at every validation)
+selection:              # train.checkpoint=driving only: the episodes each validation's weights drive (a protocol: seeds disjoint from every other list)
+  name: selection
+  seeds: null
+  first_seed: 700000
+  count: 10
+  max_steps: 1000
 log_every: 50
 threads: 2              # torch intra-op threads
 device: auto            # auto (cuda when torch sees a GPU) | cpu | cuda | cuda:<index>: batches, network, loss, optimiser
