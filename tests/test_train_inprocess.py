@@ -149,8 +149,8 @@ def test_train_checkpoint_driving_keeps_the_validation_that_drove_best(store_pat
     assert kept["step"] == min(step for step, value in driven.items() if value == best)  # the first of the best
     assert summary["best_driving"] == best == kept["val"]["driving"] and summary["best_val_loss"] is None
     assert math.isfinite(kept["val"]["loss_mse"])  # the validation loss is still measured and kept
-    # the kept weights drive the two selection seeds (700000, 700001) to the recorded score again
-    protocol = {"seeds": [700000, 700001], "max_steps": 30}
+    # the kept weights drive the two selection seeds (800000, 800001) to the recorded score again
+    protocol = {"seeds": [800000, 800001], "max_steps": 30}
     assert driving_score(tmp_path / "checkpoint.pt", protocol, workers=1) == best
     assert not (tmp_path / RunState.CANDIDATE).exists()
 

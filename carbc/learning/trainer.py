@@ -108,7 +108,7 @@ def driving_score(checkpoint: Path, protocol: dict, workers: int) -> float:
     What ``train.checkpoint=driving`` keeps the best of: a low validation loss can
     belong to weights that drive worse (a likelihood that bottoms out early, a net that
     copies its previous action), so the checkpoint is chosen by how it drives, on seeds
-    of its own (``train.selection``: 700000 + i, used by nothing else).
+    of its own (``train.selection``: 800000 + i, used by nothing else).
     """
     driver = {"kind": "run", "run_dir": str(checkpoint)}
     episodes = score(driver, protocol_seeds(protocol), int(protocol["max_steps"]), workers, desc="selection episodes")
