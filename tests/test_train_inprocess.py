@@ -155,6 +155,18 @@ def test_train_checkpoint_driving_keeps_the_validation_that_drove_best(store_pat
     assert not (tmp_path / RunState.CANDIDATE).exists()
 
 
+def test_a_resumed_driving_run_keeps_what_the_whole_run_keeps(store_path, tmp_path):
+    """``resume=true`` carries the best driving score so far: the split run keeps the whole run's checkpoint."""
+    common = (*SELECTION, "train.scheduler=null")  # the schedule's length would follow train.steps
+    whole = _train(store_path, tmp_path / "whole", *common)
+    _train(store_path, tmp_path / "split", *common, "train.steps=3")
+    split = _train(store_path, tmp_path / "split", *common, "resume=true")
+    assert split["best_driving"] == whole["best_driving"]
+    kept = [torch.load(tmp_path / run / "checkpoint.pt", weights_only=True) for run in ("whole", "split")]
+    assert kept[0]["step"] == kept[1]["step"]
+    assert all(torch.equal(v, kept[1]["network"][k]) for k, v in kept[0]["network"].items())
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
