@@ -89,6 +89,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     config = OmegaConf.to_container(cfg, resolve=True)
     keep = checkpoint_keep(cfg)
     selection = selection_protocol(cfg) if keep == "driving" else None
+    workers = worker_count(cfg.workers)  # evaluation processes: the selection's and the final protocol's
     run = RunState(run_dir, policy, optimizer, scheduler, generator, config, info, keep=keep, average=average)
 
     first_step = run.resume(logger) if cfg.resume else 1
@@ -131,7 +132,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                     metrics = data.validation(loss, device) if data.validation is not None else {}
                 rank = metrics.get(loss.loss_key, -float(step))  # lowest is kept; no validation: the latest
                 if selection is not None:  # train.checkpoint=driving: the best driver is kept
-                    metrics["driving"] = run.drive(step, metrics, selection, worker_count(cfg.workers))
+                    metrics["driving"] = run.drive(step, metrics, selection, workers)
                     rank = -metrics["driving"]
                 for key, value in metrics.items():
                     logger.log_scalar(f"val/{key}", value, step=step)
@@ -143,7 +144,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     train_seconds = time.perf_counter() - started
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
-    report, episodes = evaluate_protocol({"kind": "run", "run_dir": str(run_dir)}, protocol, worker_count(cfg.workers))
+    report, episodes = evaluate_protocol({"kind": "run", "run_dir": str(run_dir)}, protocol, workers)
     total = print_scores(
         [e.score for e in episodes], f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps"
     )

@@ -61,9 +61,7 @@ def check_config(cfg: DictConfig) -> None:
         "train.threads",
         "train.sequence_length",
     ):
-        value = OmegaConf.select(cfg, key)
-        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-            raise ValueError(f"{key}={value} must be a whole number >= 1")
+        _whole_number(key, OmegaConf.select(cfg, key))
     checkpoint_keep(cfg)
     history_dropout(cfg)
     check_decay(cfg.train.get("ema_decay", 0.0))
@@ -75,6 +73,12 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")
     observation_channels(OmegaConf.to_container(cfg.env, resolve=True))  # env.color, env.frame_stack
     build_codec(cfg.head).check_trainable()  # the head's own checks (head.classes, head.decode, ...)
+
+
+def _whole_number(key: str, value, minimum: int = 1) -> None:
+    """Refuse ``value`` (the setting ``key``) unless it is an int >= ``minimum``: one sentence naming both."""
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= minimum):
+        raise ValueError(f"{key}={value} must be a whole number >= {minimum}")
 
 
 def checkpoint_keep(cfg: DictConfig) -> str:
@@ -93,10 +97,10 @@ def selection_protocol(cfg: DictConfig) -> dict:
     if selection is None:
         raise ValueError("train.checkpoint=driving needs train.selection (name, first_seed, count, max_steps)")
     protocol = OmegaConf.to_container(selection, resolve=True)
-    for key in ("max_steps",) if protocol.get("seeds") is not None else ("first_seed", "count", "max_steps"):
-        value = protocol.get(key)
-        if not (isinstance(value, int) and not isinstance(value, bool) and value >= (0 if key == "first_seed" else 1)):
-            raise ValueError(f"train.selection.{key}={value} must be a whole number >= {int(key != 'first_seed')}")
+    _whole_number("train.selection.max_steps", protocol.get("max_steps"))
+    if protocol.get("seeds") is None:  # first_seed + i for i < count
+        _whole_number("train.selection.first_seed", protocol.get("first_seed"), minimum=0)
+        _whole_number("train.selection.count", protocol.get("count"))
     if not protocol_seeds(protocol):
         raise ValueError("train.selection.seeds=[] names no episode; give seeds or first_seed and count")
     return protocol
