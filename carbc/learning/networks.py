@@ -13,6 +13,10 @@ With ``window`` it drives as it trained (:class:`WindowedMemory`): each step's s
 rebuilt from zero over the episode's last ``window`` frames. With ``memory_dashboard=False``
 the memory sees the road only (every frame's dashboard strip zeroed) and the current
 frame's sensors join at the head, so no past steering or gyroscope reading is remembered.
+
+:class:`ResidualMemoryNet` puts the memory on a trained single frame instead: the frame's
+scores plus a GRU's correction that is zero before training, so the policy starts as the
+single frame and training adds only what the past frames explain.
 """
 
 from __future__ import annotations
@@ -33,7 +37,14 @@ from torchrl.modules import GRUModule
 from carbc.learning import registry
 from carbc.sim.transforms import STRIP_TOP
 
-__all__ = ["RECURRENT_STATE", "RECURRENT_WINDOW", "ConvPolicyNet", "RecurrentPolicyNet", "WindowedMemory"]
+__all__ = [
+    "RECURRENT_STATE",
+    "RECURRENT_WINDOW",
+    "ConvPolicyNet",
+    "RecurrentPolicyNet",
+    "ResidualMemoryNet",
+    "WindowedMemory",
+]
 
 RECURRENT_STATE = "recurrent_state"  # the GRU's hidden state in rollouts: [num_layers, hidden_size]
 RECURRENT_WINDOW = "recurrent_window"  # WindowedMemory's state: [window, embedding + 1]
@@ -100,13 +111,21 @@ class ConvPolicyNet(nn.Module):
         self.head = nn.Sequential(*fc)
 
     def forward(self, observation: torch.Tensor, sensors: torch.Tensor | None = None) -> torch.Tensor:
+        return self.hidden_and_scores(observation, sensors)[1]
+
+    def hidden_and_scores(
+        self, observation: torch.Tensor, sensors: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The last hidden layer's activations and the scores, each with the observation's batch shape."""
         batch_shape = observation.shape[:-3]
         features = self.features(observation.reshape(-1, *observation.shape[-3:]))
         if self.use_sensors:
             if sensors is None:
                 raise ValueError("this network was built with use_sensors=true but got no sensors")
             features = torch.cat([features, sensors.reshape(-1, sensors.shape[-1])], dim=-1)
-        return self.head(features).reshape(*batch_shape, -1)
+        hidden = self.head[:-1](features)
+        scores = self.head[-1](hidden)
+        return hidden.reshape(*batch_shape, -1), scores.reshape(*batch_shape, -1)
 
     def tensordict_module(self, in_keys: list[str]) -> TensorDictModule:
         """The scores module: ``in_keys`` -> ``scores``."""
@@ -150,8 +169,33 @@ def _without_dashboard(observation: torch.Tensor) -> torch.Tensor:
     return road
 
 
+def _check_window(window) -> None:
+    """Refuse a ``network.window`` that is neither null nor a number of frames >= 1."""
+    if window is not None and (not isinstance(window, int) or isinstance(window, bool) or window < 1):
+        raise ValueError(f"network window={window}: give a number of frames >= 1, or null to carry the state")
+
+
+class _GRUMemory:
+    """What a network with a GRU memory (``self.gru``, ``self.window``) gives drivers: its state and env transforms."""
+
+    recurrent = True
+
+    @property
+    def state_key(self) -> str:
+        """The key of the state that a driver carries from step to step."""
+        return RECURRENT_STATE if self.window is None else RECURRENT_WINDOW
+
+    def env_transforms(self) -> list[Transform]:
+        """Fresh transforms a driving env needs: ``InitTracker`` and the state's primer."""
+        return [InitTracker(), self._memory().make_tensordict_primer()]
+
+    def _memory(self) -> GRUModule | WindowedMemory:
+        """The GRU's module in a policy (built on demand: as an attribute it would repeat the GRU in the state dict)."""
+        return self.gru if self.window is None else WindowedMemory(self.gru, self.window)
+
+
 @registry.register("network")
-class RecurrentPolicyNet(nn.Module):
+class RecurrentPolicyNet(_GRUMemory, nn.Module):
     """Conv features -> GRU -> linear scores: a policy that remembers past frames.
 
     Args:
@@ -185,8 +229,6 @@ class RecurrentPolicyNet(nn.Module):
     :meth:`env_transforms` so the state is primed and carried.
     """
 
-    recurrent = True
-
     def __init__(
         self,
         in_channels: int,
@@ -202,8 +244,7 @@ class RecurrentPolicyNet(nn.Module):
         **encoder,
     ):
         super().__init__()
-        if window is not None and (not isinstance(window, int) or isinstance(window, bool) or window < 1):
-            raise ValueError(f"network window={window}: give a number of frames >= 1, or null to carry the state")
+        _check_window(window)
         if pedals_from_frame and not pedal_outputs:
             raise ValueError(
                 "network.pedals_from_frame=true needs a head whose gas and brake have scores of their own "
@@ -246,11 +287,6 @@ class RecurrentPolicyNet(nn.Module):
                 nn.Linear(width + num_sensors, hidden_size), nn.LeakyReLU(), nn.Linear(hidden_size, num_outputs)
             )
 
-    @property
-    def state_key(self) -> str:
-        """The key of the state that a driver carries from step to step."""
-        return RECURRENT_STATE if self.window is None else RECURRENT_WINDOW
-
     def tensordict_module(self, in_keys: list[str]) -> TensorDictSequential:
         """The scores module: ``in_keys`` (+ ``is_init``, ``recurrent_state``) -> ``scores``.
 
@@ -284,13 +320,86 @@ class RecurrentPolicyNet(nn.Module):
         """The memory's scores and the frame's pedal scores, side by side in the head's order."""
         return torch.cat([memory_scores, pedal_scores], dim=-1)[..., self._score_order]
 
-    def env_transforms(self) -> list[Transform]:
-        """Fresh transforms a driving env needs: ``InitTracker`` and the state's primer."""
-        return [InitTracker(), self._memory().make_tensordict_primer()]
 
-    def _memory(self) -> GRUModule | WindowedMemory:
-        """The GRU's module in a policy (built on demand: as an attribute it would repeat the GRU in the state dict)."""
-        return self.gru if self.window is None else WindowedMemory(self.gru, self.window)
+@registry.register("network")
+class ResidualMemoryNet(_GRUMemory, nn.Module):
+    """A trained single frame's scores plus a GRU's correction: memory that starts as no memory.
+
+    The single-frame policy (``frame``, a :class:`ConvPolicyNet`, its weights given by
+    ``train.frame_from``) scores each frame as it did alone; a GRU reads that network's
+    last hidden layer (layer-normalised) over the episode's frames, and a linear layer,
+    zero at the start, turns its output into a correction added to the frame's scores.
+    Before training, the policy is the single frame; training can only add what memory
+    explains beyond the current frame. With ``frozen_frame`` (the default) the frame's
+    weights, batch norm statistics included, stay as given and only the GRU and the
+    correction train.
+
+    Args:
+        in_channels, num_outputs: as :class:`ConvPolicyNet`.
+        hidden_size, num_layers: the GRU's.
+        window: as :class:`RecurrentPolicyNet` (drive with the state rebuilt over the last
+            ``window`` frames), or null to carry it over the episode.
+        frozen_frame: keep the single frame's weights fixed.
+        **frame: the single frame's options (channels, kernels, strides, hidden,
+            batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`; they must be the
+            given run's.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        num_outputs: int,
+        hidden_size: int = 128,
+        num_layers: int = 1,
+        window: int | None = None,
+        frozen_frame: bool = True,
+        **frame,
+    ):
+        super().__init__()
+        _check_window(window)
+        self.frame = ConvPolicyNet(in_channels, num_outputs, **frame)
+        self.frozen_frame = bool(frozen_frame)
+        self.frame.requires_grad_(not self.frozen_frame)
+        embedding = self.frame.head[-1].in_features
+        self.normalise = nn.LayerNorm(embedding)  # the GRU's gates saturate on large inputs (RecurrentPolicyNet)
+        self.use_sensors = self.frame.use_sensors
+        self.gru = GRUModule(
+            input_size=embedding,
+            hidden_size=hidden_size,
+            num_layers=num_layers,
+            in_keys=["embedding", RECURRENT_STATE, "is_init"],
+            out_keys=["memory", ("next", RECURRENT_STATE)],
+        )
+        self.window = window
+        self.correction = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size, num_outputs))
+        nn.init.zeros_(self.correction[-1].weight)
+        nn.init.zeros_(self.correction[-1].bias)
+        self.train()  # a frozen frame starts in eval mode
+
+    def train(self, mode: bool = True) -> ResidualMemoryNet:
+        """As ``nn.Module.train``; a frozen frame stays in eval mode (its batch norm statistics fixed)."""
+        super().train(mode)
+        if self.frozen_frame:
+            self.frame.eval()
+        return self
+
+    def tensordict_module(self, in_keys: list[str]) -> TensorDictSequential:
+        """The scores module: ``in_keys`` (+ ``is_init``, the state) -> ``scores``, as :class:`RecurrentPolicyNet`'s."""
+        return TensorDictSequential(
+            TensorDictModule(self._frame, in_keys=in_keys, out_keys=["frame_scores", "embedding"]),
+            self._memory(),
+            TensorDictModule(self._corrected, in_keys=["frame_scores", "memory"], out_keys=["scores"]),
+        )
+
+    def _frame(self, observation: torch.Tensor, sensors: torch.Tensor | None = None):
+        """The single frame's scores and its normalised last hidden layer (the GRU's input)."""
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen_frame):
+            hidden, scores = self.frame.hidden_and_scores(observation, sensors)
+        return scores, self.normalise(hidden)
+
+    def _corrected(self, frame_scores: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        """The frame's scores plus the memory's correction."""
+        return frame_scores + self.correction(memory)
 
 
 class WindowedMemory(TensorDictModuleBase):

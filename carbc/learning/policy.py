@@ -70,9 +70,14 @@ def build_policy(env_cfg, network_cfg, head_cfg) -> Policy:
 
 
 def make_policy(cfg) -> Policy:
-    """The policy a training config describes; with ``train.init_from``, starting from that run's weights."""
+    """The policy a training config describes; with ``train.init_from``, starting from that run's weights.
+
+    A network on a trained single frame (``ResidualMemoryNet``) takes that frame's weights
+    from ``train.frame_from``'s run.
+    """
     init = read_checkpoint(cfg.train.init_from, key="train.init_from") if cfg.train.get("init_from") else None
     policy = build_policy(OmegaConf.to_container(cfg.env, resolve=True), cfg.network, cfg.head)
+    _load_frame(policy, cfg)
     if init is not None:  # fine-tuning
         try:
             policy.network.load_state_dict(init["network"])
@@ -82,6 +87,43 @@ def make_policy(cfg) -> Policy:
                 f"config ({' '.join(str(error).split())}); give a run of the same network"
             ) from None
     return policy
+
+
+def _load_frame(policy: Policy, cfg) -> None:
+    """Load ``train.frame_from``'s single-frame weights into a network built on one (its ``frame``).
+
+    The run must have the same head and the network options of this network's frame; a
+    network on a frozen frame without a run to take it from is refused (it would train on
+    a random one).
+    """
+    source = cfg.train.get("frame_from")
+    frame = getattr(policy.network, "frame", None)
+    if source is None:
+        if frame is not None and policy.network.frozen_frame:
+            raise CheckpointError(
+                "this network adds memory to a trained single-frame policy: give train.frame_from=<run "
+                "directory or checkpoint.pt of a single-frame run> (e.g. of experiment=bend_stops)"
+            )
+        return
+    if frame is None:
+        raise CheckpointError(
+            f"train.frame_from={source}: this network has no single frame to load; use network=gru_residual "
+            "or leave train.frame_from=null"
+        )
+    checkpoint = read_checkpoint(source, key="train.frame_from")
+    head = OmegaConf.to_container(cfg.head, resolve=True)
+    if checkpoint["config"].get("head") != head:
+        raise CheckpointError(
+            f"train.frame_from={source}: its head {checkpoint['config'].get('head')} is not this run's {head}; "
+            "give a run trained with the same head"
+        )
+    try:
+        frame.load_state_dict(checkpoint["network"])
+    except RuntimeError as error:
+        raise CheckpointError(
+            f"train.frame_from={source}: its weights do not fit this network's single frame "
+            f"({' '.join(str(error).split())}); give a single-frame run of the same conv network"
+        ) from None
 
 
 def load_policy(run_dir) -> tuple[Policy, dict]:

@@ -18,6 +18,7 @@ threads: 2              # torch intra-op threads
 device: auto            # auto (cuda when torch sees a GPU) | cpu | cuda | cuda:<index>: batches, network, loss, optimiser
 deterministic: false    # torch's deterministic algorithms (CUDA; CPU training is bit-reproducible anyway)
 init_from: null         # a run directory or checkpoint.pt whose weights to start from (fine-tuning)
+frame_from: null        # network=gru_residual: the single-frame run (directory or checkpoint.pt) whose scores its memory corrects
 scheduler:              # optional learning-rate schedule (null = constant)
   _target_: torch.optim.lr_scheduler.CosineAnnealingLR
   _partial_: true
