@@ -57,6 +57,21 @@ def test_before_training_it_is_the_single_frame():
         assert torch.equal(_sequence(network.tensordict_module(["observation"]), observations), frame(observations))
 
 
+@torch.no_grad()
+def test_with_pedals_from_the_frame_the_memory_steers_only():
+    """``pedals_from_frame``: whatever the correction has learned, gas and brake are the frame's own scores."""
+    torch.manual_seed(0)
+    options = {"channels": [4], "kernels": [5], "strides": [8], "hidden": [8]}
+    network = ResidualMemoryNet(1, 3, hidden_size=8, pedals_from_frame=True, pedal_outputs=(1, 2), **options).eval()
+    assert network.correction[-1].out_features == 1
+    torch.nn.init.normal_(network.correction[-1].weight)  # as if trained
+    observations = torch.rand(5, 1, 96, 96)
+    scores, frame = _sequence(network.tensordict_module(["observation"]), observations), network.frame(observations)
+    assert torch.equal(scores[:, 1:], frame[:, 1:]) and not torch.allclose(scores[:, 0], frame[:, 0])
+    with pytest.raises(ValueError, match=r"pedals_from_frame=true needs a head whose gas and brake"):
+        ResidualMemoryNet(1, 3, pedals_from_frame=True, pedal_outputs=None, **options)
+
+
 def test_a_frozen_frame_keeps_its_weights_and_statistics_in_training_mode():
     network = ResidualMemoryNet(
         1, 3, hidden_size=8, channels=[4], kernels=[5], strides=[8], hidden=[8], batch_norm=True

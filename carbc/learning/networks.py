@@ -175,6 +175,15 @@ def _check_window(window) -> None:
         raise ValueError(f"network window={window}: give a number of frames >= 1, or null to carry the state")
 
 
+def _check_pedals(pedals_from_frame: bool, pedal_outputs) -> None:
+    """Refuse ``network.pedals_from_frame=true`` for a head without gas and brake scores of their own."""
+    if pedals_from_frame and not pedal_outputs:
+        raise ValueError(
+            "network.pedals_from_frame=true needs a head whose gas and brake have scores of their own "
+            "(regression, multilabel, or a mixture over the steering); this head mixes them"
+        )
+
+
 class _GRUMemory:
     """What a network with a GRU memory (``self.gru``, ``self.window``) gives drivers: its state and env transforms."""
 
@@ -245,11 +254,7 @@ class RecurrentPolicyNet(_GRUMemory, nn.Module):
     ):
         super().__init__()
         _check_window(window)
-        if pedals_from_frame and not pedal_outputs:
-            raise ValueError(
-                "network.pedals_from_frame=true needs a head whose gas and brake have scores of their own "
-                "(regression, multilabel, or a mixture over the steering); this head mixes them"
-            )
+        _check_pedals(pedals_from_frame, pedal_outputs)
         if pedals_from_frame and not memory_dashboard:
             raise ValueError(
                 "network.pedals_from_frame=true reads the pedals off the current frame, dashboard included: "
@@ -340,6 +345,9 @@ class ResidualMemoryNet(_GRUMemory, nn.Module):
         window: as :class:`RecurrentPolicyNet` (drive with the state rebuilt over the last
             ``window`` frames), or null to carry it over the episode.
         frozen_frame: keep the single frame's weights fixed.
+        pedals_from_frame: the memory corrects the steering's scores only; gas and brake
+            (``pedal_outputs``, as :class:`RecurrentPolicyNet`'s) stay the single frame's.
+        pedal_outputs: the indices of the head's gas and brake scores.
         **frame: the single frame's options (channels, kernels, strides, hidden,
             batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`; they must be the
             given run's.
@@ -353,10 +361,13 @@ class ResidualMemoryNet(_GRUMemory, nn.Module):
         num_layers: int = 1,
         window: int | None = None,
         frozen_frame: bool = True,
+        pedals_from_frame: bool = False,
+        pedal_outputs: Sequence[int] | None = None,
         **frame,
     ):
         super().__init__()
         _check_window(window)
+        _check_pedals(pedals_from_frame, pedal_outputs)
         self.frame = ConvPolicyNet(in_channels, num_outputs, **frame)
         self.frozen_frame = bool(frozen_frame)
         self.frame.requires_grad_(not self.frozen_frame)
@@ -371,7 +382,10 @@ class ResidualMemoryNet(_GRUMemory, nn.Module):
             out_keys=["memory", ("next", RECURRENT_STATE)],
         )
         self.window = window
-        self.correction = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size, num_outputs))
+        kept = set(pedal_outputs) if pedals_from_frame else set()
+        corrected = [i for i in range(num_outputs) if i not in kept]
+        self.register_buffer("_corrected_outputs", torch.tensor(corrected), persistent=False)
+        self.correction = nn.Sequential(nn.LeakyReLU(), nn.Linear(hidden_size, len(corrected)))
         nn.init.zeros_(self.correction[-1].weight)
         nn.init.zeros_(self.correction[-1].bias)
         self.train()  # a frozen frame starts in eval mode
@@ -398,8 +412,8 @@ class ResidualMemoryNet(_GRUMemory, nn.Module):
         return scores, self.normalise(hidden)
 
     def _corrected(self, frame_scores: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-        """The frame's scores plus the memory's correction."""
-        return frame_scores + self.correction(memory)
+        """The frame's scores plus the memory's correction (of the scores it corrects)."""
+        return frame_scores.index_add(-1, self._corrected_outputs, self.correction(memory))
 
 
 class WindowedMemory(TensorDictModuleBase):

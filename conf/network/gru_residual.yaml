@@ -8,3 +8,4 @@ hidden_size: 128
 num_layers: 1
 window: null            # N: drive with the state rebuilt each step over the last N frames, as training sees it
 frozen_frame: true      # false: the single frame's weights train too
+pedals_from_frame: false  # true: the memory corrects the steering only; gas and brake stay the single frame's
