@@ -185,9 +185,21 @@ def _check_pedals(pedals_from_frame: bool, pedal_outputs) -> None:
 
 
 class _GRUMemory:
-    """What a network with a GRU memory (``self.gru``, ``self.window``) gives drivers: its state and env transforms."""
+    """A GRU memory (``self.gru``, ``self.window``) and what it gives drivers: its state and env transforms."""
 
     recurrent = True
+
+    def _build_memory(self, embedding: int, hidden_size: int, num_layers: int, window: int | None) -> None:
+        """The GRU over ``embedding``-sized frame features (key ``embedding`` -> ``memory``) and how it drives."""
+        _check_window(window)
+        self.gru = GRUModule(
+            input_size=embedding,
+            hidden_size=hidden_size,
+            num_layers=num_layers,
+            in_keys=["embedding", RECURRENT_STATE, "is_init"],
+            out_keys=["memory", ("next", RECURRENT_STATE)],
+        )
+        self.window = window
 
     @property
     def state_key(self) -> str:
@@ -253,7 +265,6 @@ class RecurrentPolicyNet(_GRUMemory, nn.Module):
         **encoder,
     ):
         super().__init__()
-        _check_window(window)
         _check_pedals(pedals_from_frame, pedal_outputs)
         if pedals_from_frame and not memory_dashboard:
             raise ValueError(
@@ -267,15 +278,8 @@ class RecurrentPolicyNet(_GRUMemory, nn.Module):
         self.encoder.head.append(nn.LayerNorm(embedding))
         self.memory_dashboard = bool(memory_dashboard)
         self.use_sensors = self.encoder.use_sensors or not self.memory_dashboard
-        self.gru = GRUModule(
-            input_size=embedding,
-            hidden_size=hidden_size,
-            num_layers=num_layers,
-            in_keys=["embedding", RECURRENT_STATE, "is_init"],
-            out_keys=["memory", ("next", RECURRENT_STATE)],
-        )
+        self._build_memory(embedding, hidden_size, num_layers, window)
         self.skip = skip
-        self.window = window
         width = hidden_size + (embedding if skip else 0)
         self.pedal_outputs = list(pedal_outputs) if pedals_from_frame else []
         if self.pedal_outputs:  # memory -> the other scores; frame -> the pedals'; then the head's order again
@@ -341,13 +345,13 @@ class ResidualMemoryNet(_GRUMemory, nn.Module):
 
     Args:
         in_channels, num_outputs: as :class:`ConvPolicyNet`.
-        hidden_size, num_layers: the GRU's.
-        window: as :class:`RecurrentPolicyNet` (drive with the state rebuilt over the last
-            ``window`` frames), or null to carry it over the episode.
         frozen_frame: keep the single frame's weights fixed.
         pedals_from_frame: the memory corrects the steering's scores only; gas and brake
             (``pedal_outputs``, as :class:`RecurrentPolicyNet`'s) stay the single frame's.
         pedal_outputs: the indices of the head's gas and brake scores.
+        hidden_size, num_layers: the GRU's.
+        window: as :class:`RecurrentPolicyNet` (drive with the state rebuilt over the last
+            ``window`` frames), or null to carry it over the episode.
         **frame: the single frame's options (channels, kernels, strides, hidden,
             batch_norm, dropout, use_sensors), as :class:`ConvPolicyNet`; they must be the
             given run's.
@@ -357,16 +361,15 @@ class ResidualMemoryNet(_GRUMemory, nn.Module):
         self,
         in_channels: int,
         num_outputs: int,
-        hidden_size: int = 128,
-        num_layers: int = 1,
-        window: int | None = None,
         frozen_frame: bool = True,
         pedals_from_frame: bool = False,
         pedal_outputs: Sequence[int] | None = None,
+        hidden_size: int = 128,
+        num_layers: int = 1,
+        window: int | None = None,
         **frame,
     ):
         super().__init__()
-        _check_window(window)
         _check_pedals(pedals_from_frame, pedal_outputs)
         self.frame = ConvPolicyNet(in_channels, num_outputs, **frame)
         self.frozen_frame = bool(frozen_frame)
@@ -374,14 +377,7 @@ class ResidualMemoryNet(_GRUMemory, nn.Module):
         embedding = self.frame.head[-1].in_features
         self.normalise = nn.LayerNorm(embedding)  # the GRU's gates saturate on large inputs (RecurrentPolicyNet)
         self.use_sensors = self.frame.use_sensors
-        self.gru = GRUModule(
-            input_size=embedding,
-            hidden_size=hidden_size,
-            num_layers=num_layers,
-            in_keys=["embedding", RECURRENT_STATE, "is_init"],
-            out_keys=["memory", ("next", RECURRENT_STATE)],
-        )
-        self.window = window
+        self._build_memory(embedding, hidden_size, num_layers, window)
         kept = set(pedal_outputs) if pedals_from_frame else set()
         corrected = [i for i in range(num_outputs) if i not in kept]
         self.register_buffer("_corrected_outputs", torch.tensor(corrected), persistent=False)
