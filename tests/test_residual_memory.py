@@ -99,6 +99,16 @@ def test_training_moves_only_the_memory(frame_run, residual_run):
     assert torch.allclose(together[0], alone[0]) and not torch.allclose(together[1:], alone[1:])
 
 
+def test_fine_tuning_a_residual_run_needs_no_frame_run(store_path, residual_run, tmp_path):
+    """``train.init_from`` of a residual run holds its frame: no ``train.frame_from``, and the frame stays frozen."""
+    train_tiny(store_path, tmp_path, *RESIDUAL, "network.window=4", f"train.init_from='{residual_run}'")
+    before = torch.load(residual_run / "checkpoint.pt", weights_only=True)["network"]
+    after = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["network"]
+    frame = [key for key in before if key.startswith("frame.")]
+    assert frame and all(torch.equal(after[key], before[key]) for key in frame)
+    assert not torch.equal(after["correction.1.weight"], before["correction.1.weight"])
+
+
 def test_it_drives_the_same_in_the_env_and_the_driver(residual_run):
     episode = run_episode(({"kind": "run", "run_dir": str(residual_run)}, 1003, 12, ("action",)))
     actions = drive_gymnasium(load_driver(residual_run), 1003, 12)

@@ -93,13 +93,13 @@ def _load_frame(policy: Policy, cfg) -> None:
     """Load ``train.frame_from``'s single-frame weights into a network built on one (its ``frame``).
 
     The run must have the same head and the network options of this network's frame; a
-    network on a frozen frame without a run to take it from is refused (it would train on
-    a random one).
+    network on a frozen frame without a run to take it from (nor ``train.init_from``, whose
+    weights hold a frame) is refused: it would train on a random one.
     """
     source = cfg.train.get("frame_from")
     frame = getattr(policy.network, "frame", None)
     if source is None:
-        if frame is not None and policy.network.frozen_frame:
+        if frame is not None and policy.network.frozen_frame and not cfg.train.get("init_from"):
             raise CheckpointError(
                 "this network adds memory to a trained single-frame policy: give train.frame_from=<run "
                 "directory or checkpoint.pt of a single-frame run> (e.g. of experiment=bend_stops)"
