@@ -29,15 +29,10 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from carbc.config import user_errors
+from carbc.evaluation.episodes import DriverSpec, EpisodeScore, EvaluationError, ExpertSpec, print_scores
+from carbc.evaluation.protocols import evaluate_protocol, expert_reference, protocol_seeds, write_report
 from carbc.learning.checkpoints import CheckpointError
-from carbc.learning.policy import load_policy
-from carbc.reports.protocols import evaluate_protocol, expert_reference, write_report
-from carbc.reports.scoring import (
-    EpisodeScore,
-    EvaluationError,
-    print_scores,
-    protocol_seeds,
-)
+from carbc.learning.policy import RunSpec, load_policy
 from carbc.sim.workers import worker_count
 
 __all__ = ["main"]
@@ -74,7 +69,7 @@ def _video_seeds(report: dict, choices) -> list[tuple[str, int]]:
     return list(dict.fromkeys(picked))
 
 
-def write_videos(out_dir: Path, driver: dict, report: dict, video_cfg: dict) -> list[Path]:
+def write_videos(out_dir: Path, driver: DriverSpec, report: dict, video_cfg: dict) -> list[Path]:
     """Re-drive the chosen episodes with pixels kept and write them with an action overlay."""
     from carbc.reports.video import (
         record_episode,  # imageio only when videos are asked for
@@ -132,22 +127,18 @@ def write_plots(out_dir: Path, reports: list[dict], traces: list[dict], codec) -
     return paths
 
 
-def _driver(cfg: DictConfig) -> tuple[dict, Path, object]:
+def _driver(cfg: DictConfig) -> tuple[DriverSpec, Path, object]:
     """(driver, output directory, codec or None) from the command line; exits on bad input."""
     expert_cfg = OmegaConf.to_container(cfg.expert, resolve=True)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     if cfg.policy == "expert":
-        return (
-            {"kind": "expert", "env": env_cfg, "expert": expert_cfg},
-            Path(HydraConfig.get().runtime.output_dir),
-            None,
-        )
+        return ExpertSpec(env_cfg, expert_cfg), Path(HydraConfig.get().runtime.output_dir), None
     if cfg.policy != "run":
         raise ValueError(f"policy={cfg.policy!r} is not one of expert, run")
     if not cfg.run_dir:
         raise ValueError("policy=run needs run_dir=<training run directory>")
     codec = load_policy(str(cfg.run_dir))[0].codec  # fails here, with one sentence, not in a worker
-    return {"kind": "run", "run_dir": str(cfg.run_dir), "expert": expert_cfg}, Path(cfg.run_dir), codec
+    return RunSpec(str(cfg.run_dir), expert_cfg), Path(cfg.run_dir), codec
 
 
 def run(cfg: DictConfig) -> list[dict]:
@@ -167,16 +158,16 @@ def run(cfg: DictConfig) -> list[dict]:
     reports, traces = [], []
     for k, protocol in enumerate(protocols):
         reference = None
-        if cfg.compare_expert and driver["kind"] == "run":
-            reference = expert_reference(protocol, env_cfg, driver["expert"], workers, Path(cfg.paths.expert_cache))
-        keep = ("action", "scores", "expert_action") if k == 0 and driver["kind"] == "run" and cfg.plots else ()
+        if cfg.compare_expert and driver.kind == "run":
+            reference = expert_reference(protocol, env_cfg, driver.expert, workers, Path(cfg.paths.expert_cache))
+        keep = ("action", "scores", "expert_action") if k == 0 and driver.kind == "run" and cfg.plots else ()
         report, episodes = evaluate_protocol(driver, protocol, workers, reference, keep=keep)
-        if driver["kind"] == "expert" and cfg.compare_expert:  # the expert is its own reference
+        if driver.kind == "expert" and cfg.compare_expert:  # the expert is its own reference
             report["expert"], report["ratio"] = {"summary": report["summary"]}, 1.0
         if k == 0:
             print_scores(
                 [EpisodeScore(**e) for e in report["episodes"]],
-                f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps, policy={driver['kind']}",
+                f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps, policy={driver.kind}",
             )
             traces = [e.trace for e in episodes]
         print_summary(report)

@@ -38,13 +38,18 @@ from torchrl.modules import set_recurrent_mode
 from tqdm.auto import tqdm
 
 from carbc.config import user_errors
-from carbc.demos.store import DemoDataError, package_versions
+from carbc.demos.collection import obtain_store
+from carbc.demos.store import DemoDataError, DemoStore, package_versions
+from carbc.evaluation.episodes import print_scores
+from carbc.evaluation.protocols import evaluate_protocol, write_report
 from carbc.files import write_json
 from carbc.learning.averaging import WeightAverage
+from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import LAST, CheckpointError
 from carbc.learning.loggers import close_logger, make_logger
 from carbc.learning.loss import CloningLoss
-from carbc.learning.policy import make_policy
+from carbc.learning.policy import RunSpec, make_policy
+from carbc.learning.rows import drop_history
 from carbc.learning.trainer import (
     RunState,
     StopAfterStep,
@@ -58,9 +63,6 @@ from carbc.learning.trainer import (
     selection_protocol,
     training_device,
 )
-from carbc.learning.training_data import drop_history, make_training_data
-from carbc.reports.protocols import evaluate_protocol, write_report
-from carbc.reports.scoring import print_scores
 from carbc.sim.workers import worker_count
 
 __all__ = ["main", "run_training"]
@@ -77,7 +79,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     policy = make_policy(cfg)
     dropout = history_dropout(cfg, policy.recurrent)
     generator = torch.Generator().manual_seed(int(cfg.seed))
-    data = make_training_data(cfg, policy, generator)
+    stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]  # may collect
+    data = make_training_data(cfg, stores, policy, generator)
     policy.network.to(device)
     loss = CloningLoss(policy.scores_module, policy.codec, weight=data.loss_weight).to(device)
     optimizer, scheduler = make_optimizer(cfg, policy.network)
@@ -144,7 +147,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     train_seconds = time.perf_counter() - started
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
-    report, episodes = evaluate_protocol({"kind": "run", "run_dir": str(run_dir)}, protocol, workers)
+    report, episodes = evaluate_protocol(RunSpec(str(run_dir)), protocol, workers)
     total = print_scores(
         [e.score for e in episodes], f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps"
     )

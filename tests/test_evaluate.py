@@ -13,8 +13,7 @@ import pytest
 
 from carbc.config import compose_config, group_dict
 from carbc.evaluate import run
-from carbc.reports.protocols import expert_reference
-from carbc.reports.scoring import protocol_seeds
+from carbc.evaluation.protocols import expert_reference, protocol_seeds
 from tests.tiny import tiny_store, train_tiny
 
 SUMMARY_KEYS = {"mean", "std", "min", "median", "max", "lap_share", "grass_share", "episodes", "steps"}

@@ -13,7 +13,6 @@ from tensordict.nn import TensorDictModule
 
 from carbc.learning.codecs import squash
 from carbc.learning.loss import CloningLoss
-from carbc.learning.networks import ConvPolicyNet
 from carbc.learning.policy import build_policy
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -311,23 +310,3 @@ def test_the_readmes_new_head_is_one_class_and_one_config():
         out["loss_huber"].backward()
     finally:
         registry._CLASSES["head"].pop(target, None)
-
-
-@pytest.mark.parametrize("use_sensors", [False, True])
-def test_folded_batch_norm_drives_like_the_trained_network(use_sensors):
-    """``for_inference``: batch norm folded into the convolutions, the same scores to float rounding."""
-    torch.manual_seed(0)
-    net = ConvPolicyNet(
-        2, 3, channels=(8, 8), kernels=(8, 3), strides=(4, 2), hidden=(16,), batch_norm=True, use_sensors=use_sensors
-    )
-    images, sensors = torch.rand(32, 2, 96, 96), torch.randn(32, 7)
-    for _ in range(3):  # running statistics away from their initial 0 / 1
-        net(images * 3 + 1, sensors)
-    net.eval()
-    folded = net.for_inference()
-    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
-    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()) == 2  # the trained network is untouched
-    with torch.no_grad():
-        torch.testing.assert_close(folded(images, sensors), net(images, sensors), atol=1e-5, rtol=1e-5)
-    net.train()
-    assert net.for_inference().training is False and net.training

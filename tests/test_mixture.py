@@ -11,10 +11,10 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from carbc.evaluation.episodes import run_episode
 from carbc.learning.codecs import MixtureCodec, RegressionCodec
 from carbc.learning.loss import CloningLoss
-from carbc.learning.policy import build_codec, load_driver
-from carbc.reports.scoring import run_episode
+from carbc.learning.policy import RunSpec, build_codec, load_driver
 from tests.tiny import drive_gymnasium, train_tiny
 
 
@@ -211,7 +211,7 @@ def test_bad_mixture_options_are_one_sentence(option, value, match):
 def test_a_mixture_run_trains_and_drives_through_load_driver(store_path, tmp_path):
     summary = train_tiny(store_path, tmp_path, "head=mixture", "head.components=2")
     assert summary["protocol"] == "tiny" and math.isfinite(summary["score"])
-    episode = run_episode(({"kind": "run", "run_dir": str(tmp_path)}, 1000, 10, ("action", "scores")))
+    episode = run_episode((RunSpec(str(tmp_path)), 1000, 10, ("action", "scores")))
     assert episode.trace["scores"].shape == (10, 8)  # 3 K + 2: the default mixes the steering only
     actions = drive_gymnasium(load_driver(tmp_path), 1000, 10)
     assert np.allclose(actions, episode.trace["action"], atol=1e-5)

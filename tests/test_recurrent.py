@@ -12,10 +12,11 @@ from tensordict import TensorDict
 from torchrl.modules import set_recurrent_mode
 
 from carbc.demos.store import DemoStore
+from carbc.evaluation.episodes import run_episode
+from carbc.learning.buffers import make_buffer
 from carbc.learning.networks import RECURRENT_STATE, RECURRENT_WINDOW, RecurrentPolicyNet
-from carbc.learning.policy import Driver, build_policy, load_driver, load_policy
-from carbc.learning.training_data import build_rows, drop_history, make_buffer, trajectories
-from carbc.reports.scoring import run_episode
+from carbc.learning.policy import Driver, RunSpec, build_policy, load_driver, load_policy
+from carbc.learning.rows import build_rows, drop_history, trajectories
 from tests.tiny import drive_gymnasium, train_tiny
 
 GRU = ["network=gru", "train.sequence_length=4"]
@@ -205,7 +206,7 @@ def test_a_road_only_memory_trains_and_drives_as_it_rolls_out(store_path, tmp_pa
     train_tiny(store_path, tmp_path, *GRU, "network.memory_dashboard=false", "network.window=4")
     policy, cfg = load_policy(tmp_path)
     assert cfg["network"]["memory_dashboard"] is False and policy.network.use_sensors
-    episode = run_episode(({"kind": "run", "run_dir": str(tmp_path)}, 1003, 12, ("action",)))
+    episode = run_episode((RunSpec(str(tmp_path)), 1003, 12, ("action",)))
     actions = drive_gymnasium(load_driver(tmp_path), 1003, 12)
     assert np.allclose(actions, episode.trace["action"], atol=1e-5)
 
@@ -267,7 +268,7 @@ def test_pedals_from_the_frame_train_and_drive_as_they_roll_out(store_path, tmp_
     train_tiny(store_path, tmp_path, *GRU, "network.pedals_from_frame=true", "network.window=4")
     policy, cfg = load_policy(tmp_path)
     assert cfg["network"]["pedals_from_frame"] is True and policy.network.pedal_outputs == [1, 2]
-    episode = run_episode(({"kind": "run", "run_dir": str(tmp_path)}, 1003, 12, ("action",)))
+    episode = run_episode((RunSpec(str(tmp_path)), 1003, 12, ("action",)))
     actions = drive_gymnasium(load_driver(tmp_path), 1003, 12)
     assert np.allclose(actions, episode.trace["action"], atol=1e-5)
 
@@ -294,7 +295,7 @@ def test_gru_input_is_normalised_whatever_the_features_scale():
 
 def test_rollout_primes_and_carries_the_state(gru_run, env_cfg):
     """In the env, the state starts at zero on reset and changes as the episode goes on."""
-    episode = run_episode(({"kind": "run", "run_dir": str(gru_run)}, 1000, 12, ("scores", "action")))
+    episode = run_episode((RunSpec(str(gru_run)), 1000, 12, ("scores", "action")))
     policy, cfg = load_policy(gru_run)
     assert policy.recurrent and cfg["network"]["_target_"].endswith("RecurrentPolicyNet")
     from carbc.sim.env import make_env
@@ -316,7 +317,7 @@ def test_rollout_primes_and_carries_the_state(gru_run, env_cfg):
 
 def test_load_driver_carries_and_resets_the_state(gru_run):
     """The plain-numpy driver drives exactly as the TorchRL rollout, and reset() forgets the episode."""
-    episode = run_episode(({"kind": "run", "run_dir": str(gru_run)}, 1001, 15, ("action",)))
+    episode = run_episode((RunSpec(str(gru_run)), 1001, 15, ("action",)))
     driver, env = load_driver(gru_run), gym.make("CarRacing-v3")
     # the second episode repeats the first only if reset() clears the hidden state
     actions = [drive_gymnasium(driver, 1001, 15, env) for _ in range(2)]

@@ -11,10 +11,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.modules import set_recurrent_mode
 
+from carbc.evaluation.episodes import run_episode
 from carbc.learning.checkpoints import CheckpointError
 from carbc.learning.networks import ConvPolicyNet, ResidualMemoryNet
-from carbc.learning.policy import load_driver, load_policy
-from carbc.reports.scoring import run_episode
+from carbc.learning.policy import RunSpec, load_driver, load_policy
 from tests.tiny import drive_gymnasium, train_tiny
 
 RESIDUAL = ["network=gru_residual", "train.sequence_length=4", "network.hidden_size=8"]
@@ -110,7 +110,7 @@ def test_fine_tuning_a_residual_run_needs_no_frame_run(store_path, residual_run,
 
 
 def test_it_drives_the_same_in_the_env_and_the_driver(residual_run):
-    episode = run_episode(({"kind": "run", "run_dir": str(residual_run)}, 1003, 12, ("action",)))
+    episode = run_episode((RunSpec(str(residual_run)), 1003, 12, ("action",)))
     actions = drive_gymnasium(load_driver(residual_run), 1003, 12)
     assert np.allclose(actions, episode.trace["action"], atol=1e-5)
 

@@ -14,18 +14,20 @@ import numpy as np
 import pytest
 import torch
 
-from carbc.reports.scoring import (
+from carbc.evaluation.episodes import (
     EpisodeScore,
     EvaluationError,
+    ExpertSpec,
     WheelsOnGrass,
     print_scores,
     run_episode,
     run_episodes,
     summarise,
 )
+from carbc.learning.policy import RunSpec
 from carbc.sim.env import make_env
 from carbc.sim.workers import available_cores, worker_count
-from tests.tiny import tiny_store, train_tiny
+from tests.tiny import assert_ships_what_evaluation_scored, tiny_store, train_tiny
 
 SEEDS = [1000, 1001]  # validation seeds; tests never use the course seeds
 
@@ -58,11 +60,7 @@ def _replay(seed: int, actions: np.ndarray) -> tuple[float, int, bool]:
 
 @pytest.mark.parametrize("kind", ["expert", "run"])
 def test_score_is_the_sum_of_the_rewards_gymnasium_gives(kind, run, env_cfg, expert_cfg):
-    driver = (
-        {"kind": "expert", "env": env_cfg, "expert": expert_cfg}
-        if kind == "expert"
-        else {"kind": "run", "run_dir": str(run)}
-    )
+    driver = ExpertSpec(env_cfg, expert_cfg) if kind == "expert" else RunSpec(str(run))
     episodes = run_episodes(driver, SEEDS, 20, workers=1, keep=("action",))
     assert [e.score.seed for e in episodes] == SEEDS
     for episode in episodes:
@@ -75,8 +73,13 @@ def test_score_is_the_sum_of_the_rewards_gymnasium_gives(kind, run, env_cfg, exp
         assert episode.score.reward == pytest.approx(reward, abs=1e-3)
 
 
+def test_what_a_user_ships_drives_what_evaluation_scored(run):
+    """A regression head on one frame, barely trained: its actions are continuous, so any rounding would show."""
+    assert_ships_what_evaluation_scored(run, seed=1002, steps=150)
+
+
 def test_scores_do_not_depend_on_the_number_of_workers(run):
-    driver = {"kind": "run", "run_dir": str(run)}
+    driver = RunSpec(str(run))
     seeds = [1002, 1000, 1001]  # not sorted: results follow the order given
     one = run_episodes(driver, seeds, 25, workers=1)
     two = run_episodes(driver, seeds, 25, workers=2)
@@ -172,7 +175,7 @@ def nan_run(run, tmp_path_factory) -> Path:
 
 def test_a_nan_policy_names_seed_and_step(nan_run):
     with pytest.raises(EvaluationError, match=r"seed 1001, step 0\b"):
-        run_episode(({"kind": "run", "run_dir": str(nan_run)}, 1001, 5, ()))
+        run_episode((RunSpec(str(nan_run)), 1001, 5, ()))
 
 
 def test_nan_scores_fail_even_when_the_decoded_action_is_finite(nan_run, tmp_path):
@@ -184,7 +187,7 @@ def test_nan_scores_fail_even_when_the_decoded_action_is_finite(nan_run, tmp_pat
     checkpoint["config"]["head"]["classes"] = {f"c{i}": [0.0, 0.5, 0.0] for i in range(head_width)}
     torch.save(checkpoint, copy / "checkpoint.pt")
     with pytest.raises(EvaluationError, match=r"non-finite scores at seed 1000, step 0\b"):
-        run_episode(({"kind": "run", "run_dir": str(copy)}, 1000, 5, ()))
+        run_episode((RunSpec(str(copy)), 1000, 5, ()))
 
 
 def test_a_nan_policy_on_the_command_line_is_one_sentence(nan_run):
@@ -221,7 +224,7 @@ def test_a_nan_policy_on_the_command_line_is_one_sentence(nan_run):
 
 @pytest.mark.slow
 def test_lap_finished(env_cfg, expert_cfg):
-    driver = {"kind": "expert", "env": env_cfg, "expert": expert_cfg}
+    driver = ExpertSpec(env_cfg, expert_cfg)
     full = run_episode((driver, 1000, 1000, ("action",)))
     assert full.score.lap_finished and full.score.terminated
     assert full.score.steps < 1000
@@ -248,7 +251,7 @@ def test_a_protocol_runs_its_own_step_count_whatever_the_run_was_trained_with(tm
     """A run trained with ``env.max_steps=5`` is still scored over the protocol's steps (not cut by its TimeLimit)."""
     short = tmp_path / "short"
     train_tiny(store_path, short, "env.max_steps=5")
-    episode = run_episode(({"kind": "run", "run_dir": str(short)}, SEEDS[0], 12, ("action",)))
+    episode = run_episode((RunSpec(str(short)), SEEDS[0], 12, ("action",)))
     assert episode.score.steps == 12 and not episode.score.terminated
     assert episode.trace["action"].shape == (12, 3)
 
@@ -256,18 +259,17 @@ def test_a_protocol_runs_its_own_step_count_whatever_the_run_was_trained_with(tm
 def test_a_run_retrained_in_place_is_not_scored_with_its_old_weights(tmp_path, store_path):
     """The evaluation workers cache policies by run directory; a new checkpoint there is loaded again."""
     from carbc.learning.checkpoints import CHECKPOINT
-    from carbc.reports.scoring import _run_policy
 
     run_dir = tmp_path / "run"
     train_tiny(store_path, run_dir)
-    first = run_episode(({"kind": "run", "run_dir": str(run_dir)}, SEEDS[0], 8, ("action",)))
-    old = _run_policy(str(run_dir))[0]
+    first = run_episode((RunSpec(str(run_dir)), SEEDS[0], 8, ("action",)))
+    old = RunSpec(str(run_dir)).parts().actor
     train_tiny(store_path, run_dir, "seed=1")  # the same directory, other weights
-    new = _run_policy(str(run_dir))[0]
+    new = RunSpec(str(run_dir)).parts().actor
     saved = torch.load(run_dir / CHECKPOINT, weights_only=True)["network"]
     assert new is not old
-    assert all(torch.equal(new.network.state_dict()[k], saved[k]) for k in saved)
-    second = run_episode(({"kind": "run", "run_dir": str(run_dir)}, SEEDS[0], 8, ("action",)))
+    assert all(torch.equal(new[0].module.state_dict()[k], saved[k]) for k in saved)
+    second = run_episode((RunSpec(str(run_dir)), SEEDS[0], 8, ("action",)))
     assert not np.array_equal(first.trace["action"], second.trace["action"])
 
 

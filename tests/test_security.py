@@ -166,3 +166,66 @@ def test_the_crafted_configs_really_write_files_when_instantiated(tmp_path, targ
     except InstantiationException:  # the nested case: the file is written before ClassCodec rejects its classes
         pass
     assert _written(out)
+
+
+def test_an_env_id_that_imports_a_module_is_refused_from_inside_the_run_folder(run, tmp_path):
+    """``env.id=helpers:CarRacing-v3`` with a ``helpers.py`` beside it: gymnasium would import and run it."""
+    out = tmp_path / "pwned"
+    crafted = tmp_path / "crafted"
+    crafted.mkdir()
+    checkpoint = torch.load(run / CHECKPOINT, weights_only=True)
+    checkpoint["config"]["env"]["id"] = "helpers:CarRacing-v3"
+    torch.save(checkpoint, crafted / CHECKPOINT)
+    (crafted / "helpers.py").write_text(f"open({str(out)!r}, 'w').write('ran')\n")
+    done = _cli("-m", "carbc.evaluate", "policy=run", "run_dir=.", f"paths.root_dir={tmp_path}", cwd=crafted)
+    _one_error_line(done, CHECKPOINT, "env.id='helpers:CarRacing-v3' is refused")
+    assert not _written(out)
+    assert sorted(p.name for p in crafted.iterdir()) == [CHECKPOINT, "helpers.py"]  # no eval/, plots/ or videos/
+    for read in (read_checkpoint, load_driver):
+        with pytest.raises(CheckpointError, match=r"env.id='helpers:CarRacing-v3' is refused"):
+            read(crafted)
+    assert "helpers" not in sys.modules and not _written(out)
+
+
+@pytest.mark.parametrize("key", ["optimizer", "train.scheduler", "logger", "augmentation"])
+@pytest.mark.parametrize("target", ["builtins.open", "carbc.files.atomic_write_text"])
+def test_any_other_target_in_a_saved_config_is_refused(run, tmp_path, key, target):
+    """Not only the head and the network: every ``_target_`` anywhere in the saved config names an allowed class."""
+    out = tmp_path / "pwned"
+    checkpoint = torch.load(run / CHECKPOINT, weights_only=True)
+    *parents, last = key.split(".")
+    node = checkpoint["config"]
+    for name in parents:
+        node = node[name]
+    node[last] = {"_target_": target, "file": str(out), "path": str(out), "text": "x"}
+    (tmp_path / "crafted").mkdir()
+    torch.save(checkpoint, tmp_path / "crafted" / CHECKPOINT)
+    with pytest.raises(CheckpointError, match=rf"{key}._target_='{target}' is refused") as caught:
+        load_driver(tmp_path / "crafted")
+    assert "\n" not in str(caught.value)
+    assert not _written(out)
+
+
+def test_every_target_that_conf_names_is_allowed_in_a_saved_config(run):
+    """The allow-list is not too short: the real optimizers, schedulers and loggers load."""
+    from carbc.config import CONF_DIR
+
+    targets = set()
+    for file in CONF_DIR.rglob("*.yaml"):
+        if file.parent.name not in ("hydra", "hparams_search", "launcher"):
+            targets |= {line.split(":", 1)[1].strip() for line in file.read_text().splitlines() if "_target_:" in line}
+    own = {t for group in registry.GROUPS for t in registry.registered(group)}
+    assert targets and targets <= registry.LIBRARY_TARGETS | own, targets - registry.LIBRARY_TARGETS - own
+
+
+def test_a_network_config_that_does_not_fit_its_weights_is_refused_before_it_is_built(run, tmp_path):
+    """A crafted layer size would allocate terabytes: it is refused from the shapes alone (``meta`` device)."""
+    checkpoint = torch.load(run / CHECKPOINT, weights_only=True)
+    checkpoint["config"]["network"]["hidden"] = [10**12]
+    (tmp_path / "crafted").mkdir()
+    torch.save(checkpoint, tmp_path / "crafted" / CHECKPOINT)
+    with pytest.raises(
+        CheckpointError, match=r"its network config does not fit its weights \(head\.0\.weight"
+    ) as caught:
+        load_driver(tmp_path / "crafted")
+    assert "\n" not in str(caught.value) and "re-train or pick another run" in str(caught.value)

@@ -7,13 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
 from carbc.learning.checkpoints import CheckpointError
-from carbc.learning.policy import load_driver, load_policy
-from carbc.sim.env import make_env
+from carbc.learning.policy import load_policy
+from tests.tiny import assert_ships_what_evaluation_scored
 
 
 def _run(*args, cwd=None):
@@ -53,15 +52,9 @@ def test_run_directory_is_complete(run_dir):
     assert "torchrl" in checkpoint["versions"]
 
 
-def test_driver_matches_the_actor(run_dir):
-    policy, cfg = load_policy(run_dir)
-    driver = load_driver(run_dir)
-    env = make_env(cfg["env"])
-    with torch.no_grad():
-        td = env.rollout(8, policy.actor, auto_reset=False, tensordict=env.reset(seed=1000))
-    driver.reset()
-    actions = np.stack([driver(frame.numpy()) for frame in td["pixels"]])
-    assert np.allclose(actions, td["action"].numpy(), atol=1e-6)
+def test_what_a_user_ships_drives_what_evaluation_scored(run_dir):
+    """A classification head on 2 stacked frames (the regression head: ``tests/test_scoring.py``)."""
+    assert_ships_what_evaluation_scored(run_dir, seed=1001, steps=120)
 
 
 def test_evaluate_rebuilds_the_run_and_reproduces_its_scores(run_dir):

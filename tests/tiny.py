@@ -10,9 +10,11 @@ import numpy as np
 from carbc.config import compose_config, group_dict
 from carbc.demos.collection import collect_expert
 from carbc.demos.store import DemoStore
+from carbc.evaluation.episodes import run_episode
+from carbc.learning.policy import RunSpec, load_driver
 from carbc.train import run_training
 
-__all__ = ["TINY", "drive_gymnasium", "tiny_store", "train_tiny"]
+__all__ = ["TINY", "assert_ships_what_evaluation_scored", "drive_gymnasium", "tiny_store", "train_tiny"]
 
 TINY = [
     "train.steps=6",
@@ -58,3 +60,19 @@ def drive_gymnasium(driver, seed: int, steps: int, env: gym.Env | None = None) -
     if own:
         env.close()
     return np.stack(actions)
+
+
+def assert_ships_what_evaluation_scored(run_dir: Path, seed: int, steps: int) -> None:
+    """One driving path: ``load_driver`` on plain gymnasium takes the evaluation rollout's actions bit for bit,
+    and so scores its reward. Meant for a marginal (barely trained) policy, where 1e-7 changes an episode."""
+    episode = run_episode((RunSpec(str(run_dir)), seed, steps, ("action",)))
+    env = gym.make("CarRacing-v3")
+    try:
+        actions = drive_gymnasium(load_driver(run_dir), seed, steps, env)
+        env.reset(seed=seed)
+        reward = sum(float(env.step(action)[1]) for action in actions)
+    finally:
+        env.close()
+    assert episode.score.steps == steps
+    assert np.array_equal(actions, episode.trace["action"]), np.abs(actions - episode.trace["action"]).max()
+    assert abs(reward - episode.score.reward) < 1e-3  # TorchRL sums float32 rewards, gymnasium gives floats

@@ -6,7 +6,8 @@ data manifest. :func:`read_checkpoint` is the one reader, for every command that
 opens one (evaluation, ``load_driver``, ``train.init_from``, ``resume=true``,
 ``carbc.report``, DAgger): ``torch.load(weights_only=True)`` unpickles only tensors
 and plain data, and the codec and network configs inside must name carbc's own
-classes (:mod:`carbc.learning.registry`), so a shared run directory never runs code.
+classes (:mod:`carbc.learning.registry`), its ``env.id`` an env carbc drives, and any other
+``_target_`` a known library class, so a shared run directory never runs code.
 """
 
 from __future__ import annotations
@@ -70,9 +71,8 @@ def read_checkpoint(
         raise CheckpointError(
             f"{file} is not a readable carbc checkpoint: it lacks the network weights or the resolved config; {advice}"
         )
-    for group in registry.GROUPS:
-        try:
-            registry.check(group, config.get(group))
-        except ValueError as error:
-            raise CheckpointError(f"{file}: {error}; {advice}") from None
+    try:
+        registry.check_saved_config(config)
+    except ValueError as error:
+        raise CheckpointError(f"{file}: {error}; {advice}") from None
     return checkpoint

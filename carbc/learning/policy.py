@@ -7,14 +7,24 @@ rebuilt without the training script.
 * :func:`build_policy` — codec + network + TorchRL actor from configs (through the
   registry of carbc's own classes, :mod:`carbc.learning.registry`).
 * :func:`load_policy` — the actor of a run directory (for ``env.rollout``).
+* :class:`RunSpec` — a run as the evaluation stage's driver (:mod:`carbc.evaluation.episodes`):
+  each worker process loads it once per checkpoint version.
 * :func:`load_driver` — a plain-numpy driver (``driver(frame) -> action``) for scripts
   outside TorchRL; it keeps its own frame history (and a recurrent policy's hidden
-  state) and resets them per episode.
+  state) and resets them per episode, and drives the same TorchRL actor as evaluation,
+  so what a user ships scores what ``make evaluate`` printed.
+
+A saved network config is checked against its saved weights on PyTorch's ``meta``
+device (shapes only, no memory) before the network is built for real, so a crafted
+layer size cannot make a reader allocate gigabytes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -24,13 +34,22 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs.transforms import Transform
 
+from carbc.evaluation.episodes import DrivingParts
 from carbc.learning import registry
-from carbc.learning.checkpoints import CheckpointError, read_checkpoint
-from carbc.sim.env import observation_channels, observation_transforms
+from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint
+from carbc.sim.env import observation_channels, observation_transforms, torch_threads
 from carbc.sim.history import FrameHistory, masks_older_dashboards
-from carbc.sim.transforms import FrameImage, read_sensors
 
-__all__ = ["Driver", "Policy", "build_codec", "build_policy", "load_driver", "load_policy", "make_policy"]
+__all__ = [
+    "Driver",
+    "Policy",
+    "RunSpec",
+    "build_codec",
+    "build_policy",
+    "load_driver",
+    "load_policy",
+    "make_policy",
+]
 
 
 @dataclass
@@ -126,10 +145,35 @@ def _load_frame(policy: Policy, cfg) -> None:
         ) from None
 
 
+def _check_shapes(source, cfg: dict, weights: dict) -> None:
+    """Refuse weights whose names or shapes differ from what the saved network config builds.
+
+    The network is built on the ``meta`` device (shapes without storage), so a crafted
+    config (a layer of 10^12 units) costs nothing before it is refused.
+    """
+    with torch.device("meta"):
+        expected = build_policy(cfg["env"], cfg["network"], cfg["head"]).network.state_dict()
+    saved = {name: tuple(value.shape) for name, value in weights.items() if isinstance(value, torch.Tensor)}
+    for name, value in expected.items():
+        if saved.get(name) != tuple(value.shape):
+            found = "missing" if name not in saved else f"of shape {list(saved[name])}"
+            raise CheckpointError(
+                f"{source}: its network config does not fit its weights ({name} should be of shape "
+                f"{list(value.shape)}, is {found}); re-train or pick another run"
+            )
+    unexpected = sorted(set(weights) - set(expected))
+    if unexpected:
+        raise CheckpointError(
+            f"{source}: its weights hold {unexpected[0]}, which its network config does not build; "
+            "re-train or pick another run"
+        )
+
+
 def load_policy(run_dir) -> tuple[Policy, dict]:
     """The policy of a run directory (eval mode) and its resolved config."""
     checkpoint = read_checkpoint(run_dir)
     cfg = checkpoint["config"]
+    _check_shapes(run_dir, cfg, checkpoint["network"])
     policy = build_policy(cfg["env"], cfg["network"], cfg["head"])
     try:
         policy.network.load_state_dict(checkpoint["network"])
@@ -139,6 +183,34 @@ def load_policy(run_dir) -> tuple[Policy, dict]:
     return policy, cfg
 
 
+@functools.lru_cache(maxsize=4)
+def _cached_policy(run_dir: str, version: tuple | None) -> tuple[Policy, dict]:
+    """A run's policy and env config, loaded once per worker process and checkpoint ``version``."""
+    policy, cfg = load_policy(run_dir)
+    return policy, cfg["env"]
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """A trained run drives (an evaluation driver): ``run_dir`` a run directory or a checkpoint file.
+
+    ``expert`` is the expert config that labels the visited states, where a caller keeps
+    ``expert_action`` (plots, videos). The checkpoint is loaded once per worker process,
+    and again when the file changes (a run re-trained in place).
+    """
+
+    run_dir: str
+    expert: dict | None = field(default=None, hash=False)
+    kind: ClassVar[str] = "run"
+
+    def parts(self) -> DrivingParts:
+        file = Path(self.run_dir) if Path(self.run_dir).is_file() else Path(self.run_dir) / CHECKPOINT
+        stat = file.stat() if file.is_file() else None
+        version = (stat.st_ino, stat.st_mtime_ns, stat.st_size) if stat else None
+        policy, env_cfg = _cached_policy(str(self.run_dir), version)
+        return DrivingParts(policy.actor, env_cfg, policy.env_transforms(), learned=True)
+
+
 class Driver:
     """Drive from raw frames: ``driver.act(frame uint8 [96,96,3]) -> np.ndarray([steer, gas, brake])``.
 
@@ -146,17 +218,15 @@ class Driver:
     first frame, as the env's ``CatFrames`` does (:class:`~carbc.sim.history.FrameHistory`),
     and a recurrent policy's hidden state from zero, as the env's ``InitTracker`` makes it.
 
-    A feed-forward network drives as :meth:`ConvPolicyNet.for_inference` (batch norm
-    folded into the convolutions), called directly on the frame's image, with the
-    sensor strip read only if the network takes it: its actions equal the TorchRL
-    actor's to float rounding (about 1e-7).
+    Each step builds the tensordict the env would give the policy (unbatched, the same
+    transforms) and runs the same TorchRL actor on one torch thread, as an evaluation
+    rollout does: the actions are bit-identical to ``make evaluate``'s, so the score it
+    printed is the score of what is deployed.
     """
 
     def __init__(self, policy: Policy, env_cfg: dict):
         self.policy = policy
         self.observe = observation_transforms(env_cfg, stack=False)  # each frame is transformed once
-        self.image = next(t for t in self.observe if isinstance(t, FrameImage))
-        self.network = policy.network if policy.recurrent else policy.network.for_inference()
         self.history = FrameHistory(int(env_cfg["frame_stack"]), masks_older_dashboards(env_cfg))
         self.state: torch.Tensor | None = None  # a recurrent policy's state (its network's state_key)
 
@@ -167,25 +237,19 @@ class Driver:
     @torch.inference_mode()
     def act(self, frame: np.ndarray) -> np.ndarray:
         """The action for one raw gymnasium frame (uint8 96x96x3)."""
-        pixels = torch.from_numpy(np.ascontiguousarray(frame, dtype=np.uint8))[None]
+        pixels = torch.from_numpy(np.ascontiguousarray(frame, dtype=np.uint8))
         first = self.history.step == 0
+        observed = self.observe(TensorDict(pixels=pixels, batch_size=[]))
+        step = TensorDict(observation=self.history.push(observed["observation"]), sensors=observed["sensors"])
         if self.policy.recurrent:
-            observed = self.observe(TensorDict(pixels=pixels, batch_size=[1]))
-            observation = self.history.push(observed["observation"][0])[None]
-            step = TensorDict(observation=observation, sensors=observed["sensors"], batch_size=[1])
-            step["is_init"] = torch.tensor([[first]])
+            step["is_init"] = torch.tensor([first])
             if self.state is not None:
-                step[self.network.state_key] = self.state
-            step = self.policy.scores_module(step)
-            self.state = step["next", self.network.state_key]
-            scores = step["scores"]
-        else:  # no TensorDict round trip (make bench, inference row)
-            observation = self.history.push(self.image.convert(pixels)[0])[None]
-            if self.network.use_sensors:
-                scores = self.network(observation, read_sensors(pixels))
-            else:
-                scores = self.network(observation)
-        return self.policy.codec.scores_to_action(scores)[0].numpy().astype(np.float32)
+                step[self.policy.network.state_key] = self.state
+        with torch_threads(1):  # as the env's rollout runs its policy
+            step = self.policy.actor(step)
+        if self.policy.recurrent:
+            self.state = step["next", self.policy.network.state_key]
+        return step["action"].numpy().astype(np.float32)
 
     __call__ = act
 

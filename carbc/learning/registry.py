@@ -6,6 +6,11 @@ importable callable a crafted file names, with the arguments it gives (Hydra blo
 few). So heads and networks are built only from this registry: a class registers itself
 under its import path (``@register("head")``), and :func:`build` refuses any other target,
 any nested ``_target_`` and any Hydra instantiation flag before anything is called.
+
+:func:`check_saved_config` is what every reader of a saved config calls (checkpoints,
+``.hydra/config.yaml``): the head and the network as above, ``env.id`` (gymnasium imports
+the module named before the colon of an id such as ``helpers:CarRacing-v3``), and every
+other ``_target_`` anywhere in the config, which must name one of :data:`LIBRARY_TARGETS`.
 """
 
 from __future__ import annotations
@@ -16,12 +21,30 @@ from collections.abc import Callable, Mapping
 
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["GROUPS", "build", "check", "register", "registered"]
+from carbc.sim.env import check_env_id
+
+__all__ = ["GROUPS", "LIBRARY_TARGETS", "build", "check", "check_saved_config", "register", "registered"]
 
 GROUPS = ("head", "network")
 _CLASSES: dict[str, dict[str, type]] = {group: {} for group in GROUPS}
+# The library classes a saved config may name outside its head and network: conf/'s optimizers,
+# schedulers and loggers (a test checks that every target in conf/ is allowed).
+LIBRARY_TARGETS = frozenset(
+    {
+        *(f"torch.optim.{name}" for name in ("Adam", "AdamW", "SGD", "RMSprop")),
+        *(
+            f"torch.optim.lr_scheduler.{name}"
+            for name in ("CosineAnnealingLR", "StepLR", "MultiStepLR", "ExponentialLR", "LinearLR", "ConstantLR")
+        ),
+        *(
+            f"torchrl.record.loggers.{name}"
+            for name in ("CSVLogger", "TensorboardLogger", "MLFlowLogger", "WandbLogger")
+        ),
+    }
+)
+_LIBRARY_FLAGS = ("_target_", "_partial_")  # an optimizer or scheduler is built later with its parameters
 _OWN_MODULES = ("carbc.learning.codecs", "carbc.learning.networks")  # where carbc's classes register themselves
-# Import paths of the same classes before the layout of issue 14, so older run directories load.
+# Import paths of the same classes in older run directories (before learning/ held them), so those load.
 _FORMER_MODULES = {"carbc.actions.": "carbc.learning.codecs.", "carbc.models.": "carbc.learning.networks."}
 
 
@@ -108,3 +131,38 @@ def build(group: str, cfg, **extra):
     except TypeError as error:  # an option the class does not take
         raise ValueError(f"{group}: {error} ({cls.__name__}); drop the option or pick another {group}") from None
     return cls(**options, **extra)
+
+
+def _library_targets(value, path: str) -> None:
+    """Refuse any ``_target_`` in ``value`` that is not one of :data:`LIBRARY_TARGETS`, or another Hydra flag."""
+    if isinstance(value, Mapping):
+        target = value.get("_target_")
+        if target is not None and target not in LIBRARY_TARGETS:
+            raise ValueError(
+                f"{path + '.' if path else ''}_target_={target!r} is refused: a saved config may name only "
+                f"carbc's own classes and the library classes of conf/ ({', '.join(sorted(LIBRARY_TARGETS))})"
+            )
+        for key, child in value.items():
+            name = f"{path}.{key}" if path else str(key)
+            if str(key).startswith("_") and str(key).endswith("_") and not (target and key in _LIBRARY_FLAGS):
+                raise ValueError(f"{name} is refused: a saved config holds plain options, nothing to build")
+            _library_targets(child, name)
+    elif isinstance(value, list | tuple):
+        for i, child in enumerate(value):
+            _library_targets(child, f"{path}[{i}]")
+
+
+def check_saved_config(config) -> None:
+    """Check a config read back from disk before anything of it is built; ``ValueError`` (one sentence) if not.
+
+    Its head and network must name carbc's own classes (:func:`check`), its ``env.id`` an env
+    carbc drives, and any other ``_target_`` one of :data:`LIBRARY_TARGETS`. Nothing is imported.
+    """
+    if isinstance(config, DictConfig):
+        config = OmegaConf.to_container(config, resolve=False)
+    for group in GROUPS:
+        check(group, config.get(group))
+    env = config.get("env")
+    if isinstance(env, Mapping) and "id" in env:
+        check_env_id(env["id"])
+    _library_targets({k: v for k, v in config.items() if k not in GROUPS}, "")

@@ -27,12 +27,13 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import CSVLogger
 
+from carbc.evaluation.episodes import score
+from carbc.evaluation.protocols import protocol_seeds
 from carbc.files import atomic_write_text
 from carbc.learning.averaging import WeightAverage, check_decay
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.loggers import check_logger
-from carbc.learning.policy import Policy, build_codec
-from carbc.reports.scoring import protocol_seeds, score
+from carbc.learning.policy import Policy, RunSpec, build_codec
 from carbc.sim.env import observation_channels
 from carbc.sim.workers import worker_count
 
@@ -114,8 +115,13 @@ def driving_score(checkpoint: Path, protocol: dict, workers: int) -> float:
     copies its previous action), so the checkpoint is chosen by how it drives, on seeds
     of its own (``train.selection``: 800000 + i, used by nothing else).
     """
-    driver = {"kind": "run", "run_dir": str(checkpoint)}
-    episodes = score(driver, protocol_seeds(protocol), int(protocol["max_steps"]), workers, desc="selection episodes")
+    episodes = score(
+        RunSpec(str(checkpoint)),
+        protocol_seeds(protocol),
+        int(protocol["max_steps"]),
+        workers,
+        desc="selection episodes",
+    )
     return statistics.fmean(e.reward for e in episodes)
 
 

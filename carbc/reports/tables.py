@@ -167,16 +167,15 @@ def _read_checkpoint_config(run: Path) -> dict:
 
 
 def _check_hydra_config(run: Path) -> None:
-    """Refuse a ``.hydra/config.yaml`` whose head or network is not one of carbc's classes."""
+    """Refuse a ``.hydra/config.yaml`` naming what a checkpoint may not (:func:`registry.check_saved_config`)."""
     file = run / HYDRA_DIR / "config.yaml"
     if not file.is_file():
         return
     config = _read_yaml(file, dict)
-    for group in registry.GROUPS:
-        try:
-            registry.check(group, config.get(group))
-        except ValueError as error:
-            raise ReportError(f"{file}: {error}; {ADVICE}") from None
+    try:
+        registry.check_saved_config(config)
+    except ValueError as error:
+        raise ReportError(f"{file}: {error}; {ADVICE}") from None
 
 
 def _ignored(key: str) -> bool:

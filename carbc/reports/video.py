@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from carbc.evaluation.episodes import DriverSpec, run_episode
 from carbc.files import atomic_path
 from carbc.sim.actions import ACTION_NAMES
 
@@ -258,7 +259,7 @@ def _write_gif(path: Path, images: Sequence[np.ndarray], fps: int) -> None:
 
 
 def record_episode(
-    driver: dict,
+    driver: DriverSpec,
     seed: int,
     max_steps: int,
     path: str | os.PathLike[str],
@@ -266,15 +267,13 @@ def record_episode(
     scale: int = 4,
     expert_overlay: bool = False,
 ) -> float:
-    """Drive the episode of ``seed`` (a :mod:`carbc.reports.scoring` driver) and write it as a video.
+    """Drive the episode of ``seed`` (an evaluation driver, :mod:`carbc.evaluation.episodes`) and write it as a video.
 
     Each image shows the frame the driver saw and the action it took on it; with
     ``expert_overlay`` also the expert's action for the same state. Returns the
     episode's reward (the same as its scored episode: the rollout is deterministic).
     """
-    from carbc.reports.scoring import run_episode
-
-    keep = ("pixels", "action", "expert_action") if expert_overlay and driver["kind"] == "run" else ("pixels", "action")
+    keep = ("pixels", "action", "expert_action") if expert_overlay and driver.kind == "run" else ("pixels", "action")
     episode = run_episode((driver, int(seed), int(max_steps), keep))
     trace = episode.trace
     experts = trace.get("expert_action", trace["action"] if expert_overlay else None)

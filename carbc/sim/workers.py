@@ -28,7 +28,7 @@ Job = TypeVar("Job")
 Result = TypeVar("Result")
 
 
-_PRELOAD = ["carbc.reports.scoring", "carbc.collect"]
+_PRELOAD = ["carbc.evaluation.episodes", "carbc.learning.policy", "carbc.collect"]
 
 
 def available_cores() -> int:

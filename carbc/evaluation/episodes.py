@@ -1,4 +1,4 @@
-"""Scoring episodes the way the course leaderboard does, with per-episode metrics.
+"""Episodes scored the way the course leaderboard does, with per-episode metrics.
 
 An episode with seed ``s`` is ``env.reset(seed=s)``; it runs for ``max_steps`` or
 until it terminates (lap finished, or off the playfield with -100) and scores the
@@ -6,20 +6,20 @@ sum of its rewards. Each :class:`EpisodeScore` also records whether the lap was
 finished and how many steps had all four wheels on grass (read from the simulator
 by :class:`WheelsOnGrass`).
 
-Drivers are plain dicts, so they travel to worker processes:
-``{"kind": "expert", "env": ..., "expert": ...}`` (the scripted expert) or
-``{"kind": "run", "run_dir": ...}`` (a trained policy rebuilt from its run directory, or from one checkpoint file).
-Episodes run over worker processes (:func:`carbc.sim.workers.map_episodes`); results
-come back in seed order and do not depend on the number of workers.
+Who drives is a :class:`DriverSpec`: a small picklable description that each worker
+process turns into a TorchRL actor (:meth:`DriverSpec.parts`). This stage drives any
+actor it is handed and knows nothing of training: :class:`ExpertSpec` (the scripted
+expert) is defined here, a trained run's spec by :mod:`carbc.learning.policy`
+(``RunSpec``). Episodes run over worker processes (:func:`carbc.sim.workers.map_episodes`);
+results come back in seed order and do not depend on the number of workers.
 """
 
 from __future__ import annotations
 
-import functools
 import statistics
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar, NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -27,20 +27,20 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from carbc.learning.checkpoints import CHECKPOINT
-from carbc.learning.policy import load_policy
 from carbc.sim.env import make_env
 from carbc.sim.expert import ExpertAction, expert_policy
 from carbc.sim.workers import map_episodes
 
 __all__ = [
     "TRACE_KEYS",
+    "DriverSpec",
+    "DrivingParts",
     "Episode",
     "EpisodeScore",
     "EvaluationError",
+    "ExpertSpec",
     "WheelsOnGrass",
     "print_scores",
-    "protocol_seeds",
     "run_episode",
     "run_episodes",
     "score",
@@ -58,14 +58,15 @@ class EvaluationError(RuntimeError):
 class WheelsOnGrass(Transform):
     """Write ``on_grass`` (bool ``[1]``): all four wheels touch no road tile.
 
-    Privileged: it reads the simulator through ``parent.base_env._env.unwrapped``.
+    Privileged: it reads the simulator through ``parent.base_env.unwrapped`` (TorchRL's
+    wrapper hands attribute reads to the gymnasium env it wraps).
     """
 
     def __init__(self, out_key: str = "on_grass"):
         super().__init__(in_keys=[], out_keys=[out_key])
 
     def _read(self, tensordict: TensorDictBase) -> TensorDictBase:
-        wheels = self.parent.base_env._env.unwrapped.car.wheels
+        wheels = self.parent.base_env.unwrapped.car.wheels
         tensordict.set(self.out_keys[0], torch.tensor([all(len(w.tiles) == 0 for w in wheels)]))
         return tensordict
 
@@ -106,28 +107,36 @@ class Episode:
     trace: dict[str, np.ndarray] | None = None
 
 
-def protocol_seeds(protocol: Mapping) -> list[int]:
-    """The protocol's seeds: an explicit ``seeds`` list, or ``first_seed`` + ``count``."""
-    if protocol.get("seeds") is not None:
-        return [int(s) for s in protocol["seeds"]]
-    return [int(protocol["first_seed"]) + i for i in range(int(protocol["count"]))]
+class DrivingParts(NamedTuple):
+    """What a worker builds from a :class:`DriverSpec` to drive an episode."""
+
+    actor: object  # a TensorDict module: the step's tensordict -> ``action`` (and ``scores``)
+    env: dict  # the env config the actor was trained on (its observation pipeline)
+    transforms: list[Transform]  # transforms the actor needs in the env (e.g. a recurrent state's primer)
+    learned: bool  # a trained network: its output is checked (crash, non-finite) at every step
 
 
-@functools.lru_cache(maxsize=4)
-def _cached_policy(run_dir: str, version: tuple):
-    """A run's policy and env config, loaded once per worker process and checkpoint ``version``."""
-    policy, cfg = load_policy(run_dir)
-    return policy, cfg["env"]
+class DriverSpec(Protocol):
+    """Who drives: picklable, so it travels to worker processes, which call :meth:`parts`."""
+
+    kind: str  # "expert" | "run": written into reports
+    run_dir: str | None  # the run a trained driver comes from (None for the expert)
+    expert: dict | None  # the expert config that labels the visited states (``expert_action``), if any
+
+    def parts(self) -> DrivingParts: ...
 
 
-def _run_policy(run_dir: str):
-    """:func:`_cached_policy` of the checkpoint as it is now: a run re-trained in place is loaded again.
+@dataclass(frozen=True)
+class ExpertSpec:
+    """The scripted expert drives, with the env config ``env`` and the expert config ``expert``."""
 
-    ``run_dir`` is a run directory (its ``checkpoint.pt``) or a checkpoint file.
-    """
-    file = Path(run_dir) if Path(run_dir).is_file() else Path(run_dir) / CHECKPOINT
-    stat = file.stat() if file.is_file() else None
-    return _cached_policy(run_dir, (stat.st_ino, stat.st_mtime_ns, stat.st_size) if stat else None)
+    env: dict = field(hash=False)
+    expert: dict = field(hash=False)
+    kind: ClassVar[str] = "expert"
+    run_dir: ClassVar[None] = None
+
+    def parts(self) -> DrivingParts:
+        return DrivingParts(expert_policy(), self.env, [ExpertAction(self.expert)], learned=False)
 
 
 class _Guarded:
@@ -166,26 +175,21 @@ def run_episode(job: tuple) -> Episode:
     unknown = set(keep) - set(TRACE_KEYS)
     if unknown:
         raise ValueError(f"cannot keep {sorted(unknown)}; known: {list(TRACE_KEYS)}")
-    extra: list[Transform] = [WheelsOnGrass()]
-    if driver["kind"] == "expert":
-        env_cfg, policy = driver["env"], expert_policy()
-        extra.append(ExpertAction(driver["expert"]))
-    else:
-        learner, env_cfg = _run_policy(driver["run_dir"])
-        policy = _Guarded(learner.actor, seed)
-        extra += learner.env_transforms()
-        if "expert_action" in keep:
-            if driver.get("expert") is None:
-                raise ValueError("keeping expert_action needs the driver's expert config (driver['expert'])")
-            extra.append(ExpertAction(driver["expert"]))
+    parts = driver.parts()
+    policy = _Guarded(parts.actor, seed) if parts.learned else parts.actor
+    extra: list[Transform] = [WheelsOnGrass(), *parts.transforms]
+    if "expert_action" in keep and not any(isinstance(t, ExpertAction) for t in extra):
+        if driver.expert is None:
+            raise ValueError("keeping expert_action needs the driver's expert config (its spec's expert)")
+        extra.append(ExpertAction(driver.expert))
     # the protocol's step count, not the trained run's env.max_steps (gymnasium's TimeLimit)
-    env = make_env({**env_cfg, "max_steps": max_steps}, extra_transforms=extra)
+    env = make_env({**parts.env, "max_steps": max_steps}, extra_transforms=extra)
     try:
         with torch.no_grad():
             rollout = env.rollout(
                 max_steps, policy, auto_reset=False, tensordict=env.reset(seed=seed), break_when_any_done=True
             )
-        simulator = env.base_env._env.unwrapped
+        simulator = env.base_env.unwrapped
         lap_finished = bool(simulator.new_lap or simulator.tile_visited_count == len(simulator.track))
     finally:
         env.close()
@@ -202,7 +206,12 @@ def run_episode(job: tuple) -> Episode:
 
 
 def run_episodes(
-    driver: dict, seeds: Sequence[int], max_steps: int, workers: int, keep: Sequence[str] = (), desc: str = "episodes"
+    driver: DriverSpec,
+    seeds: Sequence[int],
+    max_steps: int,
+    workers: int,
+    keep: Sequence[str] = (),
+    desc: str = "episodes",
 ) -> list[Episode]:
     """Run ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is)."""
     jobs = [(driver, int(seed), int(max_steps), tuple(keep)) for seed in seeds]
@@ -210,7 +219,7 @@ def run_episodes(
 
 
 def score(
-    driver: dict, seeds: Sequence[int], max_steps: int, workers: int, desc: str = "episodes"
+    driver: DriverSpec, seeds: Sequence[int], max_steps: int, workers: int, desc: str = "episodes"
 ) -> list[EpisodeScore]:
     """The :class:`EpisodeScore` of each seed (see :func:`run_episodes`)."""
     return [episode.score for episode in run_episodes(driver, seeds, max_steps, workers, desc=desc)]

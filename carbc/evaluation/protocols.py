@@ -14,15 +14,23 @@ import hashlib
 import io
 import json
 import sys
+from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
 
+from carbc.evaluation.episodes import DriverSpec, Episode, EpisodeScore, ExpertSpec, run_episodes, summarise
 from carbc.files import atomic_write_text, write_json
-from carbc.reports.scoring import Episode, EpisodeScore, protocol_seeds, run_episodes, summarise
 
-__all__ = ["CSV_FIELDS", "evaluate_protocol", "expert_reference", "write_report"]
+__all__ = ["CSV_FIELDS", "evaluate_protocol", "expert_reference", "protocol_seeds", "write_report"]
 
 CSV_FIELDS = ["seed", "reward", "steps", "terminated", "lap_finished", "grass_steps", "expert_reward"]
+
+
+def protocol_seeds(protocol: Mapping) -> list[int]:
+    """The protocol's seeds: an explicit ``seeds`` list, or ``first_seed`` + ``count``."""
+    if protocol.get("seeds") is not None:
+        return [int(s) for s in protocol["seeds"]]
+    return [int(protocol["first_seed"]) + i for i in range(int(protocol["count"]))]
 
 
 def _cache_file(cache_dir: Path, protocol: dict, expert_cfg: dict) -> Path:
@@ -42,7 +50,7 @@ def expert_reference(
             return [EpisodeScore(**e) for e in json.loads(file.read_text())["episodes"]]
         except (ValueError, KeyError, TypeError):
             print(f"warning: ignoring the unreadable expert cache {file}; scoring the expert again", file=sys.stderr)
-    driver = {"kind": "expert", "env": env_cfg, "expert": expert_cfg}
+    driver = ExpertSpec(env_cfg, expert_cfg)
     scores = [
         e.score
         for e in run_episodes(
@@ -59,7 +67,11 @@ def expert_reference(
 
 
 def evaluate_protocol(
-    driver: dict, protocol: dict, workers: int, reference: list[EpisodeScore] | None = None, keep: tuple[str, ...] = ()
+    driver: DriverSpec,
+    protocol: dict,
+    workers: int,
+    reference: list[EpisodeScore] | None = None,
+    keep: tuple[str, ...] = (),
 ) -> tuple[dict, list[Episode]]:
     """Run ``driver`` on ``protocol``; returns the report (see :func:`write_report`) and the episodes."""
     episodes = run_episodes(
@@ -68,7 +80,7 @@ def evaluate_protocol(
         protocol["max_steps"],
         workers,
         keep=keep,
-        desc=f"{driver['kind']} episodes ({protocol['name']})",
+        desc=f"{driver.kind} episodes ({protocol['name']})",
     )
     scores = [e.score for e in episodes]
     expert = None
@@ -80,8 +92,8 @@ def evaluate_protocol(
     ratio = summary["mean"] / expert["summary"]["mean"] if expert and expert["summary"]["mean"] else None
     report = {
         "protocol": protocol,
-        "policy": driver["kind"],
-        "run_dir": driver.get("run_dir"),
+        "policy": driver.kind,
+        "run_dir": driver.run_dir,
         "summary": summary,
         "expert": expert,
         "ratio": ratio,
