@@ -46,11 +46,11 @@ report: $(STAMP) ## Markdown table + bar plot over run directories: make report 
 demos: $(STAMP) ## Record expert demonstrations into experiments/demos/<name>/ (ARGS=hydra overrides)
 	$(PY) -m carbc.collect $(ARGS)
 
-test: $(STAMP) ## Run the default test suite (fast; excludes `slow`)
+test: $(STAMP) ## Run the default test suite (minutes; excludes the tests marked `slow`)
 	$(PY) -m pytest $(ARGS)
 
-test-slow: $(STAMP) ## Run only the slow tests
-	$(PY) -m pytest -m slow $(ARGS)
+test-slow: $(STAMP) ## Run every test, the slow ones included
+	$(PY) -m pytest -m "slow or not slow" $(ARGS)
 
 lint: $(STAMP) ## ruff: lint rules and the format check (configured in pyproject.toml)
 	$(VENV)/bin/ruff check carbc tests
