@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> Path:
         if not expert_cfg.get("lane_offset"):
             raise ValueError(
                 f"{args.mixture} was trained on a deterministic expert; give a run of "
-                f"experiment=stochastic_demos (its expert has styles to disagree)"
+                f"expert=stochastic, e.g. experiment=stochastic_mixture (its expert has styles to disagree)"
             )
         rollout = label_styles(mixture_cfg["env"], expert_cfg, args.seed, args.steps)
         steps = pick_frames(rollout, args.frames)

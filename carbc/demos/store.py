@@ -5,7 +5,7 @@ A store is a directory::
     <store>/manifest.json     episodes, seeds, frames, source/expert config, versions, hash
     <store>/buffer/           TensorDictReplayBuffer(LazyMemmapStorage).dumps(...)
 
-Every frame is stored once, raw (DESIGN.md): ``pixels`` uint8 [96,96,3], ``action``
+Every frame is stored once, raw (no observation, stack or mirrored copy on disk): ``pixels`` uint8 [96,96,3], ``action``
 float32 [3] (steer, gas, brake) taken in that frame, ``reward`` float32 received for
 it, ``episode`` / ``step`` int32, ``done`` bool (last frame of its episode).
 Observations, sensors and frame stacks are rebuilt at sample time by the env's own

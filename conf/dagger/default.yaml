@@ -1,7 +1,7 @@
 # @package _global_
 # DAgger's rounds (`python -m carbc.dagger` selects this; plain training leaves it out).
 # A group in train.yaml's defaults before `experiment`, so experiment recipes can
-# override these values (conf/experiment/dagger_headline.yaml).
+# override these values (conf/experiment/dagger.yaml).
 task_name: dagger
 dagger:
   labels: expert           # expert: every visited state labelled (DAgger) | takeover: only the expert's takeovers
@@ -11,7 +11,7 @@ dagger:
   rounds: 4                # DAgger rounds after round 0 (plain cloning)
   episodes: 8              # mixture episodes per round
   max_steps: 1000          # steps per mixture episode at most
-  first_seed: 600000       # rollout seeds: disjoint from demos, validation, check, bench, benchmark, course
+  first_seed: ${seeds.dagger.first}  # rollout seeds (conf/seeds.yaml: disjoint from every other range)
   beta:                    # probability that the expert drives a step, per round i = 1..R
     kind: exponential      # constant (start) | linear (start -> end) | exponential (start * decay^(i-1))
     start: 0.5

@@ -3,13 +3,13 @@
 # it exists with the same expert config).
 store: null
 episodes: 20
-first_seed: 100000      # demo seeds first_seed + i: disjoint from course, validation, check seeds
+first_seed: ${seeds.demonstrations.first}  # demo seeds first_seed + i (conf/seeds.yaml: disjoint from every other range)
 max_steps: 1000
 # the store under paths.demos_dir, e.g. expert-dart0.1-rho0.9-20x1000-seed100000 (clean: expert-20x1000-seed100000)
 name: expert${carbc_dart_tag:${data.noise},expert}-${data.episodes}x${data.max_steps}-seed${data.first_seed}
 noise:                  # DART: noise on the executed steering while recording; labels stay the expert's clean actions
   steer: 0.1            # its standard deviation (0: none, clean demonstrations)
-  correlation: 0.9      # of successive values: slow drifts that the expert corrects (experiments/README.md, issue 15)
+  correlation: 0.9      # of successive values: slow drifts that the expert corrects (experiments/LOG.md, 2026-12-16)
   stop_every: 0         # forced stops: on average this many steps apart, the executed action brakes to a standstill (0: none)
   stop_steps: 30        # each stop's steps of braking (gas 0, brake 0.8): the car stops and stands; the expert then drives off
   stop_min_steer: 0     # a stop starts only where the steering is at least this (0: anywhere; 0.3: in bends)

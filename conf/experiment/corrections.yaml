@@ -1,7 +1,7 @@
 # @package _global_
-# Fine-tune a run on its demonstrations plus the takeovers recorded by `make correct`
-# (issue 17): start from the run's weights, train 1500 steps on data.store and the
-# correction store together, validate on the demonstrations only (every takeover trains).
+# Your run fine-tuned on its demonstrations plus the takeovers you recorded with
+# `make correct` (HG-DAgger): start from the run's weights, train 1500 steps on data.store
+# and the correction store together, validate on the demonstrations only (every takeover trains).
 #   make correct RUN=<run dir>                       # drive, take over, TAB to save
 #   make train ARGS="experiment=corrections train.init_from=<run dir>"
 # Give the same network / head / data overrides the run was trained with.

@@ -1,5 +1,7 @@
 # @package _global_
-# The course exercise as set: small net, keyboard classes, gray frames, no history.
+# The course exercise as set: small net, keyboard classes, gray frames, no history, clean
+# demonstrations (no DART noise), no mirrored copies.
+#   make train ARGS=experiment=exercise
 defaults:
   - override /network: small
   - override /head: classification

@@ -1,5 +1,7 @@
 # @package _global_
-# A smoke run in about a minute: 2 short episodes, a few steps, 2 seeds x 30 steps.
+# A smoke run in about a minute: 2 short episodes, a few steps, 2 seeds x 30 steps; it checks
+# that the whole pipeline runs, its score means nothing.
+#   make train ARGS=experiment=fast_dev_run
 data:
   episodes: 2
   max_steps: 60
@@ -11,6 +13,8 @@ train:
   batch_size: 16
 protocol:
   name: fast_dev_run
-  seeds: [1000, 1001]
+  seeds: null
+  first_seed: ${seeds.validation.first}  # 2 validation seeds
+  count: 2
   max_steps: 30
 task_name: fast_dev_run

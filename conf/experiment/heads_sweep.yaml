@@ -2,7 +2,7 @@
 # The default sweep (`make sweep`): the four heads x {no augmentation, mirror}, each job a
 # complete default training run scored on the course leaderboard; the sweep directory
 # ends with report.md / report.png comparing them.
-#   python -m carbc.train -m experiment=heads_sweep
+#   make sweep                  # = python -m carbc.train -m experiment=heads_sweep
 task_name: heads_sweep
 hydra:
   mode: MULTIRUN

@@ -1,4 +1,4 @@
-# The multilabel head as chosen on the validation seeds (issue 3): fine steering labels
+# The multilabel head as chosen on the validation seeds (2026-12-12): fine steering labels
 # (|steer| >= 0.03 sets left/right), gentle steering values, full gas, and decoding by
 # expectation (each label's value scaled by its probability), so the four sigmoids
 # steer proportionally instead of bang-bang.

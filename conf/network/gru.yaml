@@ -1,6 +1,6 @@
 # The small conv stack with memory: per-frame features -> GRU -> scores. The GRU's
 # hidden state is carried across an episode's steps (reset at its start); training
-# samples sequences of train.sequence_length steps (see conf/experiment/recurrent.yaml).
+# samples sequences of train.sequence_length steps (e.g. network=gru train.batch_size=128: 8 sequences of 16 steps).
 _target_: carbc.learning.networks.RecurrentPolicyNet
 hidden_size: 128
 num_layers: 1
