@@ -1,4 +1,4 @@
-"""Issue 7, faults: work killed (``kill -9``) or interrupted (Ctrl-C) continues exactly; bad checkpoints are refused.
+"""Faults: work killed (``kill -9``) or interrupted (Ctrl-C) continues exactly; bad checkpoints are refused.
 
 * training killed with SIGKILL, then the same command with ``resume=true``: the final
   weights and metric CSVs are those of an uninterrupted run, bit for bit;

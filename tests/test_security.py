@@ -109,7 +109,7 @@ def test_the_registry_builds_carbc_classes(run):
     config = torch.load(run / CHECKPOINT, weights_only=True)["config"]
     policy = build_policy(config["env"], config["network"], config["head"])
     assert type(policy.codec).__name__ == "RegressionCodec" and type(policy.network).__name__ == "ConvPolicyNet"
-    # run directories written before the layout of issue 14 name the classes by their former modules
+    # older run directories name the classes by their former modules
     former = {**config["head"], "_target_": "carbc.actions.RegressionCodec"}
     assert (
         type(

@@ -215,7 +215,11 @@ def run_episodes(
 ) -> list[Episode]:
     """Run ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is)."""
     jobs = [(driver, int(seed), int(max_steps), tuple(keep)) for seed in seeds]
-    return map_episodes(run_episode, jobs, workers=workers, desc=desc, steps_of=lambda e: e.score.steps)
+    return map_episodes(run_episode, jobs, workers, desc, _steps, preload=[type(driver).__module__])
+
+
+def _steps(episode: Episode) -> int:
+    return episode.score.steps
 
 
 def score(

@@ -3,9 +3,9 @@
 Every figure is drawn on a bare :class:`matplotlib.figure.Figure` with the Agg canvas, so
 nothing touches pyplot's global state (no backend switch, no open-figure registry, safe
 in worker processes and on headless machines). Every function writes its PNG
-atomically: it saves to ``<name>.tmp.png`` next to the target, then ``os.replace``-s it
-into place (on any error the temporary file is removed and the error re-raised), creates
-parent directories, and returns the path it wrote.
+atomically (:func:`carbc.files.atomic_path`: a hidden temporary file beside the target,
+then ``os.replace``; on any error the temporary file is removed and the error re-raised),
+creates parent directories, and returns the path it wrote.
 
 Inputs are the run directory's own files:
 

@@ -2,7 +2,7 @@
 
 Collection and evaluation work in whole episodes, each named by its seed. Running
 one episode per task in a pool of processes scales with cores, where TorchRL's
-``ParallelEnv`` synchronises every step (``experiments/README.md`` compares them).
+``ParallelEnv`` synchronises every step (``experiments/LOG.md`` compares them).
 Results come back in job order, so they do not depend on the number of workers.
 
 Workers are forked from a ``forkserver`` that has imported the work function's module
@@ -22,13 +22,12 @@ from typing import TypeVar
 import torch
 from tqdm.auto import tqdm
 
+from carbc.config.schema import workers_setting
+
 __all__ = ["available_cores", "map_episodes", "worker_count"]
 
 Job = TypeVar("Job")
 Result = TypeVar("Result")
-
-
-_PRELOAD = ["carbc.evaluation.episodes", "carbc.learning.policy", "carbc.collect"]
 
 
 def available_cores() -> int:
@@ -46,13 +45,10 @@ def available_cores() -> int:
 def worker_count(workers) -> int:
     """``workers`` as a process count: ``auto`` is :func:`available_cores`; else a whole number >= 1.
 
-    Raises ``ValueError`` (one sentence naming ``workers``) for anything else.
+    Raises ``ConfigError`` (a ``ValueError``: one sentence naming ``workers``) for anything else.
     """
-    if workers == "auto":
-        return available_cores()
-    if isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1:
-        return workers
-    raise ValueError(f"workers={workers} must be auto (the cores available) or a whole number >= 1")
+    workers = workers_setting(workers)  # carbc.config.schema: the one check of the setting
+    return available_cores() if workers == "auto" else workers
 
 
 def _init_worker() -> None:
@@ -65,16 +61,19 @@ def map_episodes(
     workers: int | str = 2,
     desc: str = "episodes",
     steps_of: Callable[[Result], int] | None = None,
+    preload: Sequence[str] = (),
 ) -> list[Result]:
     """``[work(job) for job in jobs]`` over ``workers`` processes, with a progress bar.
 
     Args:
-        work: a module-level function (it is sent to ``spawn``-ed processes).
+        work: a module-level function (workers fork from a ``forkserver`` that imported its module).
         jobs: picklable job descriptions, e.g. (config, seed) tuples.
         workers: processes (:func:`worker_count`: ``auto`` or a number); 1 runs in this
             process (no start-up cost).
         desc: progress-bar label.
         steps_of: optional ``result -> env steps``, to show steps/s on the bar.
+        preload: more modules the jobs need, imported once in the forkserver (e.g. the
+            module of a driver the jobs carry, which unpickling would import in every worker).
     """
     workers = worker_count(workers)
     results: list = [None] * len(jobs)
@@ -99,7 +98,7 @@ def map_episodes(
                 torch.set_num_threads(threads)
         else:
             context = mp.get_context("forkserver")
-            context.set_forkserver_preload([work.__module__])  # the work's imports, once for every worker
+            context.set_forkserver_preload([work.__module__, *preload])  # the imports, once for every worker
             with context.Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
                 for index, result in pool.imap_unordered(_indexed, [(work, i, job) for i, job in enumerate(jobs)]):
                     record(index, result)
