@@ -1,7 +1,7 @@
-"""carbc: behavioural cloning for Gymnasium CarRacing-v3 with TorchRL, tensordict and Hydra."""
+"""carbc: behavioural cloning for Gymnasium CarRacing-v3 with TorchRL, tensordict and Hydra.
 
-from carbc.reports.sweep import register_resolvers
+Importing the package loads nothing else: the entry points import what they use, and
+:mod:`carbc.config` (which every one of them imports) registers the configs' resolvers.
+"""
 
 __version__ = "0.1.0"
-
-register_resolvers()  # the Hydra configs name multirun job directories with it

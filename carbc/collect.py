@@ -27,26 +27,23 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from carbc.config.schema import validate_command  # and with carbc.config, the configs' resolvers
 from carbc.demos.collection import collect_configured
 from carbc.demos.course_format import read_runs, write_folder
 from carbc.demos.minari_format import export_minari, read_minari
-from carbc.demos.store import (
-    DemoDataError,
-    DemoStore,
-)
+from carbc.demos.store import DemoStore
 
 __all__ = ["main"]
 
 
 def _build(cfg: DictConfig) -> tuple[DemoStore, bool]:
     """The store, and whether this command wrote it (``False``: an identical expert store was reused)."""
+    validate_command("collect", cfg)  # source, seeds, noise, ...: one sentence before anything is recorded
     store_path = Path(cfg.store)
     written = True
     if cfg.source == "expert":
         store, written = collect_configured(store_path, cfg, cfg, overwrite=bool(cfg.overwrite))
     elif cfg.source == "folder":
-        if not cfg.path:
-            raise DemoDataError("source=folder needs path=<folder of observation_%05d.npy / action_%05d.npy>")
         info = {"source": "folder", "path": str(Path(cfg.path).resolve())}
         DemoStore.check_writable(store_path, overwrite=bool(cfg.overwrite))
         runs = read_runs(cfg.path)
@@ -55,14 +52,10 @@ def _build(cfg: DictConfig) -> tuple[DemoStore, bool]:
             f"the picture changes completely and the speed bar reads 0)"
         )
         store = DemoStore.write(store_path, runs, info=info, overwrite=bool(cfg.overwrite))
-    elif cfg.source == "minari":
-        if not cfg.dataset:
-            raise DemoDataError("source=minari needs dataset=<a local Minari dataset id, e.g. carbc/expert-v0>")
+    else:  # minari
         DemoStore.check_writable(store_path, overwrite=bool(cfg.overwrite))
         episodes, info = read_minari(str(cfg.dataset))
         store = DemoStore.write(store_path, episodes, info=info, overwrite=bool(cfg.overwrite))
-    else:
-        raise DemoDataError(f"source={cfg.source!r} is not one of expert, folder, minari")
     if cfg.export_folder:
         write_folder(store.frames, cfg.export_folder)
     if cfg.export_minari:
@@ -75,7 +68,7 @@ def _build(cfg: DictConfig) -> tuple[DemoStore, bool]:
 def main(cfg: DictConfig) -> None:
     try:
         store, written = _build(cfg)
-    except DemoDataError as error:
+    except ValueError as error:  # DemoDataError, ConfigError: bad input
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:

@@ -16,7 +16,7 @@ visited state, aggregates those labelled frames and retrains:
 ``dagger.labels=takeover`` is human-gated DAgger (HG-DAgger, Kelly et al., 2019) with
 the scripted expert as the person: in each round the learner drives and the expert
 takes the wheel only outside the corridor of ``conf/gate/``, through ``make correct``'s
-own session (:class:`carbc.teach.Teacher` with :class:`~carbc.sim.takeover.ExpertTakeover`).
+own session (:class:`~carbc.demos.session.DrivingSession` with :class:`~carbc.sim.takeover.ExpertTakeover`).
 Only the takeover steps are labelled; they are appended to ``data/corrections/`` (a
 ``source: correction`` store) and each round fine-tunes on the demonstrations plus
 every correction so far (``data.extra_stores``), validating on the demonstrations alone.
@@ -44,12 +44,14 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from carbc.config import user_errors
+from carbc.config.schema import DAGGER_FINALS, BetaConfig, choice, validate_command
 from carbc.demos.collection import obtain_store
+from carbc.demos.session import DrivingSession, make_teach_env
 from carbc.demos.store import DemoDataError, DemoStore, append_episodes, episode_frames
+from carbc.evaluation.protocols import expert_reference
 from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError
 from carbc.learning.policy import load_driver, load_policy
-from carbc.reports.protocols import expert_reference
 from carbc.sim.env import make_env
 from carbc.sim.expert import ExpertAction
 from carbc.sim.takeover import ExpertTakeover
@@ -70,20 +72,12 @@ __all__ = [
 
 
 def beta_schedule(schedule: Mapping, rounds: int) -> list[float]:
-    """β for rounds 1..R: ``constant`` (start), ``linear`` (start -> end), ``exponential`` (start * decay^(i-1))."""
-    kind, start = schedule["kind"], float(schedule["start"])
-    if kind == "constant":
-        betas = [start] * rounds
-    elif kind == "linear":
-        end = float(schedule["end"])
-        betas = [start + (end - start) * (i / (rounds - 1) if rounds > 1 else 0.0) for i in range(rounds)]
-    elif kind == "exponential":
-        betas = [start * float(schedule["decay"]) ** i for i in range(rounds)]
-    else:
-        raise ValueError(f"dagger.beta.kind={kind!r} is not one of constant, linear, exponential")
-    if any(not 0.0 <= b <= 1.0 for b in betas):
-        raise ValueError(f"dagger.beta gives {betas}; every β must lie in [0, 1]")
-    return betas
+    """β for rounds 1..R: ``constant`` (start), ``linear`` (start -> end), ``exponential`` (start * decay^(i-1)).
+
+    ``schedule`` (``dagger.beta``) is checked by the schema (:class:`~carbc.config.schema.BetaConfig`):
+    every value in [0, 1], so every β is a probability.
+    """
+    return BetaConfig.from_mapping(schedule).betas(rounds)
 
 
 class MixturePolicy:
@@ -134,14 +128,12 @@ def takeover_episode(job: tuple) -> dict:
 
     The learner drives and the expert takes over outside the gate's corridor, in
     ``make correct``'s session without a window. Returns the saved run
-    (:attr:`carbc.teach.Teacher.saved`): its takeover episodes and manifest lists.
+    (:attr:`carbc.demos.session.DrivingSession.saved`): its takeover episodes and manifest lists.
     """
-    from carbc.teach import Teacher, make_teach_env  # a pygame window's module: loaded only where it runs
-
     env_cfg, expert_cfg, gate_cfg, learner_run_dir, seed, max_steps = job
     env = make_teach_env(env_cfg["id"], render_mode=None, max_steps=int(max_steps))
     try:
-        teacher = Teacher(
+        teacher = DrivingSession(
             env,
             None,
             max_steps=int(max_steps),
@@ -157,13 +149,12 @@ def takeover_episode(job: tuple) -> dict:
     return teacher.saved[0]
 
 
-FINALS = ("last", "best")
+FINALS = tuple(DAGGER_FINALS)  # last, best
 
 
 def check_final(final: str) -> None:
-    """Refuse a ``dagger.final`` that is not one of :data:`FINALS` (before any round runs)."""
-    if final not in FINALS:
-        raise ValueError(f"dagger.final={final!r} is not one of last, best (the round scored highest on protocol)")
+    """Refuse a ``dagger.final`` that is not one of :data:`FINALS` (the schema's check of the setting)."""
+    choice("dagger.final", final, DAGGER_FINALS)
 
 
 def final_round(record: Mapping, final: str) -> int:
@@ -249,11 +240,9 @@ def _takeover_round(
 def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     """All rounds into ``run_dir``; returns the per-round record (also ``dagger.json``)."""
     run_dir = Path(run_dir)
+    checked = validate_command("dagger", cfg)["dagger"]  # every group, once, before any round runs
     d = cfg.dagger
-    betas = beta_schedule(d.beta, int(d.rounds))  # HG-DAgger (labels=takeover) ignores β: its gate decides
-    check_final(d.get("final", "last"))
-    if d.labels not in ("expert", "takeover"):
-        raise ValueError(f"dagger.labels={d.labels!r} is not one of expert (DAgger), takeover (HG-DAgger)")
+    betas = checked.beta.betas(checked.rounds)  # HG-DAgger (labels=takeover) ignores β: its gate decides
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     expert_cfg = OmegaConf.to_container(cfg.expert, resolve=True)
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
@@ -350,7 +339,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
             (r["labelled_frames"] for r in record["rounds"] if r["score"] >= 0.95 * record["expert_score"]), None
         )
         write_json(run_dir / "dagger.json", record)
-    record["final_round"] = final_round(record, d.get("final", "last"))
+    record["final_round"] = final_round(record, checked.final)
     write_json(run_dir / "dagger.json", record)
     shutil.copyfile(run_dir / f"round_{record['final_round']}" / CHECKPOINT, run_dir / CHECKPOINT)
     from carbc.reports.plots import dagger_curve

@@ -29,6 +29,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from carbc.config import user_errors
+from carbc.config.schema import validate_command
 from carbc.evaluation.episodes import DriverSpec, EpisodeScore, EvaluationError, ExpertSpec, print_scores
 from carbc.evaluation.protocols import evaluate_protocol, expert_reference, protocol_seeds, write_report
 from carbc.learning.checkpoints import CheckpointError
@@ -128,28 +129,21 @@ def write_plots(out_dir: Path, reports: list[dict], traces: list[dict], codec) -
 
 
 def _driver(cfg: DictConfig) -> tuple[DriverSpec, Path, object]:
-    """(driver, output directory, codec or None) from the command line; exits on bad input."""
+    """(driver, output directory, codec or None) from the (checked) command line."""
     expert_cfg = OmegaConf.to_container(cfg.expert, resolve=True)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     if cfg.policy == "expert":
         return ExpertSpec(env_cfg, expert_cfg), Path(HydraConfig.get().runtime.output_dir), None
-    if cfg.policy != "run":
-        raise ValueError(f"policy={cfg.policy!r} is not one of expert, run")
-    if not cfg.run_dir:
-        raise ValueError("policy=run needs run_dir=<training run directory>")
     codec = load_policy(str(cfg.run_dir))[0].codec  # fails here, with one sentence, not in a worker
     return RunSpec(str(cfg.run_dir), expert_cfg), Path(cfg.run_dir), codec
 
 
 def run(cfg: DictConfig) -> list[dict]:
     """Evaluate on ``protocol`` (and ``benchmark``); write reports, plots and videos."""
+    validate_command("evaluate", cfg)  # every group (policy, protocols' names, video, ...) before any episode
     driver, out_dir, codec = _driver(cfg)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     protocols = [OmegaConf.to_container(p, resolve=True) for p in (cfg.protocol, cfg.get("benchmark")) if p]
-    if len({p["name"] for p in protocols}) < len(protocols):
-        raise ValueError(
-            f"protocol and benchmark are both named {protocols[0]['name']!r}; give benchmark=null or another benchmark"
-        )
     _video_seeds(
         {"protocol": protocols[0], "episodes": [{"seed": s, "reward": 0} for s in protocol_seeds(protocols[0])]},
         cfg.video.episodes or [],

@@ -38,6 +38,7 @@ from torchrl.modules import set_recurrent_mode
 from tqdm.auto import tqdm
 
 from carbc.config import user_errors
+from carbc.config.schema import validate_command
 from carbc.demos.collection import obtain_store
 from carbc.demos.store import DemoDataError, DemoStore, package_versions
 from carbc.evaluation.episodes import print_scores
@@ -46,7 +47,7 @@ from carbc.files import write_json
 from carbc.learning.averaging import WeightAverage
 from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import LAST, CheckpointError
-from carbc.learning.loggers import close_logger, make_logger
+from carbc.learning.loggers import check_logger, close_logger, make_logger
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import RunSpec, make_policy
 from carbc.learning.rows import drop_history
@@ -54,8 +55,6 @@ from carbc.learning.trainer import (
     RunState,
     StopAfterStep,
     TrainingInterrupted,
-    check_config,
-    checkpoint_keep,
     git_state,
     history_dropout,
     machine_state,
@@ -70,7 +69,8 @@ __all__ = ["main", "run_training"]
 
 def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     """Train one policy into ``run_dir``; returns a summary (scores included)."""
-    check_config(cfg)
+    validate_command("train", cfg)  # every group's types and ranges: one sentence before anything is written
+    check_logger(cfg.logger)  # its package is installed
     torch.manual_seed(int(cfg.seed))
     torch.set_num_threads(int(cfg.train.threads))
     started = time.perf_counter()
@@ -84,13 +84,13 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     policy.network.to(device)
     loss = CloningLoss(policy.scores_module, policy.codec, weight=data.loss_weight).to(device)
     optimizer, scheduler = make_optimizer(cfg, policy.network)
-    decay = float(cfg.train.get("ema_decay", 0.0))
+    decay = float(cfg.train.ema_decay)
     average = WeightAverage(policy.network, decay) if decay > 0 else None
     logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     info = {"git": git_state(), "machine": machine_state(), "versions": package_versions(), "data": data.manifest()}
     write_json(run_dir / "run_info.json", info)
     config = OmegaConf.to_container(cfg, resolve=True)
-    keep = checkpoint_keep(cfg)
+    keep = cfg.train.checkpoint
     selection = selection_protocol(cfg) if keep == "driving" else None
     workers = worker_count(cfg.workers)  # evaluation processes: the selection's and the final protocol's
     run = RunState(run_dir, policy, optimizer, scheduler, generator, config, info, keep=keep, average=average)

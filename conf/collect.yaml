@@ -1,6 +1,7 @@
 # `make demos` / `python -m carbc.collect`: record expert episodes, or import a
 # course-format folder, into a demonstration store at ${paths.demos_dir}/${name}.
 defaults:
+  - seeds                 # every seed range (conf/seeds.yaml), as ${seeds.<use>}
   - env: default
   - expert: default
   - paths: default
@@ -11,7 +12,7 @@ source: expert          # expert | folder | minari
 path: null              # source=folder: the folder of observation_%05d.npy / action_%05d.npy
 dataset: null           # source=minari: a local Minari dataset id (in MINARI_DATASETS_PATH, default ~/.minari/datasets)
 episodes: 20            # source=expert: number of episodes
-first_seed: 100000      # episode i has seed first_seed + i (disjoint from course and benchmark seeds)
+first_seed: ${seeds.demonstrations.first}  # episode i has seed first_seed + i (conf/seeds.yaml: disjoint from every other range)
 max_steps: 1000         # per episode (it also ends at lap completion or leaving the playfield)
 noise:                  # source=expert, DART: noise on the executed steering while recording; labels stay the expert's clean actions
   steer: 0.1            # its standard deviation (0: none, clean demonstrations); the default is what `make train` records

@@ -1,5 +1,6 @@
 # `python -m carbc.evaluate`: score a driver on `protocol` and `benchmark` (conf/protocol/).
 defaults:
+  - seeds                 # every seed range (conf/seeds.yaml), as ${seeds.<use>}
   - env: default
   - expert: default
   - protocol: leaderboard

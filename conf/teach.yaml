@@ -6,6 +6,7 @@
 # Keys: LEFT / RIGHT steer -1 / +1, UP gas 0.5, DOWN brake 0.8 (all held),
 # TAB save the run (and start a new track), SPACE new track (discard the run), ESC quit.
 defaults:
+  - seeds                 # every seed range (conf/seeds.yaml), as ${seeds.<use>}
   - env: default
   - expert: default      # teacher=expert only
   - gate: default        # teacher=expert only

@@ -2,6 +2,7 @@
 # -> checkpoint -> course leaderboard score. Every choice below is a config group.
 defaults:
   - _self_              # first: groups and experiment recipes override these values
+  - seeds               # every seed range (conf/seeds.yaml), as ${seeds.<use>}
   - env: default
   - expert: default
   - data: default

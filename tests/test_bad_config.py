@@ -1,18 +1,20 @@
-"""Issue 7: a bad configuration ends in one sentence naming the value and what to do.
+"""A bad configuration ends in one sentence naming the value and what to do.
 
 Exit code != 0, no Traceback, nothing half-written. The command line is run only where
 the exit code and the one-line form must be proven (one case per way an error reaches
 ``main``: a Hydra composition error, a ``ValueError``, a head's ``ValueError`` that Hydra's
-``instantiate`` would wrap, a ``CheckpointError``); every other case runs
-:func:`carbc.train.run_training` in-process, where the same exceptions surface before
-``main`` turns them into ``error: <message>`` and exit code 2.
+``instantiate`` would wrap, a ``CheckpointError``; and collect's schema error); every other
+case runs :func:`carbc.train.run_training` in-process, where the same exceptions surface
+before ``main`` turns them into ``error: <message>`` and exit code 2, or the schema's
+check of a command's config (:func:`carbc.config.schema.validate_command`, what every
+command runs first) directly.
 
 Decided here:
 
 * a class set where two classes have the same flags (e.g. a duplicated action) is
   refused for training: the later class could never be a target (argmin takes the
   first), so its output would never be trained. Loading an old checkpoint with such a
-  head still works (only :func:`~carbc.learning.trainer.check_config` refuses it);
+  head still works (only the train command's schema check refuses it: ``check_trainable``);
 * ``resume=true`` on a run directory without ``last.pt`` trains from step 1 and says so:
   the first start of a job that a cluster may requeue has nothing to resume yet.
 """
@@ -27,6 +29,7 @@ import pytest
 from hydra.errors import MissingConfigException
 
 from carbc.config import compose_config
+from carbc.config.schema import ConfigError, validate_command, validate_group, whole_number
 from carbc.evaluate import run as run_evaluation
 from carbc.learning.checkpoints import LAST, CheckpointError
 from carbc.train import run_training
@@ -213,6 +216,100 @@ def test_evaluate_a_missing_run_directory(tmp_path):
     with pytest.raises(ValueError, match=r"^policy=run needs run_dir=<training run directory>$"):
         run_evaluation(compose_config("evaluate", ["policy=run", f"paths.root_dir='{tmp_path}'"]))
     assert not list(tmp_path.iterdir())
+
+
+# ---------------------------------------------------------------- the schema: every command, every group, once
+
+
+def test_collect_refuses_a_bad_config_on_the_command_line(tmp_path):
+    """collect composes with carbc's resolvers (it imports carbc.config) and ends a schema error in one line."""
+    args = ["source=tape", f"paths.root_dir='{tmp_path}'"]
+    done = subprocess.run([sys.executable, "-m", "carbc.collect", *args], capture_output=True, text=True, timeout=300)
+    assert _one_sentence(done, "source='tape'") == "error: source='tape' is not one of expert, folder, minari"
+    assert not (tmp_path / "experiments" / "demos").exists()
+
+
+@pytest.mark.parametrize(
+    "command, overrides, expected",
+    [
+        ("train", ["expert.steer_rate=0"], "expert.steer_rate=0 must be a number > 0"),
+        ("train", ["expert.line_iterations=2.5"], "expert.line_iterations=2.5 must be a whole number >= 0"),
+        ("train", ["env.mask_score=maybe"], "env.mask_score='maybe' must be true or false"),
+        (
+            "train",
+            ["env.color=sepia"],
+            "env.color='sepia' is not one of rgb, gray; pick env.color=rgb or env.color=gray",
+        ),
+        ("train", ["data.noise.pedal_delay=2.5"], "data.noise.pedal_delay=2.5 must be a whole number of steps >= 0"),
+        ("train", ["data.noise.stop_min_steer=1.5"], "data.noise.stop_min_steer=1.5 must be a number in [0, 1)"),
+        ("train", ["data.balance=even"], "data.balance='even' is not one of none, class_weights, sampler"),
+        ("train", ["data.val_from=other"], "data.val_from='other' is not one of all (every store), store (data"),
+        ("train", ["augmentation.random=[blur]"], "augmentation.random=['blur'] names ['blur']; known: colour"),
+        ("train", ["train.keyframe_weight=-1"], "train.keyframe_weight=-1 must be a number >= 0"),
+        ("train", ["train.sequence_length=0"], "train.sequence_length=0 must be a whole number >= 1"),
+        ("train", ["protocol.name=../../etc"], "protocol.name='../../etc' must be a plain name"),
+        ("train", ["protocol.max_steps=0"], "protocol.max_steps=0 must be a whole number >= 1"),
+        ("train", ["protocol.seeds=[1000,-1]"], "protocol.seeds[1]=-1 must be a whole number >= 0"),
+        ("train", ["seeds.tests.first=1000"], "seeds.validation and seeds.tests share seed 1000"),
+        ("train", ["seed=1.5"], "seed=1.5 must be a whole number"),
+        ("train", ["resume=maybe"], "resume='maybe' must be true or false"),
+        ("dagger", ["dagger.labels=robots"], "dagger.labels='robots' is not one of expert (DAgger), takeover (HG"),
+        ("dagger", ["dagger.final=first"], "dagger.final='first' is not one of last, best (the round scored"),
+        ("dagger", ["dagger.rounds=-1"], "dagger.rounds=-1 must be a whole number >= 0"),
+        ("dagger", ["dagger.beta.kind=cosine"], "dagger.beta.kind='cosine' is not one of constant, linear, expon"),
+        ("dagger", ["dagger.beta.start=1.5"], "dagger.beta.start=1.5 must be a number in [0, 1]"),
+        ("dagger", ["gate.leave=5"], "gate.leave=5 must lie in (0, gate.enter=3]"),
+        ("dagger", ["gate.min_steps=0"], "gate.min_steps=0 must be a whole number >= 1"),
+        ("evaluate", ["policy=robot"], "policy='robot' is not one of expert, run"),
+        ("evaluate", ["policy=run"], "policy=run needs run_dir=<training run directory>"),
+        ("evaluate", ["protocol@benchmark=leaderboard"], "protocol and benchmark are both named 'leaderboard'"),
+        ("evaluate", ["video.fps=0"], "video.fps=0 must be a whole number >= 1"),
+        ("evaluate", ["video.format=avi"], "video.format='avi' is not one of mp4, gif"),
+        ("evaluate", ["video.episodes=[median]"], "video.episodes[0]='median' is neither best, worst nor a seed"),
+        ("evaluate", ["workers=0"], "workers=0 must be auto (the cores available) or a whole number >= 1"),
+        ("collect", ["source=folder"], "source=folder needs path=<folder of observation_%05d.npy"),
+        ("collect", ["episodes=0"], "episodes=0 must be a whole number >= 1"),
+        ("collect", ["noise.stop_every=0.5"], "noise.stop_every=0.5: give the mean steps between forced stops"),
+        ("teach", ["mode=drive"], "mode='drive' is not one of record (you drive), correct (a policy drives"),
+        ("teach", ["teacher=robot"], "teacher='robot' is not one of human (the arrow keys), expert (scripted)"),
+        ("teach", ["teacher=expert"], "run_dir= and teacher= are for mode=correct"),
+        ("teach", ["mode=correct"], "mode=correct needs run_dir=<a training run directory>"),
+        ("teach", ["window=false"], "window=false needs teacher=expert (mode=correct)"),
+        ("teach", ["runs=0"], "runs=0 must be a whole number >= 1"),
+        ("teach", ["fps=0"], "fps=0 must be a whole number >= 1"),
+    ],
+)
+def test_every_command_checks_its_whole_config_first(command, overrides, expected):
+    """One sentence naming the key, before anything runs: what each command's first line does."""
+    with pytest.raises(ConfigError) as caught:
+        validate_command(command, compose_config(command, overrides))
+    message = str(caught.value)
+    assert message.startswith(expected) and "\n" not in message, message
+
+
+def test_a_group_read_back_from_disk_is_checked_by_the_same_schema():
+    """validate_group: what a checkpoint's or a manifest's config goes through (the head and network: the registry)."""
+    env = {"id": "CarRacing-v3", "color": "gray", "mask_score": True, "frame_stack": 0}
+    with pytest.raises(ConfigError, match=r"^env.frame_stack=0 must be >= 1 \(1 = no stacking\)$"):
+        validate_group("env", env)
+    assert validate_group("env", {**env, "frame_stack": 2}).frame_stack == 2  # older runs: no max_steps, no mask
+    with pytest.raises(ConfigError, match=r"^unknown expert option\(s\) \['look_ahead'\]"):
+        validate_group("expert", {"look_ahead": 3})
+    with pytest.raises(ValueError, match=r"head._target_='os.system' is refused"):
+        validate_group("head", {"_target_": "os.system"})
+    with pytest.raises(ValueError, match=r"network._target_="):
+        validate_group("network", {"_target_": "builtins.eval"})
+    with pytest.raises(KeyError, match="no schema for config group 'logger'"):
+        validate_group("logger", {})
+
+
+@pytest.mark.parametrize("value", [True, 1.0, "2", -1, None])
+def test_one_helper_for_a_whole_number_that_is_not_a_bool(value):
+    with pytest.raises(ConfigError, match=rf"^k={value} must be a whole number >= 0$"):
+        whole_number("k", value, 0)
+    assert whole_number("k", 7, 0, 9) == 7
+    with pytest.raises(ConfigError, match=r"^k=10 must be a whole number from 0 to 9$"):
+        whole_number("k", 10, 0, 9)
 
 
 # ---------------------------------------------------------------- resume without last.pt; init_from another network

@@ -18,12 +18,13 @@ import torch
 
 from carbc.config import compose_config
 from carbc.dagger import run_dagger
+from carbc.demos.keyboard import Teacher
+from carbc.demos.session import make_teach_env, takeover_spans
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.learning.checkpoints import CHECKPOINT
 from carbc.learning.policy import load_driver
 from carbc.sim.expert import REAR_AXLE, ScriptedExpert
 from carbc.sim.takeover import ExpertTakeover, Gate
-from carbc.teach import Teacher, make_teach_env, takeover_spans
 from tests.conftest import VALIDATION_SEED
 from tests.test_teach import HEADLESS, press, release, replay
 from tests.tiny import TINY, train_tiny

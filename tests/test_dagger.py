@@ -17,9 +17,9 @@ from tensordict import TensorDict
 from carbc.config import compose_config
 from carbc.dagger import MixturePolicy, beta_schedule, dagger_episode, final_round, run_dagger
 from carbc.demos.store import FRAME_KEYS, DemoStore
+from carbc.evaluation.protocols import protocol_seeds
 from carbc.learning.checkpoints import CHECKPOINT
 from carbc.learning.policy import load_driver
-from carbc.reports.scoring import protocol_seeds
 from carbc.sim.expert import ScriptedExpert
 from tests.tiny import TINY, train_tiny
 

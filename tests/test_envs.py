@@ -36,16 +36,16 @@ def test_reset_seed_gives_gymnasiums_episode(env_cfg, seed):
     td = env.reset(seed=seed)
     plain = gym.make("CarRacing-v3")
     frame, _ = plain.reset(seed=seed)
-    assert env.base_env._env.unwrapped.track == plain.unwrapped.track
+    assert env.base_env.unwrapped.track == plain.unwrapped.track
     assert np.array_equal(td["pixels"].numpy(), frame)
 
 
 def test_different_seeds_give_different_tracks(env_cfg):
     env = make_env(env_cfg)
     env.reset(seed=SEEDS[0])
-    first = list(env.base_env._env.unwrapped.track)
+    first = list(env.base_env.unwrapped.track)
     env.reset(seed=SEEDS[1])
-    assert env.base_env._env.unwrapped.track != first
+    assert env.base_env.unwrapped.track != first
 
 
 @pytest.mark.parametrize(

@@ -168,7 +168,8 @@ def test_delayed_pedals_drive_the_real_car_late_and_label_it_on_time(env_cfg, ex
 
 
 def test_stores_with_stops_record_them_and_bad_stops_are_refused():
-    from carbc.demos.collection import DemoDataError, recording_noise
+    from carbc.config.schema import ConfigError
+    from carbc.demos.collection import recording_noise
 
     assert recording_noise(NOISE) == NOISE  # stores recorded before stops keep their manifests
     assert recording_noise({"steer": 0.0, "stop_every": 400}) == {
@@ -181,15 +182,15 @@ def test_stores_with_stops_record_them_and_bad_stops_are_refused():
     assert recording_noise({"steer": 0.0, "pedal_delay": 3}) == {"steer": 0.0, "correlation": 0.0, "pedal_delay": 3}
     assert recording_noise({**NOISE, "pedal_delay": 0}) == NOISE
     for bad in (2.5, -1, "3"):
-        with pytest.raises(DemoDataError, match="pedal_delay"):
+        with pytest.raises(ConfigError, match="pedal_delay"):
             recording_noise({"pedal_delay": bad})
     bends = {**NOISE, "stop_every": 35, "stop_steps": 30, "stop_min_steer": 0.3}
     assert recording_noise(bends) == {**NOISE, "stop_every": 35.0, "stop_steps": 30, "stop_min_steer": 0.3}
     anywhere = recording_noise({**bends, "stop_min_steer": 0})
     assert "stop_min_steer" not in anywhere  # the stops-anywhere stores keep their manifests
     for bad in (1.5, -0.2, "0.3"):
-        with pytest.raises(DemoDataError, match="stop_min_steer"):
+        with pytest.raises(ConfigError, match="stop_min_steer"):
             recording_noise({**bends, "stop_min_steer": bad})
     for bad in ({"stop_every": 0.5}, {"stop_every": 400, "stop_steps": 0}, {"stop_every": 400, "stop_steps": 2.5}):
-        with pytest.raises(DemoDataError, match="stop_every"):
+        with pytest.raises(ConfigError, match="stop_every"):
             recording_noise(bad)

@@ -96,7 +96,7 @@ def test_the_mixture_keeps_two_modes_where_mse_averages_them(over):
 def test_the_steering_mixture_with_pedals_by_cross_entropy():
     """``over="steer"``: a 1-D mixture's NLL plus the pedals' BCE or MSE; the pedals decode as their sigmoids."""
     torch.manual_seed(2)
-    codec = MixtureCodec(components=3, min_std=0.05, over="steer", pedals="bce")
+    codec = MixtureCodec(components=3, min_std=0.05, over="steer", pedals="bce", pedal_weight=1.0)
     assert codec.num_outputs == 11
     scores = torch.randn(6, 11)
     actions = torch.stack([torch.rand(6) * 2 - 1, (torch.rand(6) > 0.5).float(), 0.8 * (torch.rand(6) > 0.7)], -1)
@@ -203,7 +203,7 @@ def test_sampled_actions_stay_in_the_action_box(over):
     ],
 )
 def test_bad_mixture_options_are_one_sentence(option, value, match):
-    cfg = {"_target_": "carbc.learning.codecs.MixtureCodec", option: value}
+    cfg = {"_target_": "carbc.learning.codecs.MixtureCodec", "over": "steer", option: value}  # over: no default
     with pytest.raises(ValueError, match=match):
         build_codec(cfg)
 

@@ -275,7 +275,7 @@ def test_pedals_from_the_frame_train_and_drive_as_they_roll_out(store_path, tmp_
 
 @pytest.mark.parametrize("window", [0, -2, True, 2.5, "16"])
 def test_window_must_be_a_positive_frame_count(window):
-    with pytest.raises(ValueError, match=rf"network window={window}: give a number of frames >= 1"):
+    with pytest.raises(ValueError, match=rf"^network.window={window} must be a number of frames >= 1"):
         RecurrentPolicyNet(1, 3, window=window, channels=[4], kernels=[5], strides=[8])
 
 

@@ -314,7 +314,7 @@ def test_every_search_config_composes(name):
     assert cfg.hydra.sweeper._target_ == SWEEPERS[name]
     get_class(cfg.hydra.sweeper._target_)
     assert str(cfg.hydra.mode) == "RunMode.MULTIRUN" and cfg.task_name == "hparams_search"
-    assert cfg.protocol.name == "validation"  # tuned on validation seeds, never the course's
+    assert cfg.protocol.name == "validation10"  # tuned on validation seeds, never the course's
     assert cfg.hydra.sweeper.direction == "maximize" and cfg.hydra.sweeper.sampler.seed is not None
     parser = OverridesParser.create()
     for key, value in cfg.hydra.sweeper.params.items():

@@ -14,9 +14,11 @@ import pygame
 import pytest
 import torch
 
+from carbc.config.seeds import course_seeds
 from carbc.demos.course_format import read_folder
+from carbc.demos.keyboard import Teacher
+from carbc.demos.session import EXPORT_MARKER, make_teach_env
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
-from carbc.teach import EXPORT_MARKER, Teacher, course_seeds, make_teach_env
 
 SEED = 700000  # test seeds are 700000+, disjoint from the course and every carbc seed list
 UP, DOWN, LEFT, RIGHT = pygame.K_UP, pygame.K_DOWN, pygame.K_LEFT, pygame.K_RIGHT

@@ -7,10 +7,11 @@ from pathlib import Path
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from carbc.learning.checkpoints import LAST
 from carbc.learning.policy import Policy
-from carbc.learning.trainer import RunState, driving_score
+from carbc.learning.trainer import RunState, driving_score, training_device
 from tests.tiny import TINY, train_tiny
 
 _train = train_tiny
@@ -73,19 +74,22 @@ def test_too_few_episodes_validate_on_the_last_frames_of_each_run(store_path, tm
     assert data["train_episodes"] == [0, 1] and data["val_episodes"] == [2, 3]  # the two runs' tails
 
 
-def test_train_device_cpu_is_the_bit_identical_default_here(store_path, tmp_path):
-    """``train.device=auto`` is the CPU on a machine without a GPU; ``deterministic`` changes nothing there."""
-    if torch.cuda.is_available():
-        pytest.skip("auto picks the GPU here")
-    _train(store_path, tmp_path / "auto")
+def test_train_device_auto_is_cuda_exactly_when_torch_sees_a_gpu(monkeypatch):
+    cfg = OmegaConf.create({"train": {"device": "auto", "deterministic": False}})
+    for seen, expected in ((True, "cuda"), (False, "cpu")):
+        monkeypatch.setattr(torch.cuda, "is_available", lambda seen=seen: seen)
+        assert training_device(cfg) == torch.device(expected)
+
+
+def test_deterministic_algorithms_change_nothing_on_the_cpu(store_path, tmp_path):
+    """``train.deterministic=true`` costs nothing here: CPU training is bit-reproducible either way."""
     _train(store_path, tmp_path / "cpu", "train.device=cpu")
     try:
         _train(store_path, tmp_path / "deterministic", "train.device=cpu", "train.deterministic=true")
     finally:
         torch.use_deterministic_algorithms(False)
-    auto = _weights(tmp_path / "auto")
-    for other in ("cpu", "deterministic"):
-        assert all(torch.equal(auto[k], v) for k, v in _weights(tmp_path / other).items()), other
+    cpu = _weights(tmp_path / "cpu")
+    assert all(torch.equal(cpu[k], v) for k, v in _weights(tmp_path / "deterministic").items())
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")

@@ -7,7 +7,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from carbc.demos.store import episode_frames
+from carbc.demos.store import DemoStore, episode_frames
 from carbc.learning.augment import (
     AUGMENTATIONS,
     RandomColour,
@@ -17,14 +17,10 @@ from carbc.learning.augment import (
     mirror_dashboards_,
     mirror_frames,
 )
-from carbc.learning.training_data import (
-    StackedObservation,
-    build_rows,
-    keyframe_weights,
-    make_buffer,
-    split_episodes,
-    split_tails,
-)
+from carbc.learning.buffers import make_buffer
+from carbc.learning.observations import StackedObservation
+from carbc.learning.rows import build_rows, keyframe_weights
+from carbc.learning.splits import split_episodes, split_tails
 from carbc.sim.env import make_env, observation_transforms
 from carbc.sim.transforms import ABS_COLUMNS, read_sensors
 from tests.conftest import VALIDATION_SEED
@@ -180,6 +176,28 @@ def test_shift_keeps_the_dashboard():
     assert torch.equal(out[..., 84:, :], obs[..., 84:, :])
 
 
+def _shift_one_by_one(obs: torch.Tensor, pixels: int, generator: torch.Generator) -> torch.Tensor:
+    """RandomShift as it was: the same draws, then each sample's road cut from its replicate-padded copy."""
+    flat = obs.reshape(-1, *obs.shape[-3:])
+    padded = torch.nn.functional.pad(flat[..., :84, :], (pixels,) * 4, mode="replicate")
+    shifts = torch.randint(0, 2 * pixels + 1, (flat.shape[0], 2), generator=generator)
+    out = flat.clone()
+    for i, (dy, dx) in enumerate(shifts.tolist()):
+        out[i, :, :84, :] = padded[i, :, dy : dy + 84, dx : dx + flat.shape[-1]]
+    return out.reshape(obs.shape)
+
+
+@pytest.mark.parametrize("pixels, shape", [(4, (7, 2, 96, 96)), (1, (3, 5, 1, 96, 96)), (6, (1, 96, 96))])
+def test_the_batched_shift_equals_the_per_sample_one(pixels, shape):
+    obs = torch.rand(shape, generator=torch.Generator().manual_seed(3))
+    transform = RandomShift(pixels=pixels, generator=torch.Generator().manual_seed(5))
+    reference = torch.Generator().manual_seed(5)
+    for _ in range(3):  # both generators move on alike
+        got = transform(TensorDict(observation=obs.clone(), batch_size=shape[:-3]))["observation"]
+        assert torch.equal(got, _shift_one_by_one(obs, pixels, reference))
+    assert torch.equal(transform.generator.get_state(), reference.get_state())
+
+
 def test_split_is_by_episode():
     train, val = split_episodes(range(10), 2)
     assert train == list(range(8)) and val == [8, 9]
@@ -285,15 +303,15 @@ def test_training_data_reads_frames_from_the_store_and_trains_as_the_image_cache
     from tensordict import MemoryMappedTensor
 
     from carbc.config import compose_config
+    from carbc.learning.buffers import make_training_data
     from carbc.learning.policy import make_policy
-    from carbc.learning.training_data import make_training_data
     from tests.tiny import TINY
 
     batches = {}
     for cache in (False, True):
         cfg = compose_config("train", [*TINY, f"data.store={store_path}", f"data.image_cache={cache}"])
         torch.manual_seed(0)
-        data = make_training_data(cfg, make_policy(cfg), torch.Generator().manual_seed(0))
+        data = make_training_data(cfg, [DemoStore.load(store_path)], make_policy(cfg), torch.Generator().manual_seed(0))
         stack = data.buffer.transform[0]
         assert "pixels" not in data.buffer.storage[:].keys()
         if cache:
@@ -307,8 +325,10 @@ def test_training_data_reads_frames_from_the_store_and_trains_as_the_image_cache
         assert torch.equal(plain["observation"], cached["observation"])
         assert torch.equal(plain["sensors"], cached["sensors"])
         assert torch.equal(plain["action"], cached["action"])
-    cfg = compose_config("train", [*TINY, f"data.store={store_path}", "train.keyframe_weight=1"])
-    data = make_training_data(cfg, make_policy(cfg), torch.Generator().manual_seed(0))
+    # data.store=null names an expert store that does not exist: building the buffer never collects it
+    cfg = compose_config("train", [*TINY, f"paths.root_dir='{tmp_path}'", "train.keyframe_weight=1"])
+    data = make_training_data(cfg, [DemoStore.load(store_path)], make_policy(cfg), torch.Generator().manual_seed(0))
+    assert data.manifest()["store"] == str(store_path) and not (tmp_path / "experiments").exists()
     rows = data.buffer.storage[:]
     torch.testing.assert_close(rows["sample_weight"], keyframe_weights(rows, 1.0))
     assert data.buffer.sample()["sample_weight"].shape == (int(cfg.train.batch_size),)

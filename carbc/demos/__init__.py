@@ -1,1 +1,1 @@
-"""Demonstrations: the store on disk, the course folder format, expert collection."""
+"""Demonstrations: the store on disk, the course folder format, expert collection, driving sessions."""

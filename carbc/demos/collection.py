@@ -22,6 +22,7 @@ import torch
 from filelock import FileLock, Timeout
 from omegaconf import DictConfig, OmegaConf
 
+from carbc.config.schema import NoiseConfig
 from carbc.demos.store import (
     DemoDataError,
     DemoStore,
@@ -30,7 +31,7 @@ from carbc.demos.store import (
     package_versions,
     save_episode,
 )
-from carbc.sim.expert import STOP_STEPS, expert_rollout
+from carbc.sim.expert import expert_rollout
 from carbc.sim.workers import map_episodes, worker_count
 
 __all__ = [
@@ -155,33 +156,19 @@ def recording_noise(noise) -> dict | None:
     """The recording noise of a ``noise`` config node, or ``None`` for none: DART's steering noise
     (``steer``, ``correlation``), delayed pedals (``pedal_delay``) and forced stops (``stop_every``,
     ``stop_steps``, ``stop_min_steer``); all but the first are recorded only when set, so older
-    stores keep their manifests."""
+    stores keep their manifests. The node is checked by the schema
+    (:class:`~carbc.config.schema.NoiseConfig`: a bad value is a ``ConfigError`` naming its key)."""
     noise = OmegaConf.to_container(noise, resolve=True) if isinstance(noise, DictConfig) else dict(noise or {})
-    steer, stop_every = float(noise.get("steer", 0.0)), float(noise.get("stop_every", 0) or 0)
-    pedal_delay = noise.get("pedal_delay", 0) or 0
-    if not steer and not stop_every and not pedal_delay:
+    checked = NoiseConfig.from_mapping({key: value for key, value in noise.items() if value is not None})
+    if not checked.steer and not checked.stop_every and not checked.pedal_delay:
         return None
-    recorded = {"steer": steer, "correlation": float(noise.get("correlation", 0.0))}
-    if pedal_delay:
-        if not (type(pedal_delay) is int and pedal_delay >= 1):
-            raise DemoDataError(
-                f"noise.pedal_delay={pedal_delay!r}: give the pedals' lag in steps (a whole number >= 1; 0 for none)"
-            )
-        recorded["pedal_delay"] = pedal_delay
-    if stop_every:
-        recorded |= {"stop_every": stop_every, "stop_steps": noise.get("stop_steps", STOP_STEPS)}
-        if stop_every < 1 or not (type(recorded["stop_steps"]) is int and recorded["stop_steps"] >= 1):
-            raise DemoDataError(
-                f"noise.stop_every={stop_every:g} and noise.stop_steps={recorded['stop_steps']!r}: give the mean steps "
-                "between forced stops (>= 1; 0 for none) and each stop's length in steps (a whole number >= 1)"
-            )
-        min_steer = noise.get("stop_min_steer", 0.0) or 0.0
-        if min_steer:
-            if not (isinstance(min_steer, (int, float)) and not isinstance(min_steer, bool) and 0 < min_steer < 1):
-                raise DemoDataError(
-                    f"noise.stop_min_steer={min_steer!r}: give the steering a stop needs to start, in [0, 1)"
-                )
-            recorded["stop_min_steer"] = float(min_steer)
+    recorded = {"steer": checked.steer, "correlation": checked.correlation}
+    if checked.pedal_delay:
+        recorded["pedal_delay"] = checked.pedal_delay
+    if checked.stop_every:
+        recorded |= {"stop_every": float(checked.stop_every), "stop_steps": checked.stop_steps}
+        if checked.stop_min_steer:
+            recorded["stop_min_steer"] = float(checked.stop_min_steer)
     return recorded
 
 

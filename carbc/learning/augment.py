@@ -189,7 +189,9 @@ class RandomColour(_ObservationAugmentation):
 class RandomShift(_ObservationAugmentation):
     """Shift the road part (rows 0-83) by up to ``pixels`` in x and y (edges repeat).
 
-    The dashboard stays in place, so the sensors it shows are unchanged.
+    The dashboard stays in place, so the sensors it shows are unchanged. One gather for the
+    whole batch: each sample's road rows and columns, shifted and clamped to the road's edges
+    (what replicate padding repeats), index its pixels.
     """
 
     def __init__(self, pixels: int = 4, **kwargs):
@@ -200,14 +202,14 @@ class RandomShift(_ObservationAugmentation):
         if self.pixels <= 0:
             return obs
         flat = obs.reshape(-1, *obs.shape[-3:])
-        road = flat[..., :STRIP_TOP, :]
-        p = self.pixels
-        padded = torch.nn.functional.pad(road, (p, p, p, p), mode="replicate")
-        shifts = torch.randint(0, 2 * p + 1, (flat.shape[0], 2), generator=self.generator)
-        out = flat.clone()
-        for i, (dy, dx) in enumerate(shifts.tolist()):
-            out[i, :, :STRIP_TOP, :] = padded[i, :, dy : dy + STRIP_TOP, dx : dx + flat.shape[-1]]
-        return out.reshape(obs.shape)
+        samples, channels, width = flat.shape[0], flat.shape[-3], flat.shape[-1]
+        shifts = torch.randint(0, 2 * self.pixels + 1, (samples, 2), generator=self.generator).to(obs.device)
+        shifts = shifts - self.pixels  # [dy, dx] per sample, in -pixels..pixels
+        rows = (torch.arange(STRIP_TOP, device=obs.device) + shifts[:, :1]).clamp(0, STRIP_TOP - 1)  # [N, 84]
+        cols = (torch.arange(width, device=obs.device) + shifts[:, 1:]).clamp(0, width - 1)  # [N, W]
+        source = (rows[:, :, None] * width + cols[:, None, :]).reshape(samples, 1, -1)  # flat road positions
+        road = flat.flatten(-2).gather(-1, source.expand(samples, channels, -1)).unflatten(-1, (STRIP_TOP, width))
+        return torch.cat([road, flat[..., STRIP_TOP:, :]], dim=-2).reshape(obs.shape)
 
 
 class RandomNoise(_ObservationAugmentation):

@@ -3,15 +3,17 @@
 The weights after the last gradient step are one noisy draw around where training is
 heading; their running average is a smoother policy (Polyak averaging, as TD3's target
 networks, DrQ and diffusion policies keep). :class:`WeightAverage` keeps the average
-beside the network: :meth:`update` after each optimiser step, :meth:`applied` swaps it in
-for a validation, :attr:`weights` is what ``checkpoint.pt`` stores, and :meth:`state_dict`
-rides in ``last.pt`` so that ``resume=true`` continues it exactly.
+beside the network in PyTorch's ``torch.optim.swa_utils.AveragedModel`` (buffers
+included, ``use_buffers=True``): :meth:`update` after each optimiser step, :meth:`applied`
+swaps it in for a validation, :attr:`weights` is what ``checkpoint.pt`` stores, and
+:meth:`state_dict` rides in ``last.pt`` so that ``resume=true`` continues it exactly.
 
 Early on the decay is ``min(decay, (1 + n) / (10 + n))`` after ``n`` updates (TensorFlow's
 ``ExponentialMovingAverage(num_updates=...)``), so the random initial weights fade out
-within the first few hundred steps instead of lingering. Float tensors (weights, batch
-norm's running statistics) are averaged; integer buffers (batch norm's step count) are
-copied from the network.
+within the first few hundred steps instead of lingering: each update averages with
+``get_ema_multi_avg_fn`` of that decay. Float tensors (weights, batch norm's running
+statistics) are averaged; integer buffers (batch norm's step count) are copied from the
+network.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 __all__ = ["WeightAverage", "check_decay"]
 
@@ -32,28 +35,38 @@ def check_decay(decay) -> float:
 
 
 class WeightAverage:
-    """The exponential moving average of ``network``'s state dict, starting from its current weights."""
+    """The exponential moving average of ``network``'s weights and buffers, starting from its current ones."""
 
     def __init__(self, network: torch.nn.Module, decay: float):
         self.decay = check_decay(decay)
-        self.updates = 0
-        self.weights = {key: value.detach().clone() for key, value in network.state_dict().items()}
+        self.model = AveragedModel(network, multi_avg_fn=self._average, use_buffers=True).requires_grad_(False)
+        self.model.update_parameters(network)  # the first update copies: the average starts at the network
+
+    @property
+    def updates(self) -> int:
+        """Updates since the start (the copy at construction is ``AveragedModel``'s first)."""
+        return int(self.model.n_averaged) - 1
+
+    @property
+    def weights(self) -> dict[str, torch.Tensor]:
+        """The average as the network's state dict (the tensors themselves, not copies)."""
+        return self.model.module.state_dict()
 
     def current_decay(self) -> float:
         """The decay the next :meth:`update` uses: ``decay``, smaller over the first updates."""
         return min(self.decay, (1 + self.updates) / (10 + self.updates))
 
-    @torch.no_grad()
+    def _average(self, averages: list[torch.Tensor], values: list[torch.Tensor], n_averaged) -> None:
+        """``AveragedModel``'s ``multi_avg_fn``, for one group of tensors of a dtype and device."""
+        if averages[0].is_floating_point():
+            get_ema_multi_avg_fn(self.current_decay())(averages, values, n_averaged)
+        else:  # integer buffers (batch norm's step count): an average of counts is no count
+            for average, value in zip(averages, values, strict=True):
+                average.copy_(value)
+
     def update(self, network: torch.nn.Module) -> None:
         """Move the average toward ``network``'s weights (call after each optimiser step)."""
-        keep = self.current_decay()
-        for key, value in network.state_dict().items():
-            average = self.weights[key]
-            if average.is_floating_point():
-                average.lerp_(value, 1.0 - keep)
-            else:
-                average.copy_(value)
-        self.updates += 1
+        self.model.update_parameters(network)
 
     @contextmanager
     def applied(self, network: torch.nn.Module) -> Iterator[None]:
@@ -74,6 +87,7 @@ class WeightAverage:
         missing = set(self.weights) ^ set(state["weights"])
         if missing:
             raise KeyError(f"the saved average's weights differ from the network's: {', '.join(sorted(missing))}")
-        self.updates = int(state["updates"])
-        for key, value in state["weights"].items():
-            self.weights[key].copy_(value)
+        self.model.load_state_dict(
+            {"n_averaged": torch.tensor(int(state["updates"]) + 1)}
+            | {f"module.{key}": value for key, value in state["weights"].items()}
+        )

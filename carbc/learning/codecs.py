@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch.distributions import Categorical, Independent, MixtureSameFamily, Normal
 
+from carbc.config.schema import BALANCE_MODES, choice  # data.balance's choices, and its check
 from carbc.learning import registry
 from carbc.sim.actions import ACTION_HIGH, ACTION_LOW, ACTION_NAMES
 
@@ -45,7 +46,6 @@ __all__ = [
 ]
 
 FLAG_NAMES = ("left", "right", "gas", "brake")  # the binary flags of an action (action_flags)
-BALANCE_MODES = ("none", "class_weights", "sampler")  # data.balance
 
 # The course's keyboard: LEFT/RIGHT steer -1/+1, UP gas 0.5, DOWN brake 0.8.
 KEYBOARD_CLASSES = {
@@ -118,9 +118,7 @@ class ActionCodec:
 
 def _balance_mode(mode: str) -> str:
     """``mode`` if it is one of :data:`BALANCE_MODES`, else one sentence (ValueError)."""
-    if mode not in BALANCE_MODES:
-        raise ValueError(f"data.balance={mode!r} is not one of {', '.join(BALANCE_MODES)}")
-    return mode
+    return choice("data.balance", mode, BALANCE_MODES)
 
 
 def _errors(predicted: torch.Tensor, targets: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -412,7 +410,7 @@ def _weighted(logits: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
 class MixtureCodec(ActionCodec):
     """A mixture of ``components`` Gaussians over the steering, or over the whole action.
 
-    ``over="steer"`` (the ``conf/head/mixture.yaml`` default): a 1-D mixture over the
+    ``over="steer"`` (what ``conf/head/mixture.yaml`` gives: ``over`` has no default in code): a 1-D mixture over the
     steering, which is where demonstrations disagree (inside or outside line), while gas
     and brake are one sigmoid each, decoded as its value and trained on the demonstrated
     value by ``pedals``: ``mse`` (as the regression head) or ``bce`` (binary cross-entropy:
@@ -423,7 +421,8 @@ class MixtureCodec(ActionCodec):
     brake).
 
     ``over="action"``: diagonal Gaussians over ``[steer, gas, brake]`` (``7 K`` scores;
-    the head of runs before issue 15, and the default of a config without ``over``).
+    the head of the first mixture runs, whose configs give ``over`` no value: give them
+    ``head.over=action`` to build them).
 
     A mean is squashed into the action box like the regression head's; a standard
     deviation is ``min_std + softplus(raw)``. Two measures keep the components apart
@@ -449,19 +448,19 @@ class MixtureCodec(ActionCodec):
             log-likelihood (``over="steer"``). The likelihood's gradient grows as 1 / σ²,
             so at weight 1 the steering takes the shared layers almost alone: on a trained
             default mixture the pedals' gradient on the layers below the output was 0.028 ×
-            the steering's, where MSE regression gives them 16.7 × (experiments/README.md).
+            the steering's, where MSE regression gives them 16.7 × (experiments/LOG.md).
         beta: β of β-NLL (Seitzer et al. 2022): each sample's negative log-likelihood is
             weighted by the mixture's variance to the power β (a constant in the gradient).
             Plain NLL (β = 0) weights a sample by 1 / σ², so the net learns the easy,
             confident frames and neglects the bends where it is unsure: a mixture trained
             so collapsed to one component and drove worse than MSE regression
-            (experiments/README.md). β = 1 gives each component's mean MSE's gradient.
+            (experiments/LOG.md). β = 1 gives each component's mean MSE's gradient.
         mean_weight: > 0 adds this × the squared error of the mixture's mean (the weighted
             mean of its components' means, what ``decode="mean"`` drives) to the loss. The
             mean of the true conditional mixture is the conditional mean, which is what MSE
             estimates, so the term keeps the fit consistent; it trains the decoded mean
             directly, where the likelihood alone lets the weights shift the mean from frame
-            to frame (jerkier steering than regression's, experiments/README.md).
+            to frame (jerkier steering than regression's, experiments/LOG.md).
     """
 
     kind = "mixture"
@@ -477,10 +476,11 @@ class MixtureCodec(ActionCodec):
         min_std: float = 0.02,
         decode: str = "mode",
         logit_scale: float = 0.1,
-        over: str = "action",
+        *,
+        over: str,
         pedals: str = "mse",
         beta: float = 0.0,
-        pedal_weight: float = 1.0,
+        pedal_weight: float = 500.0,
         mean_weight: float = 0.0,
     ):
         if not (isinstance(components, int) and components >= 1):

@@ -28,7 +28,6 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
-from torchrl.objectives.utils import _reduce
 
 from carbc.learning.codecs import ActionCodec
 
@@ -112,4 +111,6 @@ class CloningLoss(LossModule):
             loss = loss * sample_weight.to(loss.dtype).reshape(loss.shape)
         with torch.no_grad():
             metrics = self.codec.metrics(scores.detach(), targets)
-        return TensorDict({self.loss_key: _reduce(loss, self.reduction), **metrics}, batch_size=[])
+        if self.reduction != "none":
+            loss = loss.mean() if self.reduction == "mean" else loss.sum()
+        return TensorDict({self.loss_key: loss, **metrics}, batch_size=[])

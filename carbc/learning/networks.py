@@ -21,19 +21,18 @@ single frame and training adds only what the past frames explain.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
-from torch.nn.utils.fusion import fuse_conv_bn_eval
 from torchrl.data import Unbounded
 from torchrl.envs import InitTracker, TensorDictPrimer
 from torchrl.envs.transforms import Transform
 from torchrl.modules import GRUModule
 
+from carbc.config.schema import whole_number
 from carbc.learning import registry
 from carbc.sim.transforms import STRIP_TOP
 
@@ -131,22 +130,6 @@ class ConvPolicyNet(nn.Module):
         """The scores module: ``in_keys`` -> ``scores``."""
         return TensorDictModule(self, in_keys=in_keys, out_keys=["scores"])
 
-    def for_inference(self) -> ConvPolicyNet:
-        """A copy for driving one frame at a time: eval mode, each batch norm folded into its
-        convolution (torch's ``fuse_conv_bn_eval``), one operation fewer per layer.
-
-        Its scores equal this network's to float rounding (about 1e-7), not bit for bit, so
-        evaluation (the TorchRL actor) keeps the network as trained; ``Driver`` uses this.
-        """
-        folded, layers = copy.deepcopy(self).eval(), []
-        for layer in folded.features:
-            if isinstance(layer, nn.BatchNorm2d) and layers and isinstance(layers[-1], nn.Conv2d):
-                layers[-1] = fuse_conv_bn_eval(layers[-1], layer)
-            else:
-                layers.append(layer)
-        folded.features = nn.Sequential(*layers)
-        return folded
-
     def env_transforms(self) -> list[Transform]:
         """Transforms a driving env needs for this network: none."""
         return []
@@ -171,8 +154,8 @@ def _without_dashboard(observation: torch.Tensor) -> torch.Tensor:
 
 def _check_window(window) -> None:
     """Refuse a ``network.window`` that is neither null nor a number of frames >= 1."""
-    if window is not None and (not isinstance(window, int) or isinstance(window, bool) or window < 1):
-        raise ValueError(f"network window={window}: give a number of frames >= 1, or null to carry the state")
+    if window is not None:
+        whole_number("network.window", window, 1, requirement="a number of frames >= 1, or null to carry the state")
 
 
 def _check_pedals(pedals_from_frame: bool, pedal_outputs) -> None:
@@ -193,9 +176,7 @@ class _GRUMemory:
         """The GRU over ``embedding``-sized frame features (key ``embedding`` -> ``memory``) and how it drives."""
         _check_window(window)
         self.gru = GRUModule(
-            input_size=embedding,
-            hidden_size=hidden_size,
-            num_layers=num_layers,
+            gru=nn.GRU(input_size=embedding, hidden_size=hidden_size, num_layers=num_layers, batch_first=True),
             in_keys=["embedding", RECURRENT_STATE, "is_init"],
             out_keys=["memory", ("next", RECURRENT_STATE)],
         )
@@ -238,7 +219,7 @@ class RecurrentPolicyNet(_GRUMemory, nn.Module):
         pedals_from_frame: the gas and brake scores (``pedal_outputs``) come from the current
             frame's features alone, through a layer of their own, as a single-frame policy's
             do; the memory gives the steering. A GRU that remembers its approach braked harder
-            into bends than the single frame and lost time (experiments/README.md).
+            into bends than the single frame and lost time (experiments/LOG.md).
         pedal_outputs: the indices of the head's gas and brake scores (the codec's
             ``pedal_outputs``, given by :func:`carbc.learning.policy.build_policy`).
         **encoder: the conv stack's options (channels, kernels, strides, hidden,
@@ -273,7 +254,7 @@ class RecurrentPolicyNet(_GRUMemory, nn.Module):
             )
         self.encoder = ConvPolicyNet(in_channels, embedding, **encoder)
         # The GRU's gates saturate on large inputs: unnormalised, the conv features grow
-        # until every output is the same constant (experiments/README.md, history).
+        # until every output is the same constant (experiments/LOG.md).
         # A layer norm keeps each frame's features at scale 1.
         self.encoder.head.append(nn.LayerNorm(embedding))
         self.memory_dashboard = bool(memory_dashboard)
@@ -417,7 +398,7 @@ class WindowedMemory(TensorDictModuleBase):
 
     Training runs the GRU from a zero state over sequences of ``train.sequence_length``
     steps, so it never meets a state older than that. Carried over a 1000-step episode,
-    the state can go where training never took it (experiments/README.md: a GRU that
+    the state can go where training never took it (experiments/LOG.md: a GRU that
     braked into a corner stayed at a standstill, braking, for the rest of the episode).
     Here each step's memory is the GRU's output over the episode's last ``window``
     frames from a zero state (fewer near the episode's start): with ``window`` ≤
@@ -460,6 +441,9 @@ class WindowedMemory(TensorDictModuleBase):
 
     def _run(self, frames: torch.Tensor) -> torch.Tensor:
         """The GRU's last output over ``frames`` ``[B, T, embedding]`` from a zero state: ``[B, hidden]``."""
+        # GRUModule's public ``gru`` (the nn.GRU given to it; TorchRL's BurnInTransform example reads it too),
+        # called directly: GRUModule's recurrent forward gives the same values in 0.69 ms against 0.23 a step
+        # (window 1; 1.72 against 1.08 ms for 16 frames), one thread, on this 2-core machine
         return self.gru.gru(frames)[0][:, -1]
 
     def make_tensordict_primer(self) -> TensorDictPrimer:

@@ -1,6 +1,8 @@
-"""The parts of a training run around its loop: config checks, the optimiser, the run's state, interruption.
+"""The parts of a training run around its loop: the device, the optimiser, the run's state, interruption.
 
-* :func:`check_config` refuses a bad configuration before anything is collected or written;
+(The config itself is checked by :func:`carbc.config.schema.validate_command` before a run starts.)
+
+* :func:`training_device` is ``train.device`` on this machine;
 * :func:`make_optimizer` builds the optimiser (``_partial_: true``) and the optional LR schedule;
 * :class:`RunState` writes ``checkpoint.pt`` (best validation) and ``last.pt`` (everything
   ``resume=true`` needs: weights, optimiser, scheduler, RNG, step, best value, the weights'
@@ -27,84 +29,31 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import CSVLogger
 
+from carbc.config.schema import CHECKPOINT_KEEPS
 from carbc.evaluation.episodes import score
 from carbc.evaluation.protocols import protocol_seeds
 from carbc.files import atomic_write_text
-from carbc.learning.averaging import WeightAverage, check_decay
+from carbc.learning.averaging import WeightAverage
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
-from carbc.learning.loggers import check_logger
-from carbc.learning.policy import Policy, RunSpec, build_codec
-from carbc.sim.env import observation_channels
-from carbc.sim.workers import worker_count
+from carbc.learning.policy import Policy, RunSpec
 
 __all__ = [
     "RunState",
     "StopAfterStep",
     "TrainingInterrupted",
-    "check_config",
-    "checkpoint_keep",
     "driving_score",
     "git_state",
     "history_dropout",
     "machine_state",
     "make_optimizer",
+    "selection_protocol",
     "training_device",
 ]
 
 
-def check_config(cfg: DictConfig) -> None:
-    """Refuse a bad configuration with one sentence (``ValueError``) before any data is collected or file written."""
-    for key in (
-        "train.steps",
-        "train.batch_size",
-        "train.eval_every",
-        "train.log_every",
-        "train.threads",
-        "train.sequence_length",
-    ):
-        _whole_number(key, OmegaConf.select(cfg, key))
-    checkpoint_keep(cfg)
-    history_dropout(cfg)
-    check_decay(cfg.train.get("ema_decay", 0.0))
-    worker_count(cfg.workers)
-    training_device(cfg)
-    check_logger(cfg.logger)
-    lr = cfg.optimizer.get("lr")
-    if lr is not None and not (isinstance(lr, int | float) and not isinstance(lr, bool) and lr > 0):
-        raise ValueError(f"optimizer.lr={lr} must be a number > 0 (e.g. optimizer.lr=1e-3)")
-    observation_channels(OmegaConf.to_container(cfg.env, resolve=True))  # env.color, env.frame_stack
-    build_codec(cfg.head).check_trainable()  # the head's own checks (head.classes, head.decode, ...)
-
-
-def _whole_number(key: str, value, minimum: int = 1) -> None:
-    """Refuse ``value`` (the setting ``key``) unless it is an int >= ``minimum``: one sentence naming both."""
-    if not (isinstance(value, int) and not isinstance(value, bool) and value >= minimum):
-        raise ValueError(f"{key}={value} must be a whole number >= {minimum}")
-
-
-def checkpoint_keep(cfg: DictConfig) -> str:
-    """``train.checkpoint`` (``best`` where a train config has none), checked: what :class:`RunState` keeps."""
-    keep = cfg.train.get("checkpoint", "best")
-    if keep not in RunState.KEEP:
-        raise ValueError(f"train.checkpoint={keep!r} is not one of {', '.join(RunState.KEEP)}")
-    if keep == "driving":
-        selection_protocol(cfg)
-    return keep
-
-
 def selection_protocol(cfg: DictConfig) -> dict:
-    """``train.selection`` (``train.checkpoint=driving``'s episodes) as a protocol dict, checked."""
-    selection = cfg.train.get("selection")
-    if selection is None:
-        raise ValueError("train.checkpoint=driving needs train.selection (name, first_seed, count, max_steps)")
-    protocol = OmegaConf.to_container(selection, resolve=True)
-    _whole_number("train.selection.max_steps", protocol.get("max_steps"))
-    if protocol.get("seeds") is None:  # first_seed + i for i < count
-        _whole_number("train.selection.first_seed", protocol.get("first_seed"), minimum=0)
-        _whole_number("train.selection.count", protocol.get("count"))
-    if not protocol_seeds(protocol):
-        raise ValueError("train.selection.seeds=[] names no episode; give seeds or first_seed and count")
-    return protocol
+    """``train.selection`` (``train.checkpoint=driving``'s episodes, checked by the schema) as a protocol dict."""
+    return OmegaConf.to_container(cfg.train.selection, resolve=True)
 
 
 def driving_score(checkpoint: Path, protocol: dict, workers: int) -> float:
@@ -125,16 +74,14 @@ def driving_score(checkpoint: Path, protocol: dict, workers: int) -> float:
     return statistics.fmean(e.reward for e in episodes)
 
 
-def history_dropout(cfg: DictConfig, recurrent: bool | None = None) -> float:
-    """``train.history_dropout`` (0 where a train config has none), checked: a probability in ``[0, 1)``.
+def history_dropout(cfg: DictConfig, recurrent: bool) -> float:
+    """``train.history_dropout`` (a probability in ``[0, 1)``, checked by the schema) for a policy's network.
 
-    Given ``recurrent`` (whether the policy's network has a memory), a value above 0 for a
-    network without one is refused too: there is no history to drop.
+    ``recurrent``: whether the network has a memory; a value above 0 for a network without
+    one is refused (``ValueError``): there is no history to drop.
     """
-    value = cfg.train.get("history_dropout", 0.0)
-    if not (isinstance(value, int | float) and not isinstance(value, bool) and 0 <= value < 1):
-        raise ValueError(f"train.history_dropout={value} must be a probability in [0, 1) (0 turns it off)")
-    if value and recurrent is False:
+    value = cfg.train.history_dropout
+    if value and not recurrent:
         raise ValueError(
             f"train.history_dropout={value} cuts a recurrent network's training sequences; this network has no "
             "memory: use a recurrent one (network=gru or network=gru_fast) or train.history_dropout=0"
@@ -148,18 +95,13 @@ def training_device(cfg: DictConfig) -> torch.device:
     With ``train.deterministic=true``, torch's deterministic algorithms are switched on
     (CUDA: cuBLAS's fixed workspace, no cuDNN benchmarking); on the CPU training is
     bit-reproducible either way. Raises ``ValueError`` (one sentence) for a device that
-    is not there.
+    is not there (the schema has checked that the setting names one).
     """
-    value = str(cfg.train.get("device", "auto"))
+    value = str(cfg.train.device)
     if value == "auto":
         device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     else:
-        try:
-            device = torch.device(value)
-        except RuntimeError:
-            device = None
-        if device is None or device.type not in ("cpu", "cuda"):
-            raise ValueError(f"train.device={value} is not one of auto, cpu, cuda (or cuda:<index>)")
+        device = torch.device(value)
         if device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError(
                 f"train.device={value}, but torch sees no CUDA GPU (torch {torch.__version__}); "
@@ -167,7 +109,7 @@ def training_device(cfg: DictConfig) -> torch.device:
             )
         if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
             raise ValueError(f"train.device={value}, but there are {torch.cuda.device_count()} CUDA devices")
-    if cfg.train.get("deterministic", False):
+    if cfg.train.deterministic:
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # read when cuBLAS starts
         torch.use_deterministic_algorithms(True)
         torch.backends.cudnn.benchmark = False
@@ -201,7 +143,7 @@ def machine_state() -> dict:
 
     CPU training is bit-identical run to run on one kind of CPU, but another kind rounds
     differently (torch, MKL and oneDNN pick other kernels), so the same store, code and
-    pins can train other weights (measured in experiments/README.md, session 21).
+    pins can train other weights (measured in experiments/LOG.md).
     Recorded so that two runs that differ can be told apart by their machines.
     """
     model = platform.processor() or platform.machine()
@@ -231,10 +173,10 @@ class RunState:
     ``last``, those of the latest validation. A likelihood's validation loss can bottom
     out early on weights that drive poorly: the mixture on the stochastic demonstrations
     had its lowest NLL at step 1000 of 3000, and those weights drove 356.8 on
-    validation-50 against the last ones' 774.6 (experiments/README.md).
+    validation-50 against the last ones' 774.6 (experiments/LOG.md).
     """
 
-    KEEP = ("best", "last", "driving")
+    KEEP = CHECKPOINT_KEEPS  # train.checkpoint's choices (the schema's)
     CANDIDATE = "candidate.pt"  # a validation's weights while train.checkpoint=driving drives them
 
     def __init__(
@@ -339,8 +281,9 @@ class RunState:
 def _trim_metrics(logger, last_step: int) -> None:
     """On resume: drop CSV metric rows after ``last_step`` (or half written), logged by the run that stopped.
 
-    The resumed run logs those steps again; without this the CSVs would hold them twice.
-    Other loggers (TensorBoard) keep both; their viewers show the later values.
+    The resumed run logs those steps again and TorchRL's ``CSVLogger`` appends to its files
+    (it has no resume option), so without this the CSVs would hold them twice. Other loggers
+    (TensorBoard) keep both; their viewers show the later values.
     """
     if not isinstance(logger, CSVLogger):
         return

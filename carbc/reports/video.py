@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from carbc.config.schema import whole_number
 from carbc.evaluation.episodes import DriverSpec, run_episode
 from carbc.files import atomic_path
 from carbc.sim.actions import ACTION_NAMES
@@ -72,8 +73,7 @@ def overlay(frame: np.ndarray, action: Any, expert_action: Any = None, scale: in
         raise ValueError(
             f"overlay needs a uint8 RGB frame of shape [H, W, 3], got shape {frame.shape} dtype {frame.dtype}"
         )
-    if isinstance(scale, bool) or not isinstance(scale, int | np.integer) or scale < 1:
-        raise ValueError(f"overlay scale must be a positive integer, got {scale!r}")
+    whole_number("video.scale", scale, 1)
     policy = _as_action(action, "action")
     expert = None if expert_action is None else _as_action(expert_action, "expert_action")
 
@@ -98,8 +98,7 @@ def write_video(path: str | os.PathLike[str], images: Sequence[np.ndarray], fps:
         )
     if len(images) == 0:
         raise ValueError(f"cannot write video {path}: no images given")
-    if isinstance(fps, bool) or not isinstance(fps, int | np.integer) or fps < 1:
-        raise ValueError(f"cannot write video {path}: fps must be a positive integer, got {fps!r}")
+    whole_number("video.fps", fps, 1)
 
     with atomic_path(path) as tmp:  # the same suffix: the writer picks the format by it
         if suffix == ".mp4":

@@ -24,28 +24,27 @@ from contextlib import contextmanager
 import torch
 from torchrl.envs import CatFrames, Compose, GymEnv, TransformedEnv
 
+from carbc.config.schema import COLORS, validate_group
 from carbc.sim.history import OlderDashboardMask, masks_older_dashboards
 from carbc.sim.transforms import FrameImage, SensorStrip
 
-__all__ = ["COLORS", "CarRacingEnv", "make_env", "observation_channels", "observation_transforms", "torch_threads"]
+__all__ = [
+    "COLORS",
+    "ENV_IDS",
+    "CarRacingEnv",
+    "check_env_id",
+    "make_env",
+    "observation_channels",
+    "observation_transforms",
+    "torch_threads",
+]
 
-COLORS = ("rgb", "gray")
-
-
-def _check(cfg: Mapping) -> None:
-    if cfg["color"] not in COLORS:
-        raise ValueError(f"env.color={cfg['color']!r} is not one of {COLORS}; pick env.color=rgb or env.color=gray")
-    if int(cfg["frame_stack"]) < 1:
-        raise ValueError(f"env.frame_stack={cfg['frame_stack']} must be >= 1 (1 = no stacking)")
-    if not isinstance(cfg.get("mask_older_dashboards", False), bool):
-        raise ValueError(f"env.mask_older_dashboards={cfg['mask_older_dashboards']!r} must be true or false")
-    if int(cfg.get("max_steps", 1)) < 1:
-        raise ValueError(f"env.max_steps={cfg['max_steps']} must be >= 1 (steps before an episode is truncated)")
+ENV_IDS = ("CarRacing-v3",)  # the envs carbc drives; nothing else reaches gym.make
 
 
 def observation_channels(cfg: Mapping) -> int:
-    """Channels of ``observation``: 3 (rgb) or 1 (gray), times the frame stack."""
-    _check(cfg)
+    """Channels of ``observation``: 3 (rgb) or 1 (gray), times the frame stack (``cfg`` checked by the schema)."""
+    validate_group("env", cfg)
     return (3 if cfg["color"] == "rgb" else 1) * int(cfg["frame_stack"])
 
 
@@ -57,7 +56,7 @@ def observation_transforms(cfg: Mapping, stack: bool = True) -> Compose:
         stack: include ``CatFrames`` (the env stacks online; a buffer that samples
             stacked slices builds stacks itself).
     """
-    _check(cfg)
+    validate_group("env", cfg)  # carbc.config.schema.EnvConfig: one clear error before anything is built
     transforms = [
         SensorStrip(in_keys=["pixels"], out_keys=["sensors"]),
         FrameImage(
@@ -91,11 +90,14 @@ class CarRacingEnv(TransformedEnv):
     A step's tensors are one frame (a ``[4, 96, 96]`` stack is 37k floats): waking a
     second OpenMP thread for each small copy costs far more than the copy, and on cores
     shared with other jobs the second thread may not even be scheduled
-    (``experiments/README.md`` has the measurements). A rollout's policy then runs on
+    (``experiments/LOG.md`` has the measurements). A rollout's policy then runs on
     one thread too, which is also the fastest for batch-1 inference. The caller's
     thread count (e.g. for training) is restored after every call.
     """
 
+    # _step/_reset: the hooks TorchRL's EnvBase docs tell subclasses to override (not step/reset). With
+    # rollout alone on one thread, a step_and_maybe_reset loop on 2 threads ran a 4-frame stack at 9.8 and
+    # 15.1 steps/s against 20.1 and 37.4 with these (medians of 3 x 500 steps, interleaved, on 2 busy cores)
     def _step(self, tensordict):
         with torch_threads(1):
             return super()._step(tensordict)
@@ -117,8 +119,22 @@ def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
         extra_transforms: transforms appended after the pipeline (e.g. the expert's
             :class:`~carbc.sim.expert.ExpertAction`, which labels every state).
     """
+    check_env_id(cfg["id"])
     transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
     env = CarRacingEnv(GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"])), transforms)
     for transform in extra_transforms:
         env.append_transform(transform)
     return env
+
+
+def check_env_id(env_id) -> None:
+    """Refuse an ``env.id`` carbc does not drive, before gymnasium sees it.
+
+    ``gym.make("module:Env")`` imports ``module`` first: an id read back from a shared run
+    directory could otherwise run a file lying beside it.
+    """
+    if env_id not in ENV_IDS:
+        raise ValueError(
+            f"env.id={env_id!r} is refused: carbc drives {', '.join(ENV_IDS)} only (gymnasium would import "
+            "the module named before a colon); give env.id=CarRacing-v3"
+        )

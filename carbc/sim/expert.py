@@ -39,7 +39,6 @@ import math
 import zlib
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -47,6 +46,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
+
+from carbc.config.schema import STOP_STEPS, ExpertConfig, number, whole_number
 
 __all__ = [
     "ExpertAction",
@@ -84,53 +85,6 @@ def racing_line(centre: np.ndarray, max_offset: float, iterations: int) -> np.nd
         pull = 0.5 * (np.roll(path, 1, axis=0) + np.roll(path, -1, axis=0)) - path
         offset = np.clip(offset + 0.5 * np.einsum("ij,ij->i", pull, normal), -max_offset, max_offset)
     return centre + offset[:, None] * normal
-
-
-@dataclass
-class ExpertConfig:
-    """The expert's knobs (``conf/expert/``); units are the simulator's (m, m/s, s)."""
-
-    lookahead_min: float = 6.0  # pure-pursuit look-ahead at standstill
-    lookahead_gain: float = 0.18  # extra look-ahead per unit of speed (s)
-    lookahead_max: float = 22.0
-    steer_gain: float = 1.0  # action per radian of wheel angle requested
-    steer_rate: float = 0.25  # max change of the steering action per step
-    max_speed: float = 110.0  # target speed on straights
-    lateral_accel: float = 250.0  # allowed v^2 * curvature in curves
-    brake_decel: float = 90.0  # deceleration assumed when planning braking (m/s^2)
-    horizon: float = 70.0  # how far ahead the speed planner looks (m)
-    speed_band: float = 3.0  # no gas / no brake within this band around the target
-    gas: float = 1.0  # gas when below target
-    brake: float = 0.8  # brake when well above target (>= 0.9 locks the wheels)
-    steer_gas_cut: float = 0.15  # no gas while |steer| exceeds this ...
-    steer_gas_cut_speed: float = 20.0  # ... above this speed (it must be able to start)
-    slip_gas_cut: float = 4.0  # no gas while the slip angle exceeds this (degrees)
-    yaw_damping: float = 0.05  # wheel angle (rad) per rad/s of yaw rate beyond the path's
-    gas_grip_fraction: float = 0.6  # no gas while lateral acceleration exceeds this share of lateral_accel
-    line_margin: float = 2.5  # racing line keeps this far from the road edge (m)
-    line_iterations: float = 300  # smoothing passes of the racing line (0 = centre line)
-    lane_offset: float = 0.0  # > 0: two styles, the line shifted this far left or right (m)
-    style_steps: float = 0.0  # steps between style choices (0 = one style per episode)
-    steer_noise: float = 0.0  # standard deviation of Gaussian noise on the steering action
-    style_seed: float = 0.0  # seeds the style choices and noise (with the track)
-    style: float = -1  # -1: styles drawn at random; 0 / 1: always the left / right line
-
-    @property
-    def stochastic(self) -> bool:
-        return self.lane_offset > 0 or self.steer_noise > 0
-
-    @classmethod
-    def from_mapping(cls, cfg: Mapping | None) -> ExpertConfig:
-        """Build from a Hydra/dict config; unknown keys are an error naming the key."""
-        cfg = dict(cfg or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(cfg) - known)
-        if unknown:
-            raise ValueError(f"unknown expert option(s) {unknown}; known options are {sorted(known)}")
-        config = cls(**{k: float(v) for k, v in cfg.items()})
-        if config.style not in (-1, 0, 1):
-            raise ValueError(f"expert.style={cfg['style']} must be -1 (random), 0 (left line) or 1 (right line)")
-        return config
 
 
 class ScriptedExpert:
@@ -315,7 +269,7 @@ class ExpertAction(Transform):
 
     Append it to a :class:`~torchrl.envs.TransformedEnv` over a ``GymEnv("CarRacing-v3")``
     (``make_env(cfg, extra_transforms=[ExpertAction(cfg.expert)])``). It reads the
-    simulator through ``parent.base_env._env.unwrapped``, so it runs wherever the env
+    simulator through ``parent.base_env.unwrapped``, so it runs wherever the env
     does, worker processes included.
     """
 
@@ -324,7 +278,7 @@ class ExpertAction(Transform):
         self.expert = ScriptedExpert(config)
 
     def _label(self, tensordict: TensorDictBase) -> TensorDictBase:
-        simulator = self.parent.base_env._env.unwrapped
+        simulator = self.parent.base_env.unwrapped
         action = torch.from_numpy(self.expert.act(simulator))
         tensordict.set(self.out_keys[0], action)
         return tensordict
@@ -358,9 +312,8 @@ class NoisySteering:
     """
 
     def __init__(self, std: float, correlation: float = 0.0, seed: int = 0):
-        if not (std >= 0 and 0 <= correlation < 1):
-            raise ValueError(f"noise.steer={std} must be >= 0 and noise.correlation={correlation} in [0, 1)")
-        self.std, self.correlation = float(std), float(correlation)
+        self.std = number("noise.steer", std, minimum=0)
+        self.correlation = number("noise.correlation", correlation, minimum=0, below=1)
         self.rng = np.random.default_rng(int(seed))
         self.noise = 0.0
 
@@ -373,7 +326,6 @@ class NoisySteering:
 
 
 STOP_BRAKE = 0.8  # a forced stop's brake: a standstill in 14-20 steps from 60-90 speed, below the wheel lock at 0.9
-STOP_STEPS = 30  # a forced stop's steps when the config names none: the car stops and stands
 
 
 class ForcedStops:
@@ -390,16 +342,13 @@ class ForcedStops:
     With ``min_steer`` a stop starts only at a step whose steering is at least that large
     (``every`` then counts those steps alone): the car stops in a bend, wheels turned,
     where a policy that learnt "no gas while steering hard" from the fast expert stalls
-    (experiments/README.md, session 18), and the expert drives off from there.
+    (experiments/LOG.md), and the expert drives off from there.
     """
 
     def __init__(self, every: float, steps: int, seed: int = 0, min_steer: float = 0.0):
-        if not (every >= 1 and steps >= 1 and 0 <= min_steer < 1):
-            raise ValueError(
-                f"noise.stop_every={every} must be >= 1 (0: no stops), noise.stop_steps={steps} >= 1 "
-                f"and noise.stop_min_steer={min_steer} in [0, 1)"
-            )
-        self.every, self.steps, self.min_steer = float(every), int(steps), float(min_steer)
+        self.every = number("noise.stop_every", every, minimum=1, requirement="a number >= 1 (0: no stops)")
+        self.steps = whole_number("noise.stop_steps", steps, 1)
+        self.min_steer = number("noise.stop_min_steer", min_steer, minimum=0, below=1)
         self.rng = np.random.default_rng((int(seed), 1))  # its own stream: the steering noise stays as it was
         self.left = 0
 
@@ -431,8 +380,7 @@ class DelayedPedals:
     """
 
     def __init__(self, delay: int):
-        if not (type(delay) is int and delay >= 1):
-            raise ValueError(f"noise.pedal_delay={delay!r} must be a whole number of steps >= 1 (0: none)")
+        delay = whole_number("noise.pedal_delay", delay, 1, requirement="a whole number of steps >= 1 (0: none)")
         self.pending = deque([(0.0, 0.0)] * delay, maxlen=delay)
 
     def __call__(self, label: torch.Tensor) -> torch.Tensor:

@@ -13,47 +13,20 @@ over only when it judges the car in trouble; only those takeover steps are label
 
 The expert acts at every step, also while the learner drives, so its tracking of the
 track and its rate-limited steering follow the episode as they would if it drove.
-:class:`carbc.teach.Teacher` calls it once per step exactly where it reads the held
+:class:`carbc.demos.session.DrivingSession` calls it once per step exactly where it reads the held
 arrow keys in ``make correct``: a scripted takeover and a human one take the same path.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
 
 import numpy as np
 
+from carbc.config.schema import GateConfig as Gate  # the corridor (conf/gate/): its fields and checks
 from carbc.sim.expert import ExpertConfig, ScriptedExpert
 
 __all__ = ["ExpertTakeover", "Gate"]
-
-
-@dataclass(frozen=True)
-class Gate:
-    """The corridor (``conf/gate/``): when the expert takes over, and when it hands back."""
-
-    enter: float = 3.0  # take over beyond this distance from the racing line (m)
-    leave: float = 1.0  # hand back within this distance (m) ...
-    heading: float = 0.6  # ... and within half this heading error; beyond it, take over (rad)
-    min_steps: int = 10  # steps a takeover lasts at least
-
-    @classmethod
-    def from_mapping(cls, cfg: Mapping | None) -> Gate:
-        """From a Hydra/dict config; unknown keys and a corridor that cannot hand back are errors."""
-        cfg = dict(cfg or {})
-        unknown = sorted(set(cfg) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown gate option(s) {unknown}; known: {[f.name for f in fields(cls)]}")
-        gate = cls(
-            **{k: (int(v) if k == "min_steps" else float(v)) for k, v in cfg.items()}  # type: ignore[arg-type]
-        )
-        if not (0 < gate.leave <= gate.enter and gate.heading > 0 and gate.min_steps >= 1):
-            raise ValueError(
-                f"gate.leave={gate.leave} must lie in (0, gate.enter={gate.enter}], gate.heading={gate.heading} "
-                f"must be > 0 and gate.min_steps={gate.min_steps} >= 1"
-            )
-        return gate
 
 
 class ExpertTakeover:

@@ -159,7 +159,7 @@ def _gray_into(rgb: np.ndarray, gray: np.ndarray, weights: np.ndarray) -> None:
     of ``ToTensorImage`` and ``rgb_to_grayscale`` in their order (no fast-math, so LLVM may
     neither reorder nor fuse them), so the values are theirs to the bit (all 256³ colours
     checked in the tests). One compiled pass: about 7 times as fast as the earlier numpy
-    conversion split over 2 threads (experiments/README.md, issue 15), and it needs no threads.
+    conversion split over 2 threads (experiments/LOG.md), and it needs no threads.
     """
     denominator = np.float32(255)
     w_r, w_g, w_b = weights[0], weights[1], weights[2]
@@ -199,7 +199,9 @@ class FrameImage(ToTensorImage):
         if self.gray and pixels.dtype == torch.uint8:
             image = self._gray(pixels)
         else:
-            image = super()._apply_transform(pixels)  # a new tensor (the division), safe to change in place
+            # ToTensorImage(from_int=True)'s own operations, in its order: HWC -> CHW, / 255, its dtype;
+            # a new tensor (the division), safe to change in place
+            image = pixels.movedim(-1, -3).div(255).to(self.dtype)
             if self.gray:
                 image = rgb_to_grayscale(image)
         if self.mask_score:

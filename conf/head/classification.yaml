@@ -14,3 +14,5 @@ steer_threshold: 0.1   # |steer| >= this counts as left/right
 gas_threshold: 0.05
 brake_threshold: 0.05
 decode: argmax         # argmax | expectation (probability-weighted class actions)
+assign: flags          # a demonstration's class: flags (left / right / gas / brake, as a keyboard sees it) | nearest (the nearest class action)
+grid: null             # instead of classes: {steer: [angles], pedals: {name: [gas, brake]}} (head=classification_fine)

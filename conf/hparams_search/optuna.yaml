@@ -2,20 +2,16 @@
 # Optuna search (hydra-optuna-sweeper, TPE with a fixed seed) over learning rate,
 # batch size, dropout, frame stack and augmentation, maximising the score the train
 # entry point returns: the leaderboard-style score (sum of rewards per episode, mean
-# over seeds) on the *validation* seeds. Tuning on the 10 course seeds would overfit
-# the course's evaluation; score the chosen config there afterwards.
+# over seeds) on *validation* seeds (protocol=validation10: 10 seeds x 600 steps, its
+# own eval/validation10.json). Tuning on the 10 course seeds would overfit the
+# course's evaluation; score the chosen config there afterwards.
 #   python -m carbc.train -m hparams_search=optuna [hydra.sweeper.n_trials=...]
 # Results: <sweep dir>/optimization_results.yaml (best params and value) + report.md.
 defaults:
   - override /hydra/sweeper: optuna
+  - override /protocol: validation10
 
 task_name: hparams_search
-protocol:
-  name: validation
-  seeds: null
-  first_seed: 1000
-  count: 10
-  max_steps: 600
 
 hydra:
   mode: MULTIRUN

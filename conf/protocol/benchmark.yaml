@@ -1,9 +1,8 @@
-# The held-out benchmark: 100 seeds disjoint from the course seeds and from every
-# seed list carbc uses (demonstrations 100000+, validation 1000+, expert check
-# 300000+, bench 400000+, DAgger 600000+, checkpoint selection 800000+), 1000 steps
-# (a full lap fits). Report it; never tune on it.
+# The held-out benchmark: 100 seeds of its own range (seeds.benchmark, conf/seeds.yaml:
+# disjoint from the course seeds and from every other seed range carbc uses), 1000
+# steps (a full lap fits). Report it; never tune on it.
 name: benchmark
 seeds: null
-first_seed: 500000
+first_seed: ${seeds.benchmark.first}
 count: 100
 max_steps: 1000

@@ -10,7 +10,7 @@ checkpoint: best        # what checkpoint.pt keeps: best (lowest validation loss
 selection:              # train.checkpoint=driving only: the episodes each validation's weights drive (a protocol: seeds disjoint from every other list)
   name: selection
   seeds: null
-  first_seed: 800000
+  first_seed: ${seeds.selection.first}
   count: 10
   max_steps: 1000
 log_every: 50

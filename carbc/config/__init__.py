@@ -1,4 +1,17 @@
-"""Compose carbc's Hydra configs outside an entry point (benchmarks, tests, notebooks)."""
+"""carbc's configuration: composing the Hydra configs, their schema, the seed ranges and the resolvers.
+
+* :func:`compose_config` / :func:`group_dict`: the configs outside an entry point
+  (benchmarks, tests, notebooks), composed as the entry points compose them;
+* :mod:`carbc.config.schema`: every config group's types and ranges, checked once when
+  a command starts (:func:`~carbc.config.schema.validate_command`), and group by group
+  for a config read back from disk (:func:`~carbc.config.schema.validate_group`);
+* :mod:`carbc.config.seeds`: the seed ranges of ``conf/seeds.yaml``, one per use;
+* :mod:`carbc.config.resolvers`: the ``carbc_*`` OmegaConf resolvers the configs use,
+  registered on import of this package (every entry point imports it);
+* :func:`user_errors`: an entry point's bad input as one ``error:`` line and exit code 2.
+
+Importing it loads Hydra and OmegaConf, never torch.
+"""
 
 from __future__ import annotations
 
@@ -10,9 +23,13 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
+from carbc.config.resolvers import register_resolvers
+
 __all__ = ["CONF_DIR", "compose_config", "group_dict", "user_errors"]
 
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+
+register_resolvers()  # the configs name stores, job directories and the root directory with them
 
 
 def compose_config(name: str, overrides=()) -> DictConfig:
