@@ -33,14 +33,14 @@ from carbc.config.schema import ConfigError, validate_command, validate_group, w
 from carbc.evaluate import run as run_evaluation
 from carbc.learning.checkpoints import LAST, CheckpointError
 from carbc.train import run_training
-from tests.tiny import TINY, tiny_store
+from tests.tiny import TINY
 
 WRITTEN = ("checkpoint.pt", "last.pt", "run_info.json", "summary.json")  # what a failing run must not leave
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Path:
-    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
+def store(store_path) -> Path:
+    return store_path  # the session\'s tiny store (read only)
 
 
 def _cfg(store: Path, root: Path, *overrides: str):

@@ -26,6 +26,7 @@ def quick_bench(tmp_path_factory):
     return rows, json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_quick_bench_writes_every_row_as_json(quick_bench):
     rows, written = quick_bench
     names = [*ROW_ORDER, *(f"scaling_{w}" for w in range(2, available_cores() + 1))]  # 2 .. the cores present

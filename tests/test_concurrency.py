@@ -19,6 +19,8 @@ from carbc.demos.collection import collect_expert_store
 from carbc.demos.store import DemoStore
 from tests.processes import start, wait_until
 
+pytestmark = pytest.mark.slow  # real processes racing for one store
+
 WAIT_S = 300  # generous: a stuck process fails the test, a slow machine does not
 SEEDS = [100000, 100001]
 COLLECT = ["episodes=2", "max_steps=30", "workers=1", "name=two"]

@@ -136,6 +136,7 @@ def test_a_run_without_takeovers_writes_nothing_and_space_discards(window, learn
     assert teacher.steps == 0 and not (tmp_path / "corrections").exists()
 
 
+@pytest.mark.slow
 def test_the_gate_measures_the_distance_to_the_line_and_takes_over_outside_the_corridor(expert_cfg):
     env = gym.make("CarRacing-v3")
     env.reset(seed=VALIDATION_SEED)

@@ -262,8 +262,11 @@ def test_run_dagger_rounds_fine_tune_and_the_run_drives(dagger_run):
 
 @pytest.mark.parametrize(
     "policy",
-    [[], ["head=mixture", "head.components=2"], ["network=gru", "train.sequence_length=4"]],
-    ids=["regression", "mixture", "gru"],
+    [
+        pytest.param([], id="regression"),
+        pytest.param(["head=mixture", "head.components=2"], id="mixture", marks=pytest.mark.slow),
+        pytest.param(["network=gru", "train.sequence_length=4"], id="gru", marks=pytest.mark.slow),
+    ],
 )
 def test_cli_runs_the_rounds(store_path, tmp_path, policy):
     done = _cli(*_tiny_dagger(store_path, tmp_path), *policy, cwd=tmp_path)
@@ -273,6 +276,7 @@ def test_cli_runs_the_rounds(store_path, tmp_path, policy):
     assert len(runs) == 1 and (runs[0] / "dagger.json").is_file() and (runs[0] / CHECKPOINT).is_file()
 
 
+@pytest.mark.slow
 def test_cli_bad_beta_kind_is_one_error_line(store_path, tmp_path):
     done = _cli(*_tiny_dagger(store_path, tmp_path), "dagger.beta.kind=cosine", cwd=tmp_path)
     assert done.returncode == 2, done.stderr[-3000:]

@@ -14,7 +14,7 @@ import pytest
 from carbc.config import compose_config, group_dict
 from carbc.evaluate import run
 from carbc.evaluation.protocols import expert_reference, protocol_seeds
-from tests.tiny import tiny_store, train_tiny
+from tests.tiny import train_tiny
 
 SUMMARY_KEYS = {"mean", "std", "min", "median", "max", "lap_share", "grass_share", "episodes", "steps"}
 CSV_HEADER = "seed,reward,steps,terminated,lap_finished,grass_steps,expert_reward"
@@ -53,12 +53,11 @@ def _is_png(path: Path) -> bool:
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> dict:
+def tiny(store_path, tmp_path_factory) -> dict:
     """A real tiny run (regression head) and its demonstration store."""
     root = tmp_path_factory.mktemp("evaluate")
-    store = tiny_store(root / "store")
-    train_tiny(store, root / "run")
-    return {"store": store, "run": root / "run"}
+    train_tiny(store_path, root / "run")
+    return {"store": store_path, "run": root / "run"}
 
 
 @pytest.fixture(scope="module")
@@ -288,6 +287,7 @@ def test_benchmark_seeds_are_held_out():
     assert not set(seeds) & used
 
 
+@pytest.mark.slow
 def test_a_multirun_evaluates_several_runs_through_the_cluster_launcher(tiny, tmp_path):
     """``python -m carbc.evaluate -m run_dir=<a>,<b> hydra/launcher=cluster_local``: each run scored in its own job."""
     runs = [tiny["run"], tmp_path / "second"]

@@ -37,7 +37,7 @@ from carbc.demos.store import FRAME_KEYS, DemoStore, load_episode
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint
 from tests.processes import REPO, WAIT_S, pause, start, wait_until
 from tests.test_bad_config import _one_sentence
-from tests.tiny import TINY, tiny_store, train_tiny
+from tests.tiny import TINY, train_tiny
 
 
 def _with(base: list[str], *overrides: str) -> list[str]:
@@ -88,8 +88,8 @@ def _run(args: list[str], log: Path) -> tuple[int, str]:
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Path:
-    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
+def store(store_path) -> Path:
+    return store_path  # the session\'s tiny store (read only)
 
 
 def _train_args(store: Path, root: Path, run_dir: Path, *more: str) -> list[str]:
@@ -136,6 +136,7 @@ def _assert_same_run(run_dir: Path, whole: Path) -> None:
     assert _metrics(run_dir) == _metrics(whole)  # every step logged once, with the same values
 
 
+@pytest.mark.slow
 def test_kill_9_mid_training_then_resume_is_bit_identical(store, whole, tmp_path):
     run_dir, marker = tmp_path / "run", tmp_path / "paused"
     args = _train_args(store, tmp_path, run_dir, *_pausing(17, marker))
@@ -151,6 +152,7 @@ def test_kill_9_mid_training_then_resume_is_bit_identical(store, whole, tmp_path
     _assert_same_run(run_dir, whole)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_ctrl_c_or_sigterm_saves_the_current_step_and_the_printed_command_resumes_it(store, whole, tmp_path, signum):
     run_dir, marker, release, log = tmp_path / "run", tmp_path / "paused", tmp_path / "go", tmp_path / "signal.log"
@@ -178,6 +180,7 @@ def test_ctrl_c_or_sigterm_saves_the_current_step_and_the_printed_command_resume
 # ---------------------------------------------------------------- collection
 
 
+@pytest.mark.slow
 def test_kill_9_mid_collection_keeps_finished_episodes_and_the_rerun_fills_in_the_rest(tmp_path):
     demos = tmp_path / "experiments" / "demos"
     partial, marker = demos / ".four.partial", tmp_path / "paused"

@@ -24,6 +24,7 @@ def test_csv_logs_the_scalars_and_the_config(store_path, tmp_path):
     assert "train.steps: 6" in hparams.read_text()
 
 
+@pytest.mark.slow
 def test_tensorboard_logs_the_scalars_and_the_config(store_path, tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -35,6 +36,7 @@ def test_tensorboard_logs_the_scalars_and_the_config(store_path, tmp_path):
     assert b"train.steps" in b"".join(f.read_bytes() for f in hparams.iterdir())
 
 
+@pytest.mark.slow
 def test_wandb_offline_logs_the_scalars_and_the_config(store_path, tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_SILENT", "true")
     _train(store_path, tmp_path, "wandb", "logger.offline=true")
@@ -44,6 +46,7 @@ def test_wandb_offline_logs_the_scalars_and_the_config(store_path, tmp_path, mon
         assert key.encode() in records, key
 
 
+@pytest.mark.slow
 def test_mlflow_logs_the_scalars_and_the_config_in_a_local_store(store_path, tmp_path):
     from mlflow.tracking import MlflowClient
 

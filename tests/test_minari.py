@@ -144,7 +144,9 @@ BAD = {
 }
 
 
-@pytest.mark.parametrize("case", list(BAD))
+@pytest.mark.parametrize(
+    "case", [pytest.param(case, marks=[] if case == "missing" else pytest.mark.slow) for case in BAD]
+)  # each case is a whole command-line run: one in the default suite
 def test_a_bad_dataset_is_one_error_line_exit_2_and_nothing_written(case, minari_root, tmp_path):
     contents, expected = BAD[case]
     dataset_id = "bad/missing-v0" if contents is None else f"bad/{case.replace(' ', '-')}-v0"

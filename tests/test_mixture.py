@@ -69,6 +69,7 @@ def _fit(codec, actions: torch.Tensor, steps: int = 300) -> nn.Module:
     return net
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("over", ["steer", "action"])
 def test_the_mixture_keeps_two_modes_where_mse_averages_them(over):
     """Half the demonstrations steer -0.6, half +0.6 at the same frame."""

@@ -9,12 +9,12 @@ import pytest
 
 from carbc.config import compose_config, group_dict
 from carbc.modes import label_styles, main, pick_frames
-from tests.tiny import tiny_store, train_tiny
+from tests.tiny import train_tiny
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory) -> tuple[Path, Path]:
-    store = tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
+def runs(store_path, tmp_path_factory) -> tuple[Path, Path]:
+    store = store_path
     regression, mixture = tmp_path_factory.mktemp("regression"), tmp_path_factory.mktemp("mixture")
     train_tiny(store, regression)
     train_tiny(store, mixture, "head=mixture", "head.components=3", "expert=stochastic")

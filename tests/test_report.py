@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from carbc.config import CONF_DIR, compose_config
 from carbc.report import main
 from carbc.reports.tables import find_runs, markdown_table, summarise, write_report
-from tests.tiny import TINY, tiny_store, train_tiny
+from tests.tiny import TINY, train_tiny
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,8 +27,8 @@ needs_matplotlib = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Path:
-    return tiny_store(tmp_path_factory.mktemp("demos") / "tiny")
+def store(store_path) -> Path:
+    return store_path  # the session\'s tiny store (read only)
 
 
 @pytest.fixture(scope="module")
@@ -330,6 +330,7 @@ def test_a_crafted_hydra_config_target_is_refused_and_nothing_runs(sweep, tmp_pa
     assert sorted(p.name for p in victim.iterdir()) == ["keep"]  # nothing opened, touched, written or removed
 
 
+@pytest.mark.slow
 def test_the_command_line_refuses_a_crafted_hydra_config(sweep, tmp_path):
     victim = tmp_path / "victim"
     victim.mkdir()

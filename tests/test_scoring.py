@@ -27,17 +27,16 @@ from carbc.evaluation.episodes import (
 from carbc.learning.policy import RunSpec
 from carbc.sim.env import make_env
 from carbc.sim.workers import available_cores, worker_count
-from tests.tiny import assert_ships_what_evaluation_scored, tiny_store, train_tiny
+from tests.tiny import assert_ships_what_evaluation_scored, train_tiny
 
 SEEDS = [1000, 1001]  # validation seeds; tests never use the course seeds
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory) -> Path:
+def run(store_path, tmp_path_factory) -> Path:
     """A real tiny trained run (regression head)."""
     root = tmp_path_factory.mktemp("scoring")
-    store = tiny_store(root / "store")
-    train_tiny(store, root / "run")
+    train_tiny(store_path, root / "run")
     return root / "run"
 
 
@@ -190,6 +189,7 @@ def test_nan_scores_fail_even_when_the_decoded_action_is_finite(nan_run, tmp_pat
         run_episode((RunSpec(str(copy)), 1000, 5, ()))
 
 
+@pytest.mark.slow
 def test_a_nan_policy_on_the_command_line_is_one_sentence(nan_run):
     before = sorted(p.name for p in (nan_run / "eval").iterdir())
     done = subprocess.run(

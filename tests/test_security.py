@@ -130,7 +130,7 @@ def _one_error_line(done: subprocess.CompletedProcess, *needles: str) -> None:
     assert len(errors) == 1 and all(n in errors[0] for n in needles), done.stderr[-3000:]
 
 
-@pytest.mark.parametrize("target", ["builtins.open", "os.system"])
+@pytest.mark.parametrize("target", ["builtins.open", pytest.param("os.system", marks=pytest.mark.slow)])
 def test_evaluate_refuses_a_crafted_run_and_writes_nothing(run, tmp_path, target):
     out = tmp_path / "pwned"
     crafted = _crafted(run, tmp_path / "crafted", "head", _callables(out)[target])

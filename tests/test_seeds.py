@@ -86,9 +86,9 @@ def test_every_protocol_draws_from_its_range_and_has_a_name_of_its_own(protocol)
 def test_the_leaderboard_is_the_course():
     cfg = compose_config("evaluate")
     assert protocol_seeds(OmegaConf.to_container(cfg.protocol, resolve=True)) == list(course_seeds())
-    assert cfg.benchmark.name == "benchmark" and protocol_seeds(OmegaConf.to_container(cfg.benchmark, resolve=True)) == list(
-        seed_range("benchmark").seeds(100)
-    )
+    assert cfg.benchmark.name == "benchmark" and protocol_seeds(
+        OmegaConf.to_container(cfg.benchmark, resolve=True)
+    ) == list(seed_range("benchmark").seeds(100))
 
 
 def test_the_search_and_the_validation_protocols_write_their_own_reports():

@@ -41,6 +41,7 @@ def _drive(expert_cfg: dict, steps: int = 300, seed: int = VALIDATION_SEED) -> d
     return {k: np.asarray(v) for k, v in record.items()}
 
 
+@pytest.mark.slow
 def test_same_seed_same_demonstration(stochastic_cfg):
     a, b = _drive(stochastic_cfg, 150), _drive(stochastic_cfg, 150)
     assert np.array_equal(a["action"], b["action"]) and np.array_equal(a["style"], b["style"])
@@ -48,6 +49,7 @@ def test_same_seed_same_demonstration(stochastic_cfg):
     assert not np.array_equal(a["action"], other["action"])
 
 
+@pytest.mark.slow
 def test_both_styles_drive_their_own_side_of_the_road(stochastic_cfg):
     run = _drive({**stochastic_cfg, "steer_noise": 0.0}, 600)
     styles = run["style"]

@@ -23,7 +23,7 @@ from omegaconf import OmegaConf
 
 from carbc.config import CONF_DIR, compose_config
 from carbc.reports.sweep import MAX_NAME, job_dir_name
-from tests.tiny import TINY, tiny_store
+from tests.tiny import TINY
 
 STAMP = re.compile(r"\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2}")
 LAUNCHERS = {  # conf/hydra/launcher/<name>.yaml -> the Hydra launcher class it selects
@@ -36,8 +36,8 @@ CODECS = {"classification": "carbc.learning.codecs.ClassCodec", "regression": "c
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Path:
-    return tiny_store(tmp_path_factory.mktemp("store") / "tiny")
+def store(store_path) -> Path:
+    return store_path  # the session\'s tiny store (read only)
 
 
 def _train(
@@ -204,6 +204,7 @@ def _sampled(job: Path, keys) -> dict:
     return {key: value for key, value in pairs if key in set(keys)}
 
 
+@pytest.mark.slow
 def test_optuna_search_runs_its_trials_and_writes_the_best(optuna_sweeps):
     sweep = optuna_sweeps[0]
     space = compose_hydra(["hparams_search=optuna"]).hydra.sweeper.params
@@ -245,6 +246,7 @@ def test_optuna_search_is_reproducible(optuna_sweeps):
 # --------------------------------------------------------------------------- launchers
 
 
+@pytest.mark.slow
 def test_cluster_local_launcher_runs_a_job_through_submitit(store, tmp_path):
     done = _train(store, tmp_path, "hydra/launcher=cluster_local", "head=classification")
     assert "Submitit 'local' sweep output dir" in done.stdout
@@ -262,6 +264,7 @@ def test_cluster_local_launcher_runs_a_job_through_submitit(store, tmp_path):
     assert job_return.return_value == pytest.approx(json.loads((job / "summary.json").read_text())["score"])
 
 
+@pytest.mark.slow
 def test_parallel_launcher_runs_two_jobs_with_joblib(store, tmp_path):
     done = _train(
         store, tmp_path, "hydra/launcher=parallel", "train.threads=1", "workers=1", "head=classification,regression"
