@@ -41,6 +41,7 @@ def test_quick_bench_writes_every_row_as_json(quick_bench):
     assert {"cpu", "cpu_capability", "threads", "platform", "python"} <= set(written["settings"]["machine"])
 
 
+@pytest.mark.slow
 def test_stored_bytes_per_step_are_about_one_frame(quick_bench):
     storage = {row.name: row for row in quick_bench[0]}["storage"]
     # pixels (27,648 B) + action, reward, episode, step, done, index + the manifest spread over few steps

@@ -21,10 +21,11 @@ from carbc.dagger import run_dagger
 from carbc.demos.keyboard import Teacher
 from carbc.demos.session import make_teach_env, takeover_spans
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
-from carbc.learning.checkpoints import CHECKPOINT
+from carbc.learning.checkpoints import CHECKPOINT, CheckpointError
 from carbc.learning.policy import load_driver
 from carbc.sim.expert import REAR_AXLE, ScriptedExpert
 from carbc.sim.takeover import ExpertTakeover, Gate
+from carbc.teach import session
 from tests.conftest import VALIDATION_SEED
 from tests.test_teach import HEADLESS, press, release, replay
 from tests.tiny import TINY, train_tiny
@@ -232,19 +233,11 @@ def test_scripted_takeovers_from_the_command_append_to_one_store(learner_run, tm
 
 
 def test_the_command_refuses_bad_input_with_one_line(learner_run, tmp_path):
-    cases = {
-        ("run_dir=null",): "needs run_dir",
-        (f"run_dir={tmp_path / 'nowhere'}",): "nowhere",
-        ("teacher=robot",): "teacher='robot'",
-        ("window=false",): "window=false needs teacher=expert",
-        ("teacher=expert", "gate.leave=9"): "gate.leave",
-        ("mode=record",): "add mode=correct",
-    }
-    for args, message in cases.items():
-        run = _correct(learner_run, tmp_path, "seed=700600", *args)
-        errors = [line for line in run.stderr.splitlines() if line.startswith("error:")]
-        assert run.returncode == 2 and len(errors) == 1 and message in errors[0], (args, run.stderr[-2000:])
-        assert "Traceback" not in run.stderr
+    """The command line's one ``error:`` line and exit 2 (the other bad inputs: the next test, in-process)."""
+    run = _correct(learner_run, tmp_path, "seed=700600", "teacher=robot")
+    errors = [line for line in run.stderr.splitlines() if line.startswith("error:")]
+    assert run.returncode == 2 and len(errors) == 1 and "teacher='robot'" in errors[0], run.stderr[-2000:]
+    assert "Traceback" not in run.stderr
     human = tmp_path / "experiments" / "demos" / "mine"
     pixels = np.zeros((2, 96, 96, 3), dtype=np.uint8)
     DemoStore.write(human, [episode_frames(pixels, np.zeros((2, 3)), np.zeros(2), 0)], info={"source": "human"})
@@ -255,6 +248,26 @@ def test_the_command_refuses_bad_input_with_one_line(learner_run, tmp_path):
         Teacher(gym.make("CarRacing-v3"), human, driver=load_driver(learner_run), takeover=ExpertTakeover())
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("run_dir=null",), "needs run_dir"),
+        (("run_dir={root}/nowhere",), "nowhere"),
+        (("window=false",), "window=false needs teacher=expert"),
+        (("teacher=expert", "gate.leave=9"), "gate.leave"),
+        (("mode=record",), "add mode=correct"),
+    ],
+)
+def test_bad_input_is_one_sentence_before_any_window_opens(learner_run, tmp_path, args, message):
+    overrides = ["mode=correct", f"run_dir={learner_run}", f"paths.root_dir={tmp_path}", "seed=700600"]
+    cfg = compose_config("teach", [*overrides, *(a.format(root=tmp_path) for a in args)])
+    with pytest.raises((ValueError, CheckpointError)) as caught:
+        session(cfg)
+    assert message in str(caught.value) and "\n" not in str(caught.value)
+    assert not (tmp_path / "experiments").exists()  # nothing written
+
+
+@pytest.mark.slow
 def test_hg_dagger_rounds_label_only_takeovers_and_fine_tune_on_them(store_path, learner_run, tmp_path):
     overrides = [
         *TINY,

@@ -235,6 +235,7 @@ def test_optuna_search_runs_its_trials_and_writes_the_best(optuna_sweeps):
     _assert_report_lists(sweep, jobs)
 
 
+@pytest.mark.slow
 def test_optuna_search_is_reproducible(optuna_sweeps):
     first, again = optuna_sweeps
     keys = compose_hydra(["hparams_search=optuna"]).hydra.sweeper.params

@@ -26,7 +26,7 @@ is better. :mod:`.core` holds what the rows share (:class:`Sizes`, :class:`Row`,
 Everything runs with one config: the default ``make train`` pipeline
 (``conf/train.yaml``), plus any overrides given (``python -m carbc.bench
 env.frame_stack=4`` measures a 4-frame policy); the untrained policies' speed does
-not depend on their weights. Seeds are ``400000+i``.
+not depend on their weights. Seeds are ``seeds.bench.first + i`` (conf/seeds.yaml: 400000+i).
 """
 
 from carbc.bench.collect import bench_collect

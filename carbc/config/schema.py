@@ -20,8 +20,8 @@ is the value a group has when its key is absent: the "off" value of an optional 
 (noise, a stochastic expert's styles), or the value the config gives it
 (:class:`ExpertConfig`, :class:`GateConfig`: tests/test_configs.py holds them equal).
 
-Nothing here imports torch: the checks of the ``head`` and ``network`` groups are those
-of carbc's registered classes (:mod:`carbc.learning.registry`), loaded when asked for.
+Nothing here imports torch or any stage: the ``head`` and ``network`` groups are checked by
+carbc's registered classes, which ``carbc.learning`` registers here (:func:`register_group`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import numbers
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import KW_ONLY, MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
@@ -259,6 +259,9 @@ def _required(f) -> bool:
     return f.default is MISSING and f.default_factory is MISSING
 
 
+ENV_IDS = ("CarRacing-v3",)  # the envs carbc drives; nothing else reaches gym.make
+
+
 @dataclass(frozen=True)
 class EnvConfig(Group):
     """``env`` (``conf/env/``): the game and the observation pipeline."""
@@ -272,7 +275,13 @@ class EnvConfig(Group):
     max_steps: int | None = None  # absent in runs from before the option
 
     def check(self) -> None:
-        text(self.at("id"), self.id, what="a gymnasium env id (CarRacing-v3)")
+        # gym.make("module:Env") imports `module` first: an id read back from a shared run
+        # directory could otherwise run a file lying beside it
+        if self.id not in ENV_IDS:
+            raise ConfigError(
+                f"{self.at('id')}={self.id!r} is refused: carbc drives {', '.join(ENV_IDS)} only (gymnasium would "
+                f"import the module named before a colon); give {self.at('id')}=CarRacing-v3"
+            )
         choice(self.at("color"), self.color, COLORS, note=f"; pick {self.at('color')}=rgb or {self.at('color')}=gray")
         flag(self.at("mask_score"), self.mask_score)
         whole_number(self.at("frame_stack"), self.frame_stack, 1, requirement=">= 1 (1 = no stacking)")
@@ -708,23 +717,6 @@ class SeedsConfig(Group):
 # ---------------------------------------------------------------------------------------- heads and networks
 
 
-def _head(mapping, key: str = "head", trainable: bool = False):
-    """The ``head`` group checked by its registered class (it is built: a codec has no weights)."""
-    from carbc.learning.policy import build_codec  # torch: loaded only when a head is checked
-
-    codec = build_codec(_plain(mapping, key))
-    if trainable:
-        codec.check_trainable()
-    return codec
-
-
-def _network(mapping, key: str = "network"):
-    """The ``network`` group checked by the registry (its class is carbc's own, with plain options)."""
-    from carbc.learning import registry  # torch: loaded only when a network is checked
-
-    return registry.check("network", _plain(mapping, key))
-
-
 GROUPS: dict[str, Any] = {
     "env": EnvConfig.from_mapping,
     "expert": ExpertConfig.from_mapping,
@@ -739,9 +731,16 @@ GROUPS: dict[str, Any] = {
     "dagger.beta": BetaConfig.from_mapping,
     "video": VideoConfig.from_mapping,
     "seeds": SeedsConfig.from_mapping,
-    "head": _head,
-    "network": _network,
-}
+}  # + "head" and "network", which carbc.learning registers (register_group): their classes live there
+
+
+def register_group(group: str, check: Callable[[dict], Any]) -> None:
+    """Let the stage that owns a group's classes check it (the head and the network: ``carbc.learning``).
+
+    The schema stays below every stage; ``check`` takes the group as a plain dict and raises
+    ``ValueError`` (one sentence) or returns what it checked.
+    """
+    GROUPS[group] = lambda mapping, key: check(_plain(mapping, key))
 
 
 def validate_group(group: str, mapping, key: str | None = None):
@@ -751,7 +750,10 @@ def validate_group(group: str, mapping, key: str | None = None):
     class); raises :class:`ConfigError` naming the first bad key, at ``key`` (default: the group's name).
     """
     if group not in GROUPS:
-        raise KeyError(f"no schema for config group {group!r}; known: {', '.join(GROUPS)}")
+        raise KeyError(
+            f"no schema for config group {group!r}; known: {', '.join(GROUPS)} "
+            "(the head and the network: import carbc.learning first)"
+        )
     return GROUPS[group](mapping, key or group)
 
 
@@ -774,7 +776,8 @@ def _train(cfg: Mapping, command: str) -> dict:
         for group in ("seeds", "env", "expert", "data", "train", "optimizer", "augmentation", "protocol")
     }
     checked["network"] = validate_group("network", cfg["network"])
-    checked["head"] = _head(cfg["head"], trainable=True)  # the head's own checks (head.classes, head.decode, ...)
+    checked["head"] = validate_group("head", cfg["head"])  # the built codec: its own checks (head.classes, ...)
+    checked["head"].check_trainable()
     if command == "dagger":
         checked["dagger"] = validate_group("dagger", cfg["dagger"])
         if cfg.get("gate") is not None:

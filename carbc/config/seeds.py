@@ -58,7 +58,8 @@ def _loaded() -> dict:
 
 def seed_ranges() -> dict[str, SeedRange]:
     """Every range of ``conf/seeds.yaml`` by name, the course's (a list of seeds) left out: :func:`course_seeds`."""
-    return {name: SeedRange(name, block["first"], block["count"]) for name, block in _loaded().items() if name != "course"}
+    ranges = {name: block for name, block in _loaded().items() if name != "course"}
+    return {name: SeedRange(name, block["first"], block["count"]) for name, block in ranges.items()}
 
 
 def seed_range(name: str) -> SeedRange:

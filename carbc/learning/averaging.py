@@ -24,14 +24,15 @@ from contextlib import contextmanager
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from carbc.config.schema import number
+
 __all__ = ["WeightAverage", "check_decay"]
 
 
 def check_decay(decay) -> float:
     """``train.ema_decay`` as a float in ``[0, 1)``; ``ValueError`` (one sentence) otherwise. 0 turns averaging off."""
-    if not (isinstance(decay, int | float) and not isinstance(decay, bool) and 0.0 <= decay < 1.0):
-        raise ValueError(f"train.ema_decay={decay} must be a number in [0, 1) (e.g. 0.999; 0 turns the average off)")
-    return float(decay)
+    requirement = "a number in [0, 1) (e.g. 0.999; 0 turns the average off)"
+    return number("train.ema_decay", decay, minimum=0.0, below=1.0, requirement=requirement)  # the schema's check
 
 
 class WeightAverage:

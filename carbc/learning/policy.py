@@ -34,6 +34,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs.transforms import Transform
 
+from carbc.config.schema import register_group
 from carbc.evaluation.episodes import DrivingParts
 from carbc.learning import registry
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint
@@ -74,6 +75,11 @@ class Policy:
 def build_codec(head_cfg):
     """The action codec of a ``head`` config; a bad one raises the codec's own one-sentence ValueError."""
     return registry.build("head", head_cfg)
+
+
+# the schema's checks of these two groups: the registered classes' own
+register_group("head", build_codec)
+register_group("network", functools.partial(registry.check, "network"))
 
 
 def build_policy(env_cfg, network_cfg, head_cfg) -> Policy:

@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping
 
 from omegaconf import DictConfig, OmegaConf
 
-from carbc.sim.env import check_env_id
+from carbc.config.schema import validate_group
 
 __all__ = ["GROUPS", "LIBRARY_TARGETS", "build", "check", "check_saved_config", "register", "registered"]
 
@@ -162,7 +162,5 @@ def check_saved_config(config) -> None:
         config = OmegaConf.to_container(config, resolve=False)
     for group in GROUPS:
         check(group, config.get(group))
-    env = config.get("env")
-    if isinstance(env, Mapping) and "id" in env:
-        check_env_id(env["id"])
+    validate_group("env", config.get("env"))  # its id above all: gymnasium imports a module an id names
     _library_targets({k: v for k, v in config.items() if k not in GROUPS}, "")

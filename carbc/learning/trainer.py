@@ -62,7 +62,7 @@ def driving_score(checkpoint: Path, protocol: dict, workers: int) -> float:
     What ``train.checkpoint=driving`` keeps the best of: a low validation loss can
     belong to weights that drive worse (a likelihood that bottoms out early, a net that
     copies its previous action), so the checkpoint is chosen by how it drives, on seeds
-    of its own (``train.selection``: 800000 + i, used by nothing else).
+    of its own (``train.selection``: ``seeds.selection`` of conf/seeds.yaml, used by nothing else).
     """
     episodes = score(
         RunSpec(str(checkpoint)),

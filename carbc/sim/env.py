@@ -30,16 +30,12 @@ from carbc.sim.transforms import FrameImage, SensorStrip
 
 __all__ = [
     "COLORS",
-    "ENV_IDS",
     "CarRacingEnv",
-    "check_env_id",
     "make_env",
     "observation_channels",
     "observation_transforms",
     "torch_threads",
 ]
-
-ENV_IDS = ("CarRacing-v3",)  # the envs carbc drives; nothing else reaches gym.make
 
 
 def observation_channels(cfg: Mapping) -> int:
@@ -119,22 +115,8 @@ def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
         extra_transforms: transforms appended after the pipeline (e.g. the expert's
             :class:`~carbc.sim.expert.ExpertAction`, which labels every state).
     """
-    check_env_id(cfg["id"])
     transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
     env = CarRacingEnv(GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"])), transforms)
     for transform in extra_transforms:
         env.append_transform(transform)
     return env
-
-
-def check_env_id(env_id) -> None:
-    """Refuse an ``env.id`` carbc does not drive, before gymnasium sees it.
-
-    ``gym.make("module:Env")`` imports ``module`` first: an id read back from a shared run
-    directory could otherwise run a file lying beside it.
-    """
-    if env_id not in ENV_IDS:
-        raise ValueError(
-            f"env.id={env_id!r} is refused: carbc drives {', '.join(ENV_IDS)} only (gymnasium would import "
-            "the module named before a colon); give env.id=CarRacing-v3"
-        )
