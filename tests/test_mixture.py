@@ -215,4 +215,4 @@ def test_a_mixture_run_trains_and_drives_through_load_driver(store_path, tmp_pat
     episode = run_episode((RunSpec(str(tmp_path)), 1000, 10, ("action", "scores")))
     assert episode.trace["scores"].shape == (10, 8)  # 3 K + 2: the default mixes the steering only
     actions = drive_gymnasium(load_driver(tmp_path), 1000, 10)
-    assert np.allclose(actions, episode.trace["action"], atol=1e-5)
+    assert np.array_equal(actions, episode.trace["action"])  # one inference path

@@ -208,7 +208,7 @@ def test_a_road_only_memory_trains_and_drives_as_it_rolls_out(store_path, tmp_pa
     assert cfg["network"]["memory_dashboard"] is False and policy.network.use_sensors
     episode = run_episode((RunSpec(str(tmp_path)), 1003, 12, ("action",)))
     actions = drive_gymnasium(load_driver(tmp_path), 1003, 12)
-    assert np.allclose(actions, episode.trace["action"], atol=1e-5)
+    assert np.array_equal(actions, episode.trace["action"])  # one inference path
 
 
 @torch.no_grad()
@@ -270,7 +270,7 @@ def test_pedals_from_the_frame_train_and_drive_as_they_roll_out(store_path, tmp_
     assert cfg["network"]["pedals_from_frame"] is True and policy.network.pedal_outputs == [1, 2]
     episode = run_episode((RunSpec(str(tmp_path)), 1003, 12, ("action",)))
     actions = drive_gymnasium(load_driver(tmp_path), 1003, 12)
-    assert np.allclose(actions, episode.trace["action"], atol=1e-5)
+    assert np.array_equal(actions, episode.trace["action"])  # one inference path
 
 
 @pytest.mark.parametrize("window", [0, -2, True, 2.5, "16"])
@@ -323,7 +323,7 @@ def test_load_driver_carries_and_resets_the_state(gru_run):
     actions = [drive_gymnasium(driver, 1001, 15, env) for _ in range(2)]
     env.close()
     assert driver.state is not None
-    assert np.allclose(actions[0], episode.trace["action"], atol=1e-5)
+    assert np.array_equal(actions[0], episode.trace["action"])  # one inference path
     assert np.array_equal(actions[0], actions[1])
 
 

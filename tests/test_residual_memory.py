@@ -112,7 +112,7 @@ def test_fine_tuning_a_residual_run_needs_no_frame_run(store_path, residual_run,
 def test_it_drives_the_same_in_the_env_and_the_driver(residual_run):
     episode = run_episode((RunSpec(str(residual_run)), 1003, 12, ("action",)))
     actions = drive_gymnasium(load_driver(residual_run), 1003, 12)
-    assert np.allclose(actions, episode.trace["action"], atol=1e-5)
+    assert np.array_equal(actions, episode.trace["action"])  # one inference path
 
 
 def _refused(store_path, tmp_path, *overrides) -> str:

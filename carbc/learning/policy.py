@@ -40,6 +40,7 @@ from carbc.learning import registry
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint
 from carbc.sim.env import observation_channels, observation_transforms, torch_threads
 from carbc.sim.history import FrameHistory, masks_older_dashboards
+from carbc.sim.transforms import FrameImage, read_sensors
 
 __all__ = [
     "Driver",
@@ -224,15 +225,18 @@ class Driver:
     first frame, as the env's ``CatFrames`` does (:class:`~carbc.sim.history.FrameHistory`),
     and a recurrent policy's hidden state from zero, as the env's ``InitTracker`` makes it.
 
-    Each step builds the tensordict the env would give the policy (unbatched, the same
-    transforms) and runs the same TorchRL actor on one torch thread, as an evaluation
-    rollout does: the actions are bit-identical to ``make evaluate``'s, so the score it
-    printed is the score of what is deployed.
+    One inference path with evaluation: each step gives the actor's own modules (the
+    network in eval mode, then the codec's decoding) the tensors an evaluation rollout
+    gives them (the env's transforms' functions, unbatched), on one torch thread as the
+    rollout runs: the actions are bit-identical to the ones ``make evaluate`` scored
+    (``tests/test_scoring.py``). A feed-forward network is called without the TensorDict
+    round trip, which would cost more than the network itself (``make bench``, inference row).
     """
 
     def __init__(self, policy: Policy, env_cfg: dict):
         self.policy = policy
         self.observe = observation_transforms(env_cfg, stack=False)  # each frame is transformed once
+        self.image = next(t for t in self.observe if isinstance(t, FrameImage))
         self.history = FrameHistory(int(env_cfg["frame_stack"]), masks_older_dashboards(env_cfg))
         self.state: torch.Tensor | None = None  # a recurrent policy's state (its network's state_key)
 
@@ -244,18 +248,27 @@ class Driver:
     def act(self, frame: np.ndarray) -> np.ndarray:
         """The action for one raw gymnasium frame (uint8 96x96x3)."""
         pixels = torch.from_numpy(np.ascontiguousarray(frame, dtype=np.uint8))
-        first = self.history.step == 0
-        observed = self.observe(TensorDict(pixels=pixels, batch_size=[]))
-        step = TensorDict(observation=self.history.push(observed["observation"]), sensors=observed["sensors"])
-        if self.policy.recurrent:
-            step["is_init"] = torch.tensor([first])
-            if self.state is not None:
-                step[self.policy.network.state_key] = self.state
         with torch_threads(1):  # as the env's rollout runs its policy
-            step = self.policy.actor(step)
-        if self.policy.recurrent:
-            self.state = step["next", self.policy.network.state_key]
-        return step["action"].numpy().astype(np.float32)
+            if self.policy.recurrent:
+                action = self._recurrent_action(pixels)
+            else:
+                network = self.policy.network
+                observation = self.history.push(self.image.convert(pixels))
+                scores = network(observation, read_sensors(pixels)) if network.use_sensors else network(observation)
+                action = self.policy.codec.scores_to_action(scores)
+        return action.numpy().astype(np.float32)
+
+    def _recurrent_action(self, pixels: torch.Tensor) -> torch.Tensor:
+        """The actor on the step's tensordict, with the state carried (or rebuilt, a window) from step to step."""
+        first = self.history.step == 0
+        observed = self.observe(TensorDict(pixels=pixels))
+        step = TensorDict(observation=self.history.push(observed["observation"]), sensors=observed["sensors"])
+        step["is_init"] = torch.tensor([first])
+        if self.state is not None:
+            step[self.policy.network.state_key] = self.state
+        step = self.policy.actor(step)
+        self.state = step["next", self.policy.network.state_key]
+        return step["action"]
 
     __call__ = act
 
