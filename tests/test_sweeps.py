@@ -22,7 +22,7 @@ from hydra.utils import get_class
 from omegaconf import OmegaConf
 
 from carbc.config import CONF_DIR, compose_config
-from carbc.reports.sweep import MAX_NAME, job_dir_name
+from carbc.config.resolvers import MAX_NAME, job_dir_name
 from tests.tiny import TINY
 
 STAMP = re.compile(r"\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2}")

@@ -4,8 +4,7 @@
 (``hydra.callbacks.sweep_report``): every ``-m`` run of training (basic sweeper,
 Optuna, any launcher) ends with ``report.md`` and ``report.png``
 (:mod:`carbc.reports.tables`) in its sweep directory. Its jobs' directory names come
-from the ``carbc_job_dir`` resolver (:func:`carbc.config.resolvers.job_dir_name`,
-re-exported here).
+from the ``carbc_job_dir`` resolver (:func:`carbc.config.resolvers.job_dir_name`).
 """
 
 from __future__ import annotations
@@ -17,9 +16,7 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from carbc.config.resolvers import MAX_NAME, dart_tag, job_dir_name, register_resolvers
-
-__all__ = ["MAX_NAME", "SweepReport", "dart_tag", "job_dir_name", "register_resolvers"]
+__all__ = ["SweepReport"]
 
 
 class SweepReport(Callback):
