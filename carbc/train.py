@@ -44,6 +44,7 @@ from carbc.demos.store import DemoDataError, DemoStore, package_versions
 from carbc.evaluation.episodes import print_scores
 from carbc.evaluation.protocols import evaluate_protocol, write_report
 from carbc.files import write_json
+from carbc.learning import registry
 from carbc.learning.averaging import WeightAverage
 from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import LAST, CheckpointError
@@ -147,7 +148,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     train_seconds = time.perf_counter() - started
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
-    report, episodes = evaluate_protocol(RunSpec(str(run_dir)), protocol, workers)
+    report, episodes = evaluate_protocol(RunSpec(str(run_dir), allowed=registry.targets_of(cfg)), protocol, workers)
     total = print_scores(
         [e.score for e in episodes], f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps"
     )

@@ -229,3 +229,15 @@ def test_a_network_config_that_does_not_fit_its_weights_is_refused_before_it_is_
     ) as caught:
         load_driver(tmp_path / "crafted")
     assert "\n" not in str(caught.value) and "re-train or pick another run" in str(caught.value)
+
+
+def test_resume_trusts_only_the_targets_its_own_command_names(run, store_path, tmp_path):
+    """A logger of the user's own survives ``resume=true`` (the same command names it); another is refused."""
+    out = tmp_path / "pwned"
+    resumed = _crafted(run, tmp_path / "resumed", "logger", {"_target_": "builtins.open", "file": str(out)}, name=LAST)
+    with pytest.raises(CheckpointError, match=r"logger._target_='builtins.open' is refused"):
+        train_tiny(store_path, resumed, "resume=true")
+    assert not _written(out) and not (resumed / CHECKPOINT).exists()
+    checkpoint = torch.load(resumed / LAST, weights_only=True)
+    assert "builtins.open" in registry.targets_of(checkpoint["config"])
+    registry.check_saved_config(checkpoint["config"], allowed=frozenset({"builtins.open"}))  # named by the command

@@ -46,7 +46,11 @@ def _load_failure(file: Path, error: Exception) -> str:
 
 
 def read_checkpoint(
-    run_dir, key: str = "run_dir", advice: str = "re-train or pick another run", mmap: bool = False
+    run_dir,
+    key: str = "run_dir",
+    advice: str = "re-train or pick another run",
+    mmap: bool = False,
+    allowed: frozenset[str] = frozenset(),
 ) -> dict:
     """The checkpoint of a run directory (or a checkpoint file), checked; :class:`CheckpointError` if unusable.
 
@@ -55,6 +59,9 @@ def read_checkpoint(
         key: the setting that named ``run_dir``, for the error message.
         advice: what the user should do with an unusable file.
         mmap: map the tensors instead of reading them (for callers that only need the config).
+        allowed: more ``_target_`` names the saved config may hold: those of the config this
+            very command was given (:func:`registry.targets_of`), e.g. a logger of the user's own
+            that a run started by the same command line saved.
     """
     run_dir = Path(run_dir)
     file = run_dir / CHECKPOINT if run_dir.is_dir() else run_dir
@@ -72,7 +79,7 @@ def read_checkpoint(
             f"{file} is not a readable carbc checkpoint: it lacks the network weights or the resolved config; {advice}"
         )
     try:
-        registry.check_saved_config(config)
+        registry.check_saved_config(config, allowed=allowed)
     except ValueError as error:
         raise CheckpointError(f"{file}: {error}; {advice}") from None
     return checkpoint

@@ -176,9 +176,12 @@ def _check_shapes(source, cfg: dict, weights: dict) -> None:
         )
 
 
-def load_policy(run_dir) -> tuple[Policy, dict]:
-    """The policy of a run directory (eval mode) and its resolved config."""
-    checkpoint = read_checkpoint(run_dir)
+def load_policy(run_dir, allowed: frozenset[str] = frozenset()) -> tuple[Policy, dict]:
+    """The policy of a run directory (eval mode) and its resolved config.
+
+    ``allowed``: more ``_target_`` names its saved config may hold (:func:`read_checkpoint`).
+    """
+    checkpoint = read_checkpoint(run_dir, allowed=allowed)
     cfg = checkpoint["config"]
     _check_shapes(run_dir, cfg, checkpoint["network"])
     policy = build_policy(cfg["env"], cfg["network"], cfg["head"])
@@ -191,9 +194,9 @@ def load_policy(run_dir) -> tuple[Policy, dict]:
 
 
 @functools.lru_cache(maxsize=4)
-def _cached_policy(run_dir: str, version: tuple | None) -> tuple[Policy, dict]:
+def _cached_policy(run_dir: str, version: tuple | None, allowed: frozenset[str]) -> tuple[Policy, dict]:
     """A run's policy and env config, loaded once per worker process and checkpoint ``version``."""
-    policy, cfg = load_policy(run_dir)
+    policy, cfg = load_policy(run_dir, allowed)
     return policy, cfg["env"]
 
 
@@ -208,13 +211,14 @@ class RunSpec:
 
     run_dir: str
     expert: dict | None = field(default=None, hash=False)
+    allowed: frozenset[str] = frozenset()  # more targets its saved config may name: the calling command's own
     kind: ClassVar[str] = "run"
 
     def parts(self) -> DrivingParts:
         file = Path(self.run_dir) if Path(self.run_dir).is_file() else Path(self.run_dir) / CHECKPOINT
         stat = file.stat() if file.is_file() else None
         version = (stat.st_ino, stat.st_mtime_ns, stat.st_size) if stat else None
-        policy, env_cfg = _cached_policy(str(self.run_dir), version)
+        policy, env_cfg = _cached_policy(str(self.run_dir), version, self.allowed)
         return DrivingParts(policy.actor, env_cfg, policy.env_transforms(), learned=True)
 
 

@@ -23,7 +23,16 @@ from omegaconf import DictConfig, OmegaConf
 
 from carbc.config.schema import validate_group
 
-__all__ = ["GROUPS", "LIBRARY_TARGETS", "build", "check", "check_saved_config", "register", "registered"]
+__all__ = [
+    "GROUPS",
+    "LIBRARY_TARGETS",
+    "build",
+    "check",
+    "check_saved_config",
+    "register",
+    "registered",
+    "targets_of",
+]
 
 GROUPS = ("head", "network")
 _CLASSES: dict[str, dict[str, type]] = {group: {} for group in GROUPS}
@@ -133,11 +142,23 @@ def build(group: str, cfg, **extra):
     return cls(**options, **extra)
 
 
-def _library_targets(value, path: str) -> None:
-    """Refuse any ``_target_`` in ``value`` that is not one of :data:`LIBRARY_TARGETS`, or another Hydra flag."""
+def targets_of(config) -> frozenset[str]:
+    """Every ``_target_`` named anywhere in ``config`` (none for ``None``)."""
+    if isinstance(config, DictConfig):
+        config = OmegaConf.to_container(config, resolve=False)
+    if isinstance(config, Mapping):
+        own = {config["_target_"]} if isinstance(config.get("_target_"), str) else set()
+        return frozenset(own.union(*(targets_of(child) for child in config.values())))
+    if isinstance(config, list | tuple):
+        return frozenset().union(*(targets_of(child) for child in config))
+    return frozenset()
+
+
+def _library_targets(value, path: str, allowed: frozenset[str]) -> None:
+    """Refuse any ``_target_`` in ``value`` that is not one of ``allowed``, or another Hydra flag."""
     if isinstance(value, Mapping):
         target = value.get("_target_")
-        if target is not None and target not in LIBRARY_TARGETS:
+        if target is not None and target not in allowed:
             raise ValueError(
                 f"{path + '.' if path else ''}_target_={target!r} is refused: a saved config may name only "
                 f"carbc's own classes and the library classes of conf/ ({', '.join(sorted(LIBRARY_TARGETS))})"
@@ -146,21 +167,23 @@ def _library_targets(value, path: str) -> None:
             name = f"{path}.{key}" if path else str(key)
             if str(key).startswith("_") and str(key).endswith("_") and not (target and key in _LIBRARY_FLAGS):
                 raise ValueError(f"{name} is refused: a saved config holds plain options, nothing to build")
-            _library_targets(child, name)
+            _library_targets(child, name, allowed)
     elif isinstance(value, list | tuple):
         for i, child in enumerate(value):
-            _library_targets(child, f"{path}[{i}]")
+            _library_targets(child, f"{path}[{i}]", allowed)
 
 
-def check_saved_config(config) -> None:
+def check_saved_config(config, allowed: frozenset[str] = frozenset()) -> None:
     """Check a config read back from disk before anything of it is built; ``ValueError`` (one sentence) if not.
 
     Its head and network must name carbc's own classes (:func:`check`), its ``env.id`` an env
-    carbc drives, and any other ``_target_`` one of :data:`LIBRARY_TARGETS`. Nothing is imported.
+    carbc drives, and any other ``_target_`` one of :data:`LIBRARY_TARGETS` or of ``allowed``
+    (the targets of a config the user gave this very command, e.g. a logger of their own that
+    ``resume=true`` finds again in the run's ``last.pt``). Nothing is imported.
     """
     if isinstance(config, DictConfig):
         config = OmegaConf.to_container(config, resolve=False)
     for group in GROUPS:
         check(group, config.get(group))
     validate_group("env", config.get("env"))  # its id above all: gymnasium imports a module an id names
-    _library_targets({k: v for k, v in config.items() if k not in GROUPS}, "")
+    _library_targets({k: v for k, v in config.items() if k not in GROUPS}, "", LIBRARY_TARGETS | allowed)

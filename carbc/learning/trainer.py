@@ -33,6 +33,7 @@ from carbc.config.schema import CHECKPOINT_KEEPS
 from carbc.evaluation.episodes import score
 from carbc.evaluation.protocols import protocol_seeds
 from carbc.files import atomic_write_text
+from carbc.learning import registry
 from carbc.learning.averaging import WeightAverage
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.policy import Policy, RunSpec
@@ -56,16 +57,17 @@ def selection_protocol(cfg: DictConfig) -> dict:
     return OmegaConf.to_container(cfg.train.selection, resolve=True)
 
 
-def driving_score(checkpoint: Path, protocol: dict, workers: int) -> float:
+def driving_score(checkpoint: Path, protocol: dict, workers: int, allowed: frozenset[str] = frozenset()) -> float:
     """The mean score of ``checkpoint``'s weights on ``protocol``'s seeds (episodes over ``workers`` processes).
 
     What ``train.checkpoint=driving`` keeps the best of: a low validation loss can
     belong to weights that drive worse (a likelihood that bottoms out early, a net that
     copies its previous action), so the checkpoint is chosen by how it drives, on seeds
     of its own (``train.selection``: ``seeds.selection`` of conf/seeds.yaml, used by nothing else).
+    ``allowed``: the targets of the training's own config (:class:`~carbc.learning.policy.RunSpec`).
     """
     episodes = score(
-        RunSpec(str(checkpoint)),
+        RunSpec(str(checkpoint), allowed=allowed),
         protocol_seeds(protocol),
         int(protocol["max_steps"]),
         workers,
@@ -224,7 +226,7 @@ class RunState:
         candidate = self.run_dir / self.CANDIDATE
         save_checkpoint(candidate, self._kept(step, metrics))
         try:
-            return driving_score(candidate, protocol, workers)
+            return driving_score(candidate, protocol, workers, registry.targets_of(self.config))
         finally:
             candidate.unlink(missing_ok=True)
 
@@ -245,7 +247,7 @@ class RunState:
             )
             return 1
         advice = f"delete it to train {self.run_dir} again from step 1"
-        last = read_checkpoint(file, key="hydra.run.dir", advice=advice)
+        last = read_checkpoint(file, key="hydra.run.dir", advice=advice, allowed=registry.targets_of(self.config))
         missing = [key for key in ("optimizer", "scheduler", "rng", "step", "best") if key not in last]
         if missing:
             raise CheckpointError(f"{file} is not a readable carbc checkpoint: it lacks {', '.join(missing)}; {advice}")
