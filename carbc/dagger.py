@@ -9,7 +9,7 @@ visited state, aggregates those labelled frames and retrains:
 * round i = 1..R: drive ``dagger.episodes`` episodes with the mixture policy (each
   step the expert's action with probability β_i, the learner's otherwise; seeds
   ``dagger.first_seed + ...``, disjoint from every evaluation list), label every
-  frame with :class:`~carbc.sim.expert.ExpertAction`, add the episodes to the data
+  frame with :class:`~carbc.sim.teacher.ExpertAction`, add the episodes to the data
   (tagged with their round in the store's manifest), train again (fine-tuning the
   previous round's weights when ``dagger.fine_tune``) and score on ``protocol``.
 
@@ -53,7 +53,7 @@ from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError
 from carbc.learning.policy import load_driver, load_policy
 from carbc.sim.env import make_env
-from carbc.sim.expert import ExpertAction
+from carbc.sim.teacher import ExpertAction
 from carbc.sim.takeover import ExpertTakeover
 from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training

@@ -49,6 +49,8 @@ def print_summary(report: dict) -> None:
     )
     if report["ratio"] is not None:
         line += f"; expert {report['expert']['summary']['mean']:.1f}, policy ÷ expert {report['ratio']:.3f}"
+    for steps, at in s.get("at", {}).items():
+        line += f"; over the first {steps} steps {at['mean']:.1f} ± {at['std']:.1f}"
     print(line)
 
 

@@ -2,7 +2,7 @@
 
 The stochastic expert (``conf/expert/stochastic.yaml``) drives one episode with its
 styles drawn at random; every visited state is also labelled by each style on its
-own (the left and the right line, :class:`~carbc.sim.expert.ExpertAction` with
+own (the left and the right line, :class:`~carbc.sim.teacher.ExpertAction` with
 ``style=0`` / ``style=1``), as DAgger labels states. The frames where the two labels'
 steering differ most are drawn (:func:`carbc.reports.plots.style_disagreement`) with what a
 regression run and a mixture run output there: the regression head's one answer,
@@ -25,7 +25,7 @@ from carbc.learning.checkpoints import CheckpointError
 from carbc.learning.policy import Policy, load_policy
 from carbc.reports.plots import style_disagreement
 from carbc.sim.env import make_env, observation_transforms
-from carbc.sim.expert import ExpertAction, expert_policy
+from carbc.sim.teacher import ExpertAction, expert_policy
 from carbc.sim.history import hide_older_dashboards, history_rows, masks_older_dashboards, observe_history
 
 __all__ = ["label_styles", "main", "pick_frames", "policy_outputs"]

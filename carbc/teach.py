@@ -47,10 +47,11 @@ from omegaconf import DictConfig, OmegaConf
 from carbc.config import user_errors
 from carbc.config.schema import validate_command
 from carbc.demos.keyboard import Teacher
-from carbc.demos.session import make_teach_env
+from carbc.demos.session import DrivingSession, make_teach_env
 from carbc.demos.store import DemoDataError
 from carbc.learning.checkpoints import CheckpointError
 from carbc.learning.policy import load_driver
+from carbc.sim.person import SimulatedPerson
 from carbc.sim.takeover import ExpertTakeover
 
 __all__ = ["main", "session"]
@@ -76,12 +77,15 @@ def main(cfg: DictConfig) -> None:
 def session(cfg: DictConfig) -> Teacher:
     """The :class:`Teacher` a teach config describes (its window opened, its store checked)."""
     validate_command("teach", cfg)  # mode, teacher, window, seed, ...: one sentence before any window opens
-    driver = takeover = None
+    driver = takeover = person = None
+    if cfg.teacher == "person":  # a simulated person drives every step (mode=record)
+        person = SimulatedPerson(OmegaConf.to_container(cfg.expert, resolve=True))
     if cfg.mode == "correct":
         driver = load_driver(cfg.run_dir)
         if cfg.teacher == "expert":
             takeover = ExpertTakeover(OmegaConf.to_container(cfg.expert), OmegaConf.to_container(cfg.gate))
-    name = cfg.name or ("human" if cfg.mode == "record" else "corrections")
+    default_name = "corrections" if cfg.mode == "correct" else "person" if cfg.teacher == "person" else "human"
+    name = cfg.name or default_name
     store = cfg.store or Path(cfg.paths.demos_dir) / name
     try:
         env = make_teach_env(
@@ -89,8 +93,9 @@ def session(cfg: DictConfig) -> Teacher:
         )
     except pygame.error as error:
         raise ValueError(f"cannot open the driving window ({error}); run teach on a machine with a display") from None
+    session_class = DrivingSession if person is not None else Teacher  # no keyboard for a simulated person
     try:
-        return Teacher(
+        return session_class(
             env,
             store,
             export_folder=cfg.export_folder,
@@ -100,6 +105,7 @@ def session(cfg: DictConfig) -> Teacher:
             takeover=takeover,
             corrected_run=str(Path(cfg.run_dir).resolve()) if cfg.run_dir else None,
             runs=cfg.runs,
+            **({"person": person} if person is not None else {}),
         )
     except BaseException:
         env.close()

@@ -8,7 +8,7 @@
 defaults:
   - seeds                 # every seed range (conf/seeds.yaml), as ${seeds.<use>}
   - env: default
-  - expert: default      # teacher=expert only
+  - expert: default      # teacher=expert or person (expert=person, person_clumsy, person_skilled)
   - gate: default        # teacher=expert only
   - paths: default
   - hydra: default
@@ -16,10 +16,10 @@ defaults:
 
 mode: record            # record: you drive, every step is kept | correct: run_dir's policy drives, takeovers are kept
 run_dir: null           # mode=correct: the training run whose policy drives
-teacher: human          # mode=correct: who takes over: human (hold an arrow key) | expert (scripted, outside conf/gate)
+teacher: human          # record: human (you) | person (a simulated person: expert=person, person_clumsy, person_skilled); correct: human | expert (scripted, outside conf/gate)
 runs: null              # save every run when it ends and stop after this many (null: TAB / SPACE / ESC decide)
-window: true            # false: no window, as fast as the CPU goes (teacher=expert only)
-name: null              # store name under paths.demos_dir (null: human, or corrections in mode=correct)
+window: true            # false: no window, as fast as the CPU goes (teacher=person or expert only)
+name: null              # store name under paths.demos_dir (null: human, person, or corrections in mode=correct)
 store: null             # the store's path (null: ${paths.demos_dir}/<name>)
 export_folder: null     # also (re)write every saved run in the course folder format here
 seed: null              # first track's seed, then +1 per new track; null = random in [1e9, 2^31)

@@ -7,15 +7,8 @@ import pytest
 import torch
 
 from carbc.sim.env import make_env
-from carbc.sim.expert import (
-    STOP_BRAKE,
-    DelayedPedals,
-    ExpertAction,
-    ExpertConfig,
-    ForcedStops,
-    expert_policy,
-    expert_rollout,
-)
+from carbc.sim.expert import STOP_BRAKE, DelayedPedals, ExpertConfig, ForcedStops
+from carbc.sim.teacher import ExpertAction, expert_policy, expert_rollout
 from tests.conftest import VALIDATION_SEED
 
 

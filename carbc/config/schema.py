@@ -53,8 +53,10 @@ __all__ = [
     "ExpertConfig",
     "GateConfig",
     "Group",
+    "KeysConfig",
     "NoiseConfig",
     "OptimizerConfig",
+    "PersonConfig",
     "ProtocolConfig",
     "SeedsConfig",
     "TrainConfig",
@@ -327,6 +329,7 @@ class ExpertConfig(Group):
     steer_noise: float = 0.0  # standard deviation of Gaussian noise on the steering action
     style_seed: int = 0  # seeds the style choices and noise (with the track)
     style: int = -1  # -1: styles drawn at random; 0 / 1: always the left / right line
+    person: Any = None  # a simulated person's hands and eyes on top (PersonConfig; None: the scripted expert)
 
     POSITIVE: ClassVar[tuple[str, ...]] = ("steer_rate", "max_speed", "lateral_accel", "brake_decel", "horizon")
     FRACTIONS: ClassVar[tuple[str, ...]] = ("gas", "brake", "gas_grip_fraction")
@@ -341,7 +344,9 @@ class ExpertConfig(Group):
             name, value = f.name, getattr(self, f.name)
             if name == "key":
                 continue
-            if name == "style":
+            if name == "person":
+                value = None if value is None else PersonConfig.from_mapping(value, self.at(name)).values()
+            elif name == "style":
                 if not (_is_int(value) and value in (-1, 0, 1)):
                     raise ConfigError(f"{self.at(name)}={value} must be -1 (random), 0 (left line) or 1 (right line)")
                 value = int(value)
@@ -356,6 +361,40 @@ class ExpertConfig(Group):
             else:
                 value = number(self.at(name), value)
             self.set(name, value)
+
+
+@dataclass(frozen=True)
+class PersonConfig(Group):
+    """``expert.person`` (``conf/expert/person*.yaml``): how a simulated person at the keyboard differs from the expert.
+
+    The person judges the scene as the scripted expert does (at the expert config's own
+    speed target and grip), and drives it through a person's limits: it sees late, it has
+    three keys, a key stays pressed (or released) a while, and now and then it looks away.
+    A missing key takes the default below: a quick, attentive person.
+    """
+
+    GROUP = "person"
+    STRICT = True
+    reaction_delay: int = 0  # steps between the scene and the keys it calls for
+    min_hold: int = 1  # a key, once pressed or released, stays so at least this many steps
+    lapse_every: float = 0  # a lapse of attention starts on average this many steps apart (0: never)
+    lapse_steps: int = 20  # a lapse's steps: the keys stay as they were, whatever the road does
+    steer_key: float = 1.0  # LEFT / RIGHT steer -steer_key / +steer_key
+    gas_key: float = 0.5  # UP
+    brake_key: float = 0.8  # DOWN
+    seed: int = 0  # the person's own random stream (lapses), with the track
+
+    def check(self) -> None:
+        self.set("reaction_delay", whole_number(self.at("reaction_delay"), self.reaction_delay, 0))
+        self.set("min_hold", whole_number(self.at("min_hold"), self.min_hold, 1))
+        every = self.lapse_every
+        if not (_is_real(every) and (every == 0 or every >= 1) and math.isfinite(every)):
+            raise ConfigError(f"{self.at('lapse_every')}={every}: give the mean steps between lapses (>= 1; 0: none)")
+        self.set("lapse_every", float(every))
+        self.set("lapse_steps", whole_number(self.at("lapse_steps"), self.lapse_steps, 1))
+        for name in ("steer_key", "gas_key", "brake_key"):
+            self.set(name, number(self.at(name), getattr(self, name), above=0, maximum=1))
+        self.set("seed", whole_number(self.at("seed"), self.seed, 0))
 
 
 @dataclass(frozen=True)
@@ -415,6 +454,24 @@ class NoiseConfig(Group):
 
 
 @dataclass(frozen=True)
+class KeysConfig(Group):
+    """``data.keys``: the labels a person's keyboard runs train on (:mod:`carbc.learning.keys`; a missing key: as recorded)."""
+
+    GROUP = "keys"
+    STRICT = True
+    lag: Any = 0  # frame t trains on the keys of t + lag; auto: estimated from the runs
+    smooth: int = 1  # the keys' mean over this many steps around each frame (1: the keys themselves)
+    drift: int = 0  # zero weight for this many steps before each time the car leaves the road (0: none)
+
+    def check(self) -> None:
+        if self.lag != "auto":
+            requirement = "a whole number of steps >= 0, or auto (estimated from the runs)"
+            whole_number(self.at("lag"), self.lag, 0, 100, requirement=requirement)
+        whole_number(self.at("smooth"), self.smooth, 1, 101, requirement="a whole number of steps from 1 (none) to 101")
+        whole_number(self.at("drift"), self.drift, 0, requirement="a whole number of steps >= 0 (0: none)")
+
+
+@dataclass(frozen=True)
 class DataConfig(Group):
     """``data`` (``conf/data/``): the demonstrations a run trains on, and its validation split.
 
@@ -435,9 +492,11 @@ class DataConfig(Group):
     val_tail: float
     balance: str
     image_cache: bool
+    keys: Any = None  # a person's keys as labels (KeysConfig); absent in runs from before the option
 
     def check(self) -> None:
         text(self.at("store"), self.store, optional=True, what="a store's path")
+        self.set("keys", KeysConfig.from_mapping(self.keys or {}, self.at("keys")))
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("first_seed"), self.first_seed, 0)
         whole_number(self.at("max_steps"), self.max_steps, 1)
@@ -466,6 +525,7 @@ class ProtocolConfig(Group):
     seeds: list | None = None
     first_seed: int | None = None
     count: int | None = None
+    also_at: list | None = None  # shorter step counts scored from the same episodes (their first k steps)
 
     def check(self) -> None:
         name = self.name
@@ -484,6 +544,11 @@ class ProtocolConfig(Group):
             if not seeds:
                 raise ConfigError(f"{self.at('seeds')}=[] names no episode; give seeds or first_seed and count")
             self.set("seeds", seeds)
+        also = _list(self.at("also_at"), self.also_at, optional=True) or []
+        for i, steps in enumerate(also):
+            requirement = f"a whole number of steps from 1 to {self.at('max_steps')}-1"
+            whole_number(f"{self.at('also_at')}[{i}]", steps, 1, self.max_steps - 1, requirement=requirement)
+        self.set("also_at", also)
 
     def seed_list(self) -> list[int]:
         """The protocol's seeds, in order."""
@@ -790,6 +855,8 @@ def _evaluate(cfg: Mapping, command: str) -> dict:
     policy = choice("policy", cfg["policy"], ("expert", "run"))
     if policy == "run" and not cfg.get("run_dir"):
         raise ConfigError("policy=run needs run_dir=<training run directory>")
+    if policy == "expert" and cfg.get("run_dir"):  # else the expert would be scored in the run's name
+        raise ConfigError(f"run_dir={cfg['run_dir']} is scored with policy=run; add policy=run (or drop run_dir)")
     text("run_dir", cfg.get("run_dir"), optional=True, what="a training run directory")
     flag("compare_expert", cfg["compare_expert"])
     flag("plots", cfg["plots"])
@@ -826,13 +893,18 @@ def _teach(cfg: Mapping, command: str) -> dict:
     checked = {group: validate_group(group, cfg[group]) for group in ("seeds", "env", "expert", "gate")}
     modes = {"record": "you drive", "correct": "a policy drives, you take over"}
     mode = choice("mode", cfg["mode"], modes)
-    teacher = choice("teacher", cfg["teacher"], {"human": "the arrow keys", "expert": "scripted"})
-    if mode == "record" and (cfg.get("run_dir") or teacher != "human"):
-        raise ConfigError("run_dir= and teacher= are for mode=correct (a policy drives); add mode=correct")
+    teachers = {"human": "the arrow keys", "expert": "scripted takeovers", "person": "a simulated person drives"}
+    teacher = choice("teacher", cfg["teacher"], teachers)
+    if mode == "record" and (cfg.get("run_dir") or teacher == "expert"):
+        raise ConfigError("run_dir= and teacher=expert are for mode=correct (a policy drives); add mode=correct")
+    if mode == "correct" and teacher == "person":
+        raise ConfigError("teacher=person drives whole runs (mode=record); for takeovers give teacher=expert or human")
+    if teacher == "person" and checked["expert"].person is None:
+        raise ConfigError("teacher=person needs a person: add expert=person (or person_clumsy, person_skilled)")
     if mode == "correct" and not cfg.get("run_dir"):
         raise ConfigError("mode=correct needs run_dir=<a training run directory> (make correct RUN=...)")
-    if not flag("window", cfg["window"]) and teacher != "expert":
-        raise ConfigError("window=false needs teacher=expert (mode=correct): a person drives in the window")
+    if not flag("window", cfg["window"]) and teacher == "human":
+        raise ConfigError("window=false needs a scripted teacher (teacher=person, or teacher=expert in mode=correct)")
     for name, what in (("run_dir", "a training run directory"), ("name", "a store name"), ("store", "a store's path")):
         text(name, cfg.get(name), optional=True, what=what)
     text("export_folder", cfg.get("export_folder"), optional=True, what="a folder")

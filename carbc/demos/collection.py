@@ -31,7 +31,7 @@ from carbc.demos.store import (
     package_versions,
     save_episode,
 )
-from carbc.sim.expert import expert_rollout
+from carbc.sim.teacher import expert_rollout
 from carbc.sim.workers import map_episodes, worker_count
 
 __all__ = [

@@ -107,6 +107,8 @@ class DrivingSession:
         takeover: ``takeover(env.unwrapped) -> action or None``, instead of the keyboard.
         corrected_run: the run directory ``driver`` came from (the store's tag).
         runs: each run saves itself when it ends, and the session stops after this many.
+        person: a scripted driver for record mode, ``person.act(env.unwrapped) -> action`` (e.g.
+            :class:`~carbc.sim.person.SimulatedPerson`), instead of the keyboard.
     """
 
     keyboard = False  # whether each step first handles a person's input (poll)
@@ -122,8 +124,10 @@ class DrivingSession:
         takeover=None,
         corrected_run: str | None = None,
         runs: int | None = None,
+        person=None,
     ):
         self.env = env
+        self.person = person
         self.store_path = Path(store_path) if store_path is not None else None
         self.export_folder = Path(export_folder) if export_folder else None
         self.max_steps = int(max_steps)
@@ -154,8 +158,10 @@ class DrivingSession:
         """Handle a person's pending input (none without a keyboard)."""
 
     def action(self) -> np.ndarray:
-        """A person's ``[steer, gas, brake]``: record mode needs a keyboard (:class:`~carbc.demos.keyboard.Teacher`)."""
-        raise NotImplementedError("a person drives in record mode: use carbc.demos.keyboard.Teacher (the keyboard)")
+        """A person's ``[steer, gas, brake]``: the scripted ``person``'s, or the keyboard's (:class:`~carbc.demos.keyboard.Teacher`)."""
+        if self.person is None:
+            raise NotImplementedError("a person drives in record mode: give person=, or use carbc.demos.keyboard.Teacher")
+        return self.person.act(self.env.unwrapped)
 
     def takeover_keys(self) -> np.ndarray | None:
         """A person's takeover action, or None: without a keyboard no one takes over."""
@@ -249,6 +255,8 @@ class DrivingSession:
             self.driver.reset()
         if self.takeover is not None:
             self.takeover.reset()
+        if self.person is not None:
+            self.person.reset()
         self._clear_run()
 
     def _clear_run(self) -> None:

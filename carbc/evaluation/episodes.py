@@ -28,7 +28,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from carbc.sim.env import make_env
-from carbc.sim.expert import ExpertAction, expert_policy
+from carbc.sim.teacher import ExpertAction, expert_policy
 from carbc.sim.workers import map_episodes
 
 __all__ = [
@@ -92,6 +92,7 @@ class EpisodeScore:
     lap_finished: bool = False
     grass_steps: int = 0
     expert_reward: float | None = None
+    reward_at: dict[str, float] | None = None  # the reward summed over the first k steps, for the protocol's also_at
 
 
 @dataclass
@@ -170,8 +171,13 @@ class _Guarded:
 
 
 def run_episode(job: tuple) -> Episode:
-    """One episode: ``job = (driver, seed, max_steps, keep)``, ``keep`` a subset of :data:`TRACE_KEYS`."""
-    driver, seed, max_steps, keep = job
+    """One episode: ``job = (driver, seed, max_steps, keep[, also_at])``, ``keep`` a subset of :data:`TRACE_KEYS`.
+
+    ``also_at``: step counts below ``max_steps`` whose partial sums are kept too
+    (``reward_at``): the first k steps of a longer episode are the k-step episode itself.
+    """
+    driver, seed, max_steps, keep, *rest = job
+    also_at = rest[0] if rest else ()
     unknown = set(keep) - set(TRACE_KEYS)
     if unknown:
         raise ValueError(f"cannot keep {sorted(unknown)}; known: {list(TRACE_KEYS)}")
@@ -193,6 +199,7 @@ def run_episode(job: tuple) -> Episode:
         lap_finished = bool(simulator.new_lap or simulator.tile_visited_count == len(simulator.track))
     finally:
         env.close()
+    rewards = rollout["next", "reward"].reshape(-1).double()
     result = EpisodeScore(
         seed=seed,
         reward=float(rollout["next", "reward"].sum()),
@@ -200,6 +207,7 @@ def run_episode(job: tuple) -> Episode:
         terminated=bool(rollout["next", "terminated"][-1]),
         lap_finished=lap_finished,
         grass_steps=int(rollout["next", "on_grass"].sum()),
+        reward_at={str(k): float(rewards[:k].sum()) for k in also_at} or None,
     )
     trace = {k: rollout[k].numpy() for k in keep if k in rollout.keys()} if keep else None
     return Episode(result, trace)
@@ -212,9 +220,10 @@ def run_episodes(
     workers: int,
     keep: Sequence[str] = (),
     desc: str = "episodes",
+    also_at: Sequence[int] = (),
 ) -> list[Episode]:
-    """Run ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is)."""
-    jobs = [(driver, int(seed), int(max_steps), tuple(keep)) for seed in seeds]
+    """Run ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is); ``also_at``: see :func:`run_episode`."""
+    jobs = [(driver, int(seed), int(max_steps), tuple(keep), tuple(also_at)) for seed in seeds]
     return map_episodes(run_episode, jobs, workers, desc, _steps, preload=[type(driver).__module__])
 
 
@@ -243,7 +252,18 @@ def summarise(scores: Sequence[EpisodeScore]) -> dict:
         "grass_share": sum(s.grass_steps for s in scores) / max(steps, 1),
         "episodes": len(scores),
         "steps": steps,
+        **_summarise_at(scores),
     }
+
+
+def _summarise_at(scores: Sequence[EpisodeScore]) -> dict:
+    """``{"at": {k: {"mean", "std"}}}`` of the partial sums every score holds (none: ``{}``)."""
+    steps = set.intersection(*(set(s.reward_at or {}) for s in scores)) if scores else set()
+    at = {}
+    for k in sorted(steps, key=int):
+        rewards = [s.reward_at[k] for s in scores]
+        at[k] = {"mean": statistics.fmean(rewards), "std": statistics.pstdev(rewards)}
+    return {"at": at} if at else {}
 
 
 def print_scores(scores: Sequence[EpisodeScore], label: str) -> float:

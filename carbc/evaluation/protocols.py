@@ -81,6 +81,7 @@ def evaluate_protocol(
         workers,
         keep=keep,
         desc=f"{driver.kind} episodes ({protocol['name']})",
+        also_at=protocol.get("also_at") or (),
     )
     scores = [e.score for e in episodes]
     expert = None

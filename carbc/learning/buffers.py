@@ -31,6 +31,7 @@ from torchrl.modules import set_recurrent_mode
 
 from carbc.demos.store import DemoStore, PixelTable, concat_episodes
 from carbc.learning.augment import random_augmentations
+from carbc.learning.keys import apply_keys
 from carbc.learning.observations import StackedObservation
 from carbc.learning.rows import build_rows, keyframe_weights, trajectories
 from carbc.learning.samplers import WeightedSampler
@@ -212,6 +213,12 @@ def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torc
     else:
         train_eps, val_eps = split_episodes(range(_validated_count(cfg.data, stores, count)), val_episodes)
         train_eps += list(range(len(train_eps) + len(val_eps), count))  # data.val_from=store: the extra stores train
+    keys = cfg.data.get("keys")
+    if keys is not None:  # a person's runs: the labels its keys call for (lag, duty cycle, drift)
+        keys = OmegaConf.to_container(keys, resolve=True) if not isinstance(keys, Mapping) else dict(keys)
+        frames, done = apply_keys(frames, pixels, keys)
+        if done:
+            print(f"data.keys: {', '.join(f'{k} {v}' for k, v in done.items())}")
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     aug = cfg.augmentation
     rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
@@ -222,7 +229,7 @@ def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torc
     )
     strength = float(cfg.train.get("keyframe_weight", 0.0))
     if strength:
-        rows["sample_weight"] = keyframe_weights(rows, strength)
+        rows["sample_weight"] = keyframe_weights(rows, strength) * rows.get("sample_weight", 1.0)
     loss_weight, sample_weights = policy.codec.balance(rows["action"], cfg.data.balance)
     buffer = configured_buffer(rows, pixels, cfg, generator, sample_weights, policy.recurrent)
     return TrainingData(

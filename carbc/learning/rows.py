@@ -50,6 +50,8 @@ def build_rows(frames: TensorDict, episodes: Sequence[int], materialise: Sequenc
         },
         batch_size=[len(source)],
     )
+    if "sample_weight" in frames.keys():  # a label's weight (data.keys.drift), on its mirrored copy too
+        base["sample_weight"] = frames["sample_weight"][source]
     blocks = [base.set("augmentation", torch.full((len(source),), AUGMENTATIONS["none"]))]
     for kind in materialise:
         copy = base.clone()

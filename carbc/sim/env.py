@@ -113,7 +113,7 @@ def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
     Args:
         cfg: the ``env`` config group (``conf/env/``).
         extra_transforms: transforms appended after the pipeline (e.g. the expert's
-            :class:`~carbc.sim.expert.ExpertAction`, which labels every state).
+            :class:`~carbc.sim.teacher.ExpertAction`, which labels every state).
     """
     transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
     env = CarRacingEnv(GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"])), transforms)

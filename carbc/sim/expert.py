@@ -22,15 +22,11 @@ steps, and may add Gaussian steering noise. The random stream is seeded by
 while different episodes (and segments) mix both styles: at the same frame the
 demonstrations disagree, and each style still drives well.
 
-Two faces, one brain:
-
-* :class:`ScriptedExpert` — a plain function of a gymnasium env
-  (``expert.act(env.unwrapped) -> np.ndarray([steer, gas, brake])``);
-* :class:`ExpertAction` — a TorchRL transform that writes the expert's action for
-  the current state into ``expert_action`` at every reset and step. It runs inside
-  the env (so it works in worker processes), labels every state whoever drives
-  (DAgger), and :func:`expert_policy` turns it into a policy for ``env.rollout``
-  or a collector.
+The expert is a plain function of a gymnasium env
+(``ScriptedExpert().act(env.unwrapped) -> np.ndarray([steer, gas, brake])``); its TorchRL
+face, the transform that labels every state inside the env, is
+:class:`carbc.sim.teacher.ExpertAction`. :func:`recording_drive` turns a label into the
+executed action of a recording (DART's noise, forced stops, delayed pedals).
 """
 
 from __future__ import annotations
@@ -42,21 +38,14 @@ from collections.abc import Mapping
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
-from torchrl.data import Bounded, Composite
-from torchrl.envs.transforms import Transform
 
 from carbc.config.schema import STOP_STEPS, ExpertConfig, number, whole_number
 
 __all__ = [
-    "ExpertAction",
     "ExpertConfig",
     "ForcedStops",
     "NoisySteering",
     "ScriptedExpert",
-    "expert_policy",
-    "expert_rollout",
     "recording_drive",
 ]
 
@@ -264,43 +253,6 @@ class ScriptedExpert:
         return np.array([steer, gas, brake], dtype=np.float32)
 
 
-class ExpertAction(Transform):
-    """Write the scripted expert's action for the current state into ``expert_action``.
-
-    Append it to a :class:`~torchrl.envs.TransformedEnv` over a ``GymEnv("CarRacing-v3")``
-    (``make_env(cfg, extra_transforms=[ExpertAction(cfg.expert)])``). It reads the
-    simulator through ``parent.base_env.unwrapped``, so it runs wherever the env
-    does, worker processes included.
-    """
-
-    def __init__(self, config: ExpertConfig | Mapping | None = None, out_key: str = "expert_action"):
-        super().__init__(in_keys=[], out_keys=[out_key])
-        self.expert = ScriptedExpert(config)
-
-    def _label(self, tensordict: TensorDictBase) -> TensorDictBase:
-        simulator = self.parent.base_env.unwrapped
-        action = torch.from_numpy(self.expert.act(simulator))
-        tensordict.set(self.out_keys[0], action)
-        return tensordict
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._label(next_tensordict)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        self.expert.reset()
-        return self._label(tensordict_reset)
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        observation_spec[self.out_keys[0]] = Bounded(
-            low=torch.tensor([-1.0, 0.0, 0.0]),
-            high=torch.tensor([1.0, 1.0, 1.0]),
-            shape=(3,),
-            dtype=torch.float32,
-            device=observation_spec.device,
-        )
-        return observation_spec
-
-
 class NoisySteering:
     """The expert's label with Gaussian noise on its steering, clipped to the action box (DART's recording).
 
@@ -412,33 +364,3 @@ def recording_drive(noise: Mapping | None, seed: int = 0):
         return action
 
     return drive
-
-
-def expert_policy(in_key: str = "expert_action", noise: Mapping | None = None, seed: int = 0) -> TensorDictModule:
-    """A TorchRL policy that drives with the label :class:`ExpertAction` wrote, through :func:`recording_drive`."""
-    return TensorDictModule(recording_drive(noise, seed), in_keys=[in_key], out_keys=["action"])
-
-
-def expert_rollout(
-    env_cfg: Mapping, expert_cfg: Mapping | None, seed: int, max_steps: int, noise: Mapping | None = None
-) -> TensorDictBase:
-    """One episode (``env.reset(seed=seed)``) driven by the expert, as a TorchRL rollout.
-
-    It stops after ``max_steps`` or when the episode ends (lap done, off the playfield).
-    With ``noise`` (``{"steer": std, "correlation": rho}``, and ``stop_every``, ``stop_steps``)
-    the executed action carries :func:`recording_drive`'s noise and stops; ``expert_action``
-    stays the expert's clean label.
-    """
-    from carbc.sim.env import make_env  # envs does not depend on the expert
-
-    env = make_env(env_cfg, extra_transforms=[ExpertAction(expert_cfg)])
-    try:
-        return env.rollout(
-            max_steps,
-            expert_policy(noise=noise, seed=seed),
-            auto_reset=False,
-            tensordict=env.reset(seed=seed),
-            break_when_any_done=True,
-        )
-    finally:
-        env.close()

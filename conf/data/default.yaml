@@ -14,6 +14,10 @@ noise:                  # DART: noise on the executed steering while recording; 
   stop_steps: 30        # each stop's steps of braking (gas 0, brake 0.8): the car stops and stands; the expert then drives off
   stop_min_steer: 0     # a stop starts only where the steering is at least this (0: anywhere; 0.3: in bends)
   pedal_delay: 0        # delayed pedals: the executed gas and brake are the expert's, this many steps late (0: on time)
+keys:                   # a person's keyboard runs (make teach, a course folder): the labels its keys call for
+  lag: 0                # frame t trains on the keys of t + lag (auto: the lag estimated from the runs)
+  smooth: 1             # the keys' mean over this many steps around each frame: their duty cycle (1: the keys)
+  drift: 0              # zero weight for this many steps before each time the car leaves the road (0: none)
 extra_stores: []        # more stores appended to the training set, e.g. human runs (make teach)
 val_episodes: 2         # the last episodes (of all stores) validate: split by episode, never by frame...
 val_from: all           # all: the last val_episodes of all stores together | store: of data.store only (extra stores all train)
