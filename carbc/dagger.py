@@ -53,8 +53,8 @@ from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError
 from carbc.learning.policy import load_driver, load_policy
 from carbc.sim.env import make_env
-from carbc.sim.teacher import ExpertAction
 from carbc.sim.takeover import ExpertTakeover
+from carbc.sim.teacher import ExpertAction
 from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 

@@ -25,8 +25,8 @@ from carbc.learning.checkpoints import CheckpointError
 from carbc.learning.policy import Policy, load_policy
 from carbc.reports.plots import style_disagreement
 from carbc.sim.env import make_env, observation_transforms
-from carbc.sim.teacher import ExpertAction, expert_policy
 from carbc.sim.history import hide_older_dashboards, history_rows, masks_older_dashboards, observe_history
+from carbc.sim.teacher import ExpertAction, expert_policy
 
 __all__ = ["label_styles", "main", "pick_frames", "policy_outputs"]
 

@@ -455,7 +455,10 @@ class NoiseConfig(Group):
 
 @dataclass(frozen=True)
 class KeysConfig(Group):
-    """``data.keys``: the labels a person's keyboard runs train on (:mod:`carbc.learning.keys`; a missing key: as recorded)."""
+    """``data.keys``: the labels a person's keyboard runs train on (:mod:`carbc.learning.keys`).
+
+    A missing key leaves the labels as recorded.
+    """
 
     GROUP = "keys"
     STRICT = True

@@ -158,9 +158,12 @@ class DrivingSession:
         """Handle a person's pending input (none without a keyboard)."""
 
     def action(self) -> np.ndarray:
-        """A person's ``[steer, gas, brake]``: the scripted ``person``'s, or the keyboard's (:class:`~carbc.demos.keyboard.Teacher`)."""
+        """A person's ``[steer, gas, brake]``: the scripted ``person``'s, or the keyboard's
+        (:class:`~carbc.demos.keyboard.Teacher`)."""
         if self.person is None:
-            raise NotImplementedError("a person drives in record mode: give person=, or use carbc.demos.keyboard.Teacher")
+            raise NotImplementedError(
+                "a person drives in record mode: give person=, or use carbc.demos.keyboard.Teacher"
+            )
         return self.person.act(self.env.unwrapped)
 
     def takeover_keys(self) -> np.ndarray | None:

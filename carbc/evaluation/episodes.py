@@ -222,7 +222,10 @@ def run_episodes(
     desc: str = "episodes",
     also_at: Sequence[int] = (),
 ) -> list[Episode]:
-    """Run ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is); ``also_at``: see :func:`run_episode`."""
+    """Run ``driver`` on ``seeds`` (results in seed order, whatever ``workers`` is).
+
+    ``also_at``: see :func:`run_episode`.
+    """
     jobs = [(driver, int(seed), int(max_steps), tuple(keep), tuple(also_at)) for seed in seeds]
     return map_episodes(run_episode, jobs, workers, desc, _steps, preload=[type(driver).__module__])
 

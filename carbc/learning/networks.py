@@ -63,6 +63,9 @@ class ConvPolicyNet(nn.Module):
         dropout: dropout probability before each hidden fully connected layer.
         use_sensors: concatenate the 7 dashboard ``sensors`` to the conv features.
         image_size: observation height = width.
+        channels_last: run the conv stack in the channels-last memory layout, which oneDNN's CPU
+            kernels handle much faster for few channels and wide kernels (``network=small``:
+            experiments/LOG.md); the same function, the same weights' shapes.
     """
 
     recurrent = False  # no state across steps: any batch of frames, in any order
@@ -80,8 +83,10 @@ class ConvPolicyNet(nn.Module):
         use_sensors: bool = False,
         image_size: int = 96,
         num_sensors: int = 7,
+        channels_last: bool = False,
     ):
         super().__init__()
+        self.channels_last = bool(channels_last)
         if not len(channels) == len(kernels) == len(strides):
             raise ValueError(
                 f"network channels {list(channels)}, kernels {list(kernels)} and strides "
@@ -108,6 +113,8 @@ class ConvPolicyNet(nn.Module):
             width = size
         fc.append(nn.Linear(width, num_outputs))
         self.head = nn.Sequential(*fc)
+        if self.channels_last:
+            self.features.to(memory_format=torch.channels_last)
 
     def forward(self, observation: torch.Tensor, sensors: torch.Tensor | None = None) -> torch.Tensor:
         return self.hidden_and_scores(observation, sensors)[1]
@@ -117,7 +124,10 @@ class ConvPolicyNet(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The last hidden layer's activations and the scores, each with the observation's batch shape."""
         batch_shape = observation.shape[:-3]
-        features = self.features(observation.reshape(-1, *observation.shape[-3:]))
+        images = observation.reshape(-1, *observation.shape[-3:])
+        if self.channels_last:
+            images = images.contiguous(memory_format=torch.channels_last)
+        features = self.features(images)
         if self.use_sensors:
             if sensors is None:
                 raise ValueError("this network was built with use_sensors=true but got no sensors")

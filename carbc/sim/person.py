@@ -124,4 +124,3 @@ class SimulatedPerson:
         self._error = float(np.clip(total - pressed, -1.0, 1.0))  # bounded: no wind-up while a key is held
         self._gas.want(int(intention[1] > 0))
         self._brake.want(int(intention[2] > 0))
-

@@ -11,3 +11,4 @@ hidden: [128]
 batch_norm: true
 dropout: 0.0
 use_sensors: false
+channels_last: false     # true: the conv stack in the channels-last memory layout (faster for network=small)

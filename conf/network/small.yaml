@@ -8,3 +8,4 @@ hidden: [256, 64]
 batch_norm: false
 dropout: 0.0
 use_sensors: false
+channels_last: true        # oneDNN runs this stack faster channels-last (experiments/LOG.md, 2026-12-21)

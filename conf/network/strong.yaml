@@ -8,3 +8,4 @@ hidden: [512, 128]
 batch_norm: true
 dropout: 0.3
 use_sensors: true
+channels_last: false     # true: the conv stack in the channels-last memory layout (faster for network=small)
