@@ -253,7 +253,7 @@ def test_the_command_refuses_bad_input_with_one_line(learner_run, tmp_path):
     [
         (("run_dir=null",), "needs run_dir"),
         (("run_dir={root}/nowhere",), "nowhere"),
-        (("window=false",), "window=false needs teacher=expert"),
+        (("window=false",), "window=false needs a scripted teacher"),
         (("teacher=expert", "gate.leave=9"), "gate.leave"),
         (("mode=record",), "add mode=correct"),
     ],

@@ -28,6 +28,7 @@ PROTOCOL_RANGES = {
     "validation": "validation",
     "validation10": "validation",
     "validation50": "validation",
+    "validation_person": "validation",
     "benchmark": "benchmark",
     "expert_check": "expert_check",
 }
