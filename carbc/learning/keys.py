@@ -94,8 +94,9 @@ def estimate_lag(frames: TensorDict, pixels: PixelTable | torch.Tensor, max_lag:
 
     For each shift ``k`` in ``0..max_lag``: the correlation between the road's direction in
     frame ``t`` (:func:`road_direction`) and the steering of ``t + k``, over every frame on the
-    road past the camera's zoom whose partner lies in the same episode. A driver who steers ``k`` steps
-    after seeing a bend peaks at ``k`` plus its own (small) look-ahead lag.
+    road past the camera's zoom whose partner lies in the same episode. It measures the keys'
+    whole lag: the reaction delay and what holding keys adds (simulated persons holding keys
+    2 steps: delays 0, 4 and 8 read 0, 3 and 9; a delay of 6 with 4-step holds reads 10).
     """
     direction = road_direction(pixels)
     steer = frames["action"][:, 0].float()
