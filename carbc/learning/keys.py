@@ -89,7 +89,9 @@ def _episode_index(frames: TensorDict, shift: int) -> torch.Tensor:
     return torch.minimum(torch.arange(n) + shift, last)
 
 
-def estimate_lag(frames: TensorDict, pixels: PixelTable | torch.Tensor, max_lag: int = 15) -> int:
+def estimate_lag(
+    frames: TensorDict, pixels: PixelTable | torch.Tensor, max_lag: int = 15, road: torch.Tensor | None = None
+) -> int:
     """The reaction lag of the runs in ``frames``: the shift at which the steering best follows the road.
 
     For each shift ``k`` in ``0..max_lag``: the correlation between the road's direction in
@@ -97,10 +99,12 @@ def estimate_lag(frames: TensorDict, pixels: PixelTable | torch.Tensor, max_lag:
     road past the camera's zoom whose partner lies in the same episode. It measures the keys'
     whole lag: the reaction delay and what holding keys adds (simulated persons holding keys
     2 steps: delays 0, 4 and 8 read 0, 3 and 9; a delay of 6 with 4-step holds reads 10).
+    ``road``: :func:`off_road`'s, when the caller has it already.
     """
     direction = road_direction(pixels)
     steer = frames["action"][:, 0].float()
-    settled = (frames["step"] >= ZOOM_STEPS) & ~off_road(pixels)  # off the road, the road's direction says little
+    road = off_road(pixels) if road is None else road  # off the road, the road's direction says little
+    settled = (frames["step"] >= ZOOM_STEPS) & ~road
     best, best_corr = 0, -2.0
     for k in range(max_lag + 1):
         partner = _episode_index(frames, k)
@@ -168,14 +172,14 @@ def apply_keys(frames: TensorDict, pixels: PixelTable | torch.Tensor, keys: Mapp
     keys = dict(keys or {})
     lag, smooth, drift = keys.get("lag", 0), int(keys.get("smooth", 1)), int(keys.get("drift", 0))
     report = {}
+    road = off_road(pixels) if lag == "auto" or drift else None  # read once: every frame's pixels
     if lag == "auto":
-        lag = estimate_lag(frames, pixels)
+        lag = estimate_lag(frames, pixels, road=road)
         report["estimated_lag"] = lag
     frames = frames.clone()
     actions = shift_labels(frames, int(lag)) if lag else frames["action"]
     frames["action"] = smooth_labels(frames, actions, smooth)
     if drift:
-        road = off_road(pixels)
         frames["sample_weight"] = drift_weights(frames, road, drift)
         report["drift_frames"] = int((frames["sample_weight"] == 0).sum())
         report["off_road_frames"] = int(road.sum())
