@@ -15,4 +15,5 @@ benchmark: {first: 500000, count: 100000}           # the held-out benchmark (pr
 dagger: {first: 600000, count: 100000}              # DAgger's and HG-DAgger's rollouts (dagger.first_seed; round i, episode k: first + (i-1) x episodes + k)
 tests: {first: 700000, count: 100000}               # the test suite's own episodes (tests/)
 selection: {first: 800000, count: 100000}           # train.checkpoint=driving's checkpoint selection (train.selection)
+improve: {first: 900000, count: 100000}             # make improve's own episodes (improve.first_seed; round i, episode k: first + (i-1) x episodes + k)
 teach: {first: 1000000000, count: 1147483647}       # make teach / make correct with seed=null: a random first track in [1e9, 2^31 - 1)

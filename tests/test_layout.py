@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "carbc"
-STAGES = {"files": 0, "config": 0, "sim": 1, "demos": 2, "evaluation": 3, "learning": 4, "reports": 5}
+STAGES = {"files": 0, "config": 0, "sim": 1, "demos": 2, "evaluation": 3, "learning": 4, "improvement": 5, "reports": 5}
 COMMAND = 6  # carbc/<command>.py and carbc/bench/
 
 

@@ -62,7 +62,7 @@ def test_every_command_composes_the_one_seeds_file():
 
 def test_no_two_ranges_overlap():
     names = ["course", *seed_ranges()]
-    assert len(names) == 10 and len(course_seeds()) == len(set(course_seeds())) == 10
+    assert len(names) == 11 and len(course_seeds()) == len(set(course_seeds())) == 10
     for a, b in itertools.combinations(names, 2):
         assert not _overlap(_as_set(a), _as_set(b)), f"seeds.{a} and seeds.{b} overlap"
 
@@ -102,7 +102,7 @@ def test_the_search_and_the_validation_protocols_write_their_own_reports():
     assert _inside(protocol_seeds(OmegaConf.to_container(search, resolve=True)), "validation")
 
 
-def test_demonstrations_selection_and_dagger_rollouts_lie_in_their_ranges():
+def test_demonstrations_selection_dagger_and_improvement_rollouts_lie_in_their_ranges():
     train = compose_config("train")
     data = train.data
     assert _inside(range(data.first_seed, data.first_seed + data.episodes), "demonstrations")
@@ -114,6 +114,9 @@ def test_demonstrations_selection_and_dagger_rollouts_lie_in_their_ranges():
         dagger = validate_group("dagger", compose_config("dagger", overrides).dagger)
         rollouts = [seed for i in range(1, dagger.rounds + 1) for seed in dagger.rollout_seeds(i)]
         assert len(set(rollouts)) == len(rollouts) and _inside(rollouts, "dagger"), overrides
+    improve = validate_group("improve", compose_config("improve").improve)
+    drives = [seed for i in range(1, improve.rounds + 1) for seed in improve.rollout_seeds(i)]
+    assert len(set(drives)) == len(drives) and _inside(drives, "improve")
 
 
 def test_code_that_draws_seeds_reads_the_ranges():

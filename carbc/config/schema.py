@@ -43,6 +43,7 @@ __all__ = [
     "COMMANDS",
     "DAGGER_FINALS",
     "GROUPS",
+    "IMPROVE_FINALS",
     "STOP_STEPS",
     "AugmentationConfig",
     "BetaConfig",
@@ -51,8 +52,10 @@ __all__ = [
     "DataConfig",
     "EnvConfig",
     "ExpertConfig",
+    "ExplorationConfig",
     "GateConfig",
     "Group",
+    "ImproveConfig",
     "KeysConfig",
     "NoiseConfig",
     "OptimizerConfig",
@@ -721,6 +724,71 @@ class DaggerConfig(Group):
         return [self.first_seed + (round_index - 1) * self.episodes + k for k in range(self.episodes)]
 
 
+IMPROVE_FINALS = {"best": "the round scored highest on protocol (validation seeds)", "last": ""}  # improve.final
+
+
+@dataclass(frozen=True)
+class ExplorationConfig(Group):
+    """``improve.noise``: the exploration noise on the policy's executed actions (self-imitation)."""
+
+    GROUP = "improve.noise"
+    STRICT = True
+    steer: float  # the steering noise's standard deviation
+    pedal: float  # the speed noise's: + more gas and less brake, - the other way
+    correlation: float  # of successive values (AR(1)): slow drifts, not jitter
+
+    def check(self) -> None:
+        self.set("steer", number(self.at("steer"), self.steer, minimum=0, maximum=2))
+        self.set("pedal", number(self.at("pedal"), self.pedal, minimum=0, maximum=1))
+        self.set("correlation", number(self.at("correlation"), self.correlation, minimum=0, below=1))
+
+
+@dataclass(frozen=True)
+class ImproveConfig(Group):
+    """``improve`` (``conf/improve/``): how ``python -m carbc.improve`` improves a run with the env's reward."""
+
+    GROUP = "improve"
+    STRICT = True
+    METHODS: ClassVar[dict[str, str]] = {"self_imitation": "reward-filtered self-imitation (expert iteration)"}
+    method: str
+    rounds: int
+    episodes: int
+    max_steps: int
+    first_seed: int
+    noise: Any
+    segment: int
+    margin: float
+    steps_per_round: int
+    lr: float | None
+    final: str
+    budget_steps: int
+
+    def check(self) -> None:
+        choice(self.at("method"), self.method, self.METHODS)
+        whole_number(self.at("rounds"), self.rounds, 1)
+        whole_number(self.at("episodes"), self.episodes, 1)
+        whole_number(self.at("max_steps"), self.max_steps, 2)
+        whole_number(self.at("first_seed"), self.first_seed, 0)
+        self.set("noise", ExplorationConfig.from_mapping(self.noise, self.at("noise")))
+        whole_number(
+            self.at("segment"),
+            self.segment,
+            2,
+            self.max_steps,
+            requirement=f"a whole number of steps from 2 to {self.at('max_steps')}",
+        )
+        self.set("margin", number(self.at("margin"), self.margin, minimum=0, below=1))
+        whole_number(self.at("steps_per_round"), self.steps_per_round, 1)
+        if self.lr is not None:
+            self.set("lr", number(self.at("lr"), self.lr, above=0))
+        choice(self.at("final"), self.final, IMPROVE_FINALS)
+        whole_number(self.at("budget_steps"), self.budget_steps, 1)
+
+    def rollout_seeds(self, round_index: int) -> list[int]:
+        """The seeds of round ``round_index``'s (1..R) episodes: ``first_seed + (i - 1) * episodes + k``."""
+        return [self.first_seed + (round_index - 1) * self.episodes + k for k in range(self.episodes)]
+
+
 @dataclass(frozen=True)
 class VideoConfig(Group):
     """``video`` (evaluate.yaml): the episodes re-driven into videos, and how they look."""
@@ -759,6 +827,7 @@ class SeedsConfig(Group):
     dagger: Any
     tests: Any
     selection: Any
+    improve: Any
     teach: Any
 
     def check(self) -> None:
@@ -797,6 +866,7 @@ GROUPS: dict[str, Any] = {
     "train": TrainConfig.from_mapping,
     "dagger": DaggerConfig.from_mapping,
     "dagger.beta": BetaConfig.from_mapping,
+    "improve": ImproveConfig.from_mapping,
     "video": VideoConfig.from_mapping,
     "seeds": SeedsConfig.from_mapping,
 }  # + "head" and "network", which carbc.learning registers (register_group): their classes live there
@@ -920,7 +990,23 @@ def _teach(cfg: Mapping, command: str) -> dict:
     return checked
 
 
-COMMANDS = {"train": _train, "dagger": _train, "evaluate": _evaluate, "collect": _collect, "teach": _teach}
+def _improve(cfg: Mapping, command: str) -> dict:
+    checked = {group: validate_group(group, cfg[group]) for group in ("seeds", "improve", "protocol")}
+    if not cfg.get("run_dir"):
+        raise ConfigError("give run_dir=<a training run directory> to improve (make improve RUN=<run dir>)")
+    text("run_dir", cfg["run_dir"], what="a training run directory")
+    flag("resume", cfg["resume"])
+    return checked
+
+
+COMMANDS = {
+    "train": _train,
+    "dagger": _train,
+    "evaluate": _evaluate,
+    "collect": _collect,
+    "teach": _teach,
+    "improve": _improve,
+}
 
 
 def validate_command(command: str, cfg) -> dict:

@@ -48,7 +48,7 @@ __all__ = [
 ]
 
 
-TRACE_KEYS = ("action", "scores", "expert_action", "pixels")
+TRACE_KEYS = ("action", "scores", "expert_action", "pixels", "reward")
 
 
 class EvaluationError(RuntimeError):
@@ -101,7 +101,8 @@ class Episode:
 
     ``trace`` maps keys of :data:`TRACE_KEYS` to numpy arrays over the visited states:
     ``action`` ``[T, 3]``, ``scores`` ``[T, K]`` (trained policies), ``expert_action``
-    ``[T, 3]`` (the expert's action for the same state), ``pixels`` ``[T, 96, 96, 3]``.
+    ``[T, 3]`` (the expert's action for the same state), ``pixels`` ``[T, 96, 96, 3]``,
+    ``reward`` ``[T, 1]`` (the reward of each step).
     """
 
     score: EpisodeScore
@@ -209,7 +210,8 @@ def run_episode(job: tuple) -> Episode:
         grass_steps=int(rollout["next", "on_grass"].sum()),
         reward_at={str(k): float(rewards[:k].sum()) for k in also_at} or None,
     )
-    trace = {k: rollout[k].numpy() for k in keep if k in rollout.keys()} if keep else None
+    kept = {k: rollout["next", "reward"] if k == "reward" else rollout.get(k, None) for k in keep}
+    trace = {k: v.numpy() for k, v in kept.items() if v is not None} if keep else None
     return Episode(result, trace)
 
 

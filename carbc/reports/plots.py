@@ -46,6 +46,7 @@ __all__ = [
     "dagger_curve",
     "learning_curves",
     "read_scalars",
+    "rounds_curve",
     "score_bars",
     "score_comparison",
     "style_disagreement",
@@ -535,28 +536,43 @@ def dagger_curve(record: Mapping[str, Any], out: str | os.PathLike) -> Path:
             ``labelled_frames``), ``expert_score`` and ``protocol``.
         out: the PNG to write.
     """
+    name = "HG-DAgger" if record.get("labels") == "takeover" else "DAgger"
+    # HG-DAgger's labelled frames are the takeover steps
+    return rounds_curve(record, out, f"{name} round", ("labelled_frames", "labelled frames (cumulative)"))
+
+
+def rounds_curve(record: Mapping[str, Any], out: str | os.PathLike, what: str, bars: tuple[str, str]) -> Path:
+    """Score per round (policy) beside the expert's score, one count per round as bars on a second axis.
+
+    Args:
+        record: ``rounds`` (``round``, ``score`` and the bars' key), ``expert_score`` and ``protocol``.
+        out: the PNG to write.
+        what: the x axis (``DAgger round``); the title is its score per round.
+        bars: ``(key, label)`` of the per-round count drawn as bars.
+    """
     rounds = list(record.get("rounds") or [])
     if not rounds:
-        raise ValueError("the DAgger record has no rounds to plot")
+        raise ValueError(f"the record has no rounds to plot ({what})")
     x = np.array([r["round"] for r in rounds])
+    key, label = bars
     with _drawing(6.5, 4.0, out) as fig:
         ax = fig.subplots()
         ax.plot(x, [r["score"] for r in rounds], marker="o", color="tab:blue", label="policy")
         if record.get("expert_score") is not None:
             ax.axhline(float(record["expert_score"]), color="tab:orange", linestyle="--", label="expert")
-        ax.set_xlabel("DAgger round")
+        ax.set_xlabel(what)
         ax.set_ylabel(f"score ({record.get('protocol', 'protocol')})")
         ax.set_xticks(x)
         ax.grid(alpha=0.3)
-        frames = ax.twinx()
-        frames.bar(x, [r["labelled_frames"] for r in rounds], alpha=0.2, color="gray", label="labelled frames")
-        frames.set_ylabel("labelled frames (cumulative)")  # HG-DAgger: the takeover steps
+        counts = ax.twinx()
+        counts.bar(x, [r[key] for r in rounds], alpha=0.2, color="gray", label=label)
+        counts.set_ylabel(label)
         lines, labels = ax.get_legend_handles_labels()
-        bars, bar_labels = frames.get_legend_handles_labels()
-        ax.legend(lines + bars, labels + bar_labels, loc="lower right", fontsize="small")
-        ax.set_zorder(frames.get_zorder() + 1)
+        patches, patch_labels = counts.get_legend_handles_labels()
+        ax.legend(lines + patches, labels + patch_labels, loc="lower right", fontsize="small")
+        ax.set_zorder(counts.get_zorder() + 1)
         ax.patch.set_visible(False)
-        fig.suptitle(f"{'HG-DAgger' if record.get('labels') == 'takeover' else 'DAgger'}: score per round")
+        fig.suptitle(f"{what.split()[0]}: score per round")
     return Path(out)
 
 

@@ -1,0 +1,273 @@
+"""``make improve RUN=<run dir>`` / ``python -m carbc.improve run_dir=<run>``: a cloned policy improves itself.
+
+Cloning stops at its teacher; the env's reward does not. ``improve=self_imitation``
+(the default, ``conf/improve/``) is reward-filtered self-imitation (expert iteration):
+
+* round 0 is the parent run, scored on ``protocol`` (validation seeds);
+* round i = 1..R: the previous round's policy drives ``improve.episodes`` episodes of
+  its own seed range twice, noise-free and with :class:`~carbc.improvement.exploration.ExplorationNoise`;
+  the exploring drive's stretches that covered the road in fewer frames than the
+  noise-free one (:func:`~carbc.improvement.segments.faster_segments`) become a store
+  (``data/segments_<i>/``, their executed actions the labels); the policy fine-tunes
+  ``improve.steps_per_round`` steps from the previous round's weights on the parent's
+  demonstrations plus every round's segments (validating on the demonstrations), with
+  the parent's own training config, and is scored on ``protocol``.
+
+Rounds stop at ``improve.rounds`` or before one would pass ``improve.budget_steps`` env
+steps. The run directory rebuilds its policy alone, like a training run's: ``round_<i>/``
+(complete training runs), ``checkpoint.pt`` (the ``improve.final`` round's: ``best``
+by its validation score, or ``last``), ``summary.json`` and ``eval/<protocol>.json``
+of that round, ``improve.json`` (the parent, per-round env steps, segments, frames,
+scores, the expert's score on the same seeds, wall time) and ``plots/improve.png``.
+``resume=true hydra.run.dir=<run dir>`` continues after the last finished round (a
+kill loses at most the round in progress).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from carbc.config import user_errors
+from carbc.config.schema import validate_command
+from carbc.demos.store import DemoDataError, DemoStore, episode_frames
+from carbc.evaluation.episodes import run_episode, run_episodes
+from carbc.evaluation.protocols import evaluate_protocol, expert_reference, write_report
+from carbc.files import write_json
+from carbc.improvement.exploration import NoisyRunSpec
+from carbc.improvement.segments import faster_segments
+from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint
+from carbc.learning.policy import RunSpec
+from carbc.sim.workers import map_episodes, worker_count
+from carbc.train import run_training
+
+__all__ = ["explore_round", "main", "round_config", "run_improvement"]
+
+RECORD = "improve.json"
+
+
+def round_config(base: dict, improve, protocol: dict, workers, init_from: Path, segments: list[Path]) -> DictConfig:
+    """The parent run's training config as one round's fine-tuning: its data plus ``segments``, from ``init_from``."""
+    cfg = OmegaConf.create(base)
+    cfg.data.extra_stores = [*(cfg.data.get("extra_stores") or []), *(str(s) for s in segments)]
+    cfg.data.val_from = "store"  # the demonstrations validate; the segments all train
+    cfg.train.steps = improve.steps_per_round
+    cfg.train.init_from = str(init_from)
+    cfg.train.checkpoint = "last"  # the loss on the teacher's frames rises as the policy outgrows it
+    if cfg.train.get("scheduler") and "T_max" in cfg.train.scheduler:
+        cfg.train.scheduler.T_max = improve.steps_per_round  # the parent's schedule, over this round's steps
+    if improve.lr is not None:
+        cfg.optimizer.lr = improve.lr
+    cfg.protocol = protocol
+    cfg.workers = workers
+    cfg.resume = False
+    return cfg
+
+
+def explore_round(learner: Path, improve, seeds: list[int], index: int, workers: int) -> dict:
+    """One round's drives of ``learner`` on ``seeds``: noise-free and exploring; the faster stretches kept.
+
+    Returns ``segments`` (store episodes, numbered from 0), ``env_steps``,
+    ``kept_steps``, and the two drives' mean returns (``policy_return``, ``noisy_return``).
+    """
+    learner = str(learner)
+    own = run_episodes(
+        RunSpec(learner), seeds, improve.max_steps, workers, keep=("reward",), desc=f"round {index}: own"
+    )
+    noise = improve.noise.values()
+    jobs = [
+        (
+            NoisyRunSpec(learner, noise, seed=zlib.crc32(f"{seed}:{index}".encode())),
+            seed,
+            improve.max_steps,
+            ("pixels", "action", "reward"),
+        )
+        for seed in seeds
+    ]
+    noisy = map_episodes(
+        run_episode,
+        jobs,
+        workers,
+        f"round {index}: exploring",
+        lambda e: e.score.steps,
+        preload=[NoisyRunSpec.__module__],
+    )
+    segments = []
+    for clean, explored in zip(own, noisy, strict=True):
+        trace = explored.trace
+        for start, stop in faster_segments(trace["reward"], clean.trace["reward"], improve.segment, improve.margin):
+            segments.append(
+                episode_frames(
+                    trace["pixels"][start:stop],
+                    trace["action"][start:stop],
+                    trace["reward"][start:stop],
+                    len(segments),
+                )
+            )
+    steps = sum(e.score.steps for e in own) + sum(e.score.steps for e in noisy)
+    return {
+        "segments": segments,
+        "env_steps": steps,
+        "kept_steps": sum(len(s) for s in segments),
+        "policy_return": sum(e.score.reward for e in own) / len(own),
+        "noisy_return": sum(e.score.reward for e in noisy) / len(noisy),
+    }
+
+
+def _start(run_dir: Path, resume: bool) -> dict | None:
+    """The record to continue (``resume=true``), its unfinished round's leftovers removed; None to start afresh."""
+    file = run_dir / RECORD
+    if not resume or not file.is_file():
+        if resume:
+            print(f"resume=true: {run_dir} has no {RECORD} yet, so the improvement starts at round 0")
+        return None
+    record = json.loads(file.read_text())
+    done = len(record["rounds"])
+    for leftover in [*run_dir.glob("round_*"), *(run_dir / "data").glob("segments_*")]:
+        if int(leftover.name.rpartition("_")[2]) >= done:
+            shutil.rmtree(leftover)
+    print(f"resuming {run_dir} after round {done - 1}")
+    return record
+
+
+def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
+    """All rounds into ``run_dir``; returns the record (also ``improve.json``)."""
+    run_dir = Path(run_dir)
+    improve = validate_command("improve", cfg)["improve"]  # every group, once, before any episode runs
+    parent = Path(cfg.run_dir)
+    base = read_checkpoint(parent, key="run_dir", advice="give run_dir=<a finished training run>")["config"]
+    protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
+    workers = worker_count(cfg.workers)
+    started = time.perf_counter()
+    record = _start(run_dir, bool(cfg.resume))
+    if record is None:
+        expert = expert_reference(protocol, base["env"], base["expert"], workers, Path(cfg.paths.expert_cache))
+        report, _ = evaluate_protocol(RunSpec(str(parent)), protocol, workers)
+        write_report(run_dir / "round_0", report)
+        record = {
+            "parent": str(parent.resolve()),
+            "method": improve.method,
+            "improve": OmegaConf.to_container(cfg.improve, resolve=True),
+            "protocol": protocol["name"],
+            "expert_score": sum(s.reward for s in expert) / len(expert),
+            "rounds": [
+                {
+                    "round": 0,
+                    "score": report["summary"]["mean"],
+                    "env_steps": report["summary"]["steps"],
+                    "segment_steps": 0,
+                    "seconds": time.perf_counter() - started,
+                }
+            ],
+        }
+        write_json(run_dir / RECORD, record)
+    round_steps = (
+        2 * improve.episodes * improve.max_steps
+    )  # at most: the drives end early when they leave the playfield
+    validation_steps = record["rounds"][0]["env_steps"]
+    for index in range(len(record["rounds"]), improve.rounds + 1):
+        used = sum(r["env_steps"] for r in record["rounds"])
+        if used + round_steps + validation_steps > improve.budget_steps:
+            print(f"improve.budget_steps={improve.budget_steps}: {used} env steps used, round {index} would pass it")
+            break
+        round_started = time.perf_counter()
+        learner = parent if index == 1 else run_dir / f"round_{index - 1}"
+        segment_stores = sorted((run_dir / "data").glob("segments_*"), key=lambda p: int(p.name.rpartition("_")[2]))
+        explored = explore_round(learner, improve, improve.rollout_seeds(index), index, workers)
+        if explored["segments"]:
+            store = DemoStore.write(
+                run_dir / "data" / f"segments_{index}",
+                explored["segments"],
+                info={
+                    "source": "self_imitation",
+                    "round": index,
+                    "learner": str(learner),
+                    "max_steps": improve.max_steps,
+                },
+            )
+            segment_stores.append(store.path)
+        summary = run_training(
+            round_config(
+                base,
+                improve,
+                protocol,
+                cfg.workers,
+                learner / CHECKPOINT if learner.is_dir() else learner,
+                segment_stores,
+            ),
+            run_dir / f"round_{index}",
+        )
+        record["rounds"].append(
+            {
+                "round": index,
+                "score": summary["score"],
+                "env_steps": explored["env_steps"] + validation_steps,
+                "segment_steps": explored["kept_steps"],
+                "policy_return": explored["policy_return"],
+                "noisy_return": explored["noisy_return"],
+                "seconds": time.perf_counter() - round_started,
+            }
+        )
+        write_json(run_dir / RECORD, record)
+        print(
+            f"round {index}: kept {explored['kept_steps']} steps of faster driving; "
+            f"own return {explored['policy_return']:.1f}, exploring {explored['noisy_return']:.1f}; "
+            f"{protocol['name']} {summary['score']:.2f}"
+        )
+    return _finish(run_dir, record, improve.final, protocol)
+
+
+def _finish(run_dir: Path, record: dict, final: str, protocol: dict) -> dict:
+    """The ``final`` round's checkpoint, summary and report as the run's own; the curve."""
+    rounds = record["rounds"]
+    chosen = max(rounds, key=lambda r: r["score"]) if final == "best" else rounds[-1]  # the earliest of equal scores
+    record["final_round"] = chosen["round"]
+    record["env_steps"] = sum(r["env_steps"] for r in rounds)
+    write_json(run_dir / RECORD, record)
+    if chosen["round"] == 0:
+        source = Path(record["parent"]) / CHECKPOINT
+    else:
+        source = run_dir / f"round_{chosen['round']}" / CHECKPOINT
+    shutil.copyfile(source, run_dir / CHECKPOINT)
+    name = protocol["name"]
+    (run_dir / "eval").mkdir(exist_ok=True)
+    for suffix in (".json", ".csv"):
+        shutil.copyfile(
+            run_dir / f"round_{chosen['round']}" / "eval" / f"{name}{suffix}", run_dir / "eval" / f"{name}{suffix}"
+        )
+    write_json(
+        run_dir / "summary.json",
+        {"score": chosen["score"], "protocol": name, "final_round": chosen["round"], "parent": record["parent"]},
+    )
+    from carbc.reports.plots import rounds_curve
+
+    rounds_curve(record, run_dir / "plots" / "improve.png", "improvement round", ("segment_steps", "kept steps"))
+    return record
+
+
+@hydra.main(config_path="../conf", config_name="improve", version_base="1.3")
+def main(cfg: DictConfig) -> float:
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    with user_errors(DemoDataError, CheckpointError, ValueError):
+        record = run_improvement(cfg, run_dir)
+    for r in record["rounds"]:
+        print(f"round {r['round']}  env steps {r['env_steps']}  kept {r['segment_steps']}  score {r['score']:.2f}")
+    chosen = record["rounds"][record["final_round"]]
+    print(
+        f"expert on {record['protocol']}: {record['expert_score']:.2f}; kept round {record['final_round']} "
+        f"({chosen['score']:.2f}); {record['env_steps']} env steps; run directory: {run_dir}",
+        file=sys.stdout,
+    )
+    return chosen["score"]
+
+
+if __name__ == "__main__":
+    main()

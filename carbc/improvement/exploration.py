@@ -1,0 +1,76 @@
+"""Exploration for self-imitation: a trained run drives with slow noise on its steering and its speed.
+
+Reward-filtered self-imitation needs episodes that differ from the policy's own driving
+in ways that can be better: :class:`ExplorationNoise` adds two correlated (AR(1)) noises
+to each executed action, as DART does to the steering of a recording:
+
+* the steering: ``steer + n_s``;
+* the speed: ``gas + n_p`` and ``brake - n_p`` (one noise for both pedals: a positive
+  value presses on, a negative one holds back), so the car now and then takes a stretch
+  faster (or slower) than the policy would.
+
+Every value is clipped to the action box. The rollout stores the executed action, the
+label that self-imitation trains on when the stretch it drove beat the policy's own
+(:mod:`carbc.improvement.segments`). :class:`NoisyRunSpec` is that driver for the
+evaluation stage's episode runner; its noise is seeded per episode, so a round's
+episodes are reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+from tensordict import TensorDictBase
+
+from carbc.evaluation.episodes import DrivingParts
+from carbc.learning.policy import RunSpec
+from carbc.sim.actions import ACTION_HIGH, ACTION_LOW
+
+__all__ = ["ExplorationNoise", "NoisyRunSpec"]
+
+
+class ExplorationNoise:
+    """Wrap a policy: its action plus correlated steering and speed noise (``noise``: ``improve.noise``).
+
+    ``n_t = rho n_(t-1) + sqrt(1 - rho^2) std e_t`` for each of the two noises, drawn from a
+    generator seeded by ``seed``.
+    """
+
+    def __init__(self, policy, noise: dict, seed: int):
+        self.policy = policy
+        self.std = np.array([float(noise["steer"]), float(noise["pedal"])])
+        self.correlation = float(noise["correlation"])
+        self.rng = np.random.default_rng(int(seed))
+        self.value = np.zeros(2)
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = self.policy(tensordict)
+        innovation = self.rng.normal(0.0, 1.0, 2) * self.std * math.sqrt(1.0 - self.correlation**2)
+        self.value = self.correlation * self.value + innovation
+        steer, pedal = (float(v) for v in self.value)
+        action = tensordict["action"].clone()
+        action[..., 0] += steer
+        action[..., 1] += pedal
+        action[..., 2] -= pedal
+        low, high = action.new_tensor(ACTION_LOW), action.new_tensor(ACTION_HIGH)
+        tensordict.set("action", action.clamp(low, high))
+        return tensordict
+
+
+@dataclass(frozen=True)
+class NoisyRunSpec:
+    """A trained run drives with :class:`ExplorationNoise` (``noise``, seeded by ``seed``): a driver spec."""
+
+    run_dir: str
+    noise: dict = field(hash=False)
+    seed: int = 0
+    allowed: frozenset[str] = frozenset()
+    expert: ClassVar[None] = None
+    kind: ClassVar[str] = "run+noise"
+
+    def parts(self) -> DrivingParts:
+        parts = RunSpec(self.run_dir, allowed=self.allowed).parts()
+        return parts._replace(actor=ExplorationNoise(parts.actor, self.noise, self.seed))

@@ -1,0 +1,68 @@
+"""Reward filtering: the stretches of an exploring episode that beat the policy's own driving.
+
+CarRacing pays ``1000 / N`` for each of a track's ``N`` tiles the car first touches and
+costs 0.1 a frame, so on the same track (the same seed) two drives earn the same tile
+reward for the same stretch of road, and the better drive is the one that needs fewer
+frames for it. :func:`road_progress` reads the tile reward earned so far off the
+rewards (each step's reward plus its frame cost; leaving the playfield's -100 earns
+nothing); :func:`faster_segments` cuts an exploring episode into windows of
+``length`` steps and keeps each window whose stretch of road (from the progress at its
+start to the progress at its end) the policy's own, noise-free drive on the same seed
+needed at least ``1 / (1 - margin)`` times as many frames for. A window that earns no
+tile, that leaves the playfield, or that goes beyond the road the noise-free drive
+covered (how fast that drive would have been there is unknown) is never kept;
+consecutive kept windows are merged into one segment.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["FRAME_COST", "faster_segments", "road_progress", "steps_to_cover"]
+
+FRAME_COST = 0.1  # CarRacing's reward per frame without a new tile: -0.1
+OFF_PLAYFIELD = -50.0  # a step's reward below this is the -100 of leaving the playfield
+
+
+def road_progress(rewards) -> np.ndarray:
+    """The tile reward earned before each step and after the last: ``[T + 1]``, from 0, non-decreasing."""
+    rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+    gained = np.where(rewards < OFF_PLAYFIELD, 0.0, np.maximum(rewards + FRAME_COST, 0.0))
+    return np.concatenate([[0.0], np.cumsum(gained)])
+
+
+def steps_to_cover(progress: np.ndarray, start: float, end: float, tolerance: float = 1e-6) -> float:
+    """Frames a drive with ``progress`` (:func:`road_progress`) took from tile reward ``start`` to ``end``.
+
+    ``inf`` when it never got to ``end`` (the exploring drive went further than it did).
+    """
+    first = int(np.searchsorted(progress, start - tolerance, side="left"))
+    last = int(np.searchsorted(progress, end - tolerance, side="left"))
+    return math.inf if last >= len(progress) else float(last - first)
+
+
+def faster_segments(noisy_rewards, clean_rewards, length: int, margin: float) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: the steps of the exploring episode to imitate (see the module docstring).
+
+    Args:
+        noisy_rewards: the exploring episode's rewards, ``[T]``.
+        clean_rewards: the policy's own drive on the same seed, its rewards.
+        length: the window, in steps.
+        margin: a window is kept when ``length <= (1 - margin) x`` the frames the clean drive needed.
+    """
+    noisy_rewards = np.asarray(noisy_rewards, dtype=np.float64).reshape(-1)
+    noisy, clean = road_progress(noisy_rewards), road_progress(clean_rewards)
+    kept: list[tuple[int, int]] = []
+    for start in range(0, len(noisy_rewards) - length + 1, length):
+        stop = start + length
+        if noisy[stop] <= noisy[start] or (noisy_rewards[start:stop] < OFF_PLAYFIELD).any():
+            continue
+        needed = steps_to_cover(clean, noisy[start], noisy[stop])
+        if math.isfinite(needed) and length <= (1.0 - margin) * needed:
+            if kept and kept[-1][1] == start:
+                kept[-1] = (kept[-1][0], stop)
+            else:
+                kept.append((start, stop))
+    return kept

@@ -1,0 +1,20 @@
+# Reward-filtered self-imitation (expert iteration): each round the policy drives its
+# own training seeds twice, once as it is and once with slow noise on its steering and
+# speed; the stretches of road the noisy drive covered in fewer frames than the policy's
+# own drive are added to the training data, and the policy fine-tunes on them beside
+# its demonstrations.
+method: self_imitation
+rounds: 5               # rounds of exploring, filtering and fine-tuning
+episodes: 12            # exploring episodes per round (each beside a noise-free drive of the same seed)
+max_steps: 1000         # steps per episode at most
+first_seed: ${seeds.improve.first}  # round i, episode k: first_seed + (i - 1) x episodes + k (conf/seeds.yaml)
+noise:                  # on the executed action (carbc.improvement.exploration.ExplorationNoise)
+  steer: 0.1            # steering noise's standard deviation
+  pedal: 0.3            # speed noise's: + more gas and less brake, - the other way
+  correlation: 0.9      # of successive values: slow drifts
+segment: 50             # window of steps judged at a time (carbc.improvement.segments)
+margin: 0.05            # a window is kept when the policy's own drive needed >= 1 / (1 - margin) x its frames for that road
+steps_per_round: 1500   # fine-tuning steps of each round, from the previous round's weights
+lr: null                # the fine-tuning's learning rate (null: the parent run's optimizer.lr)
+final: best             # the run's checkpoint.pt: best (the round scored highest on protocol) | last
+budget_steps: 600000    # env steps at most, all rounds together (exploring, noise-free and validation episodes)

@@ -1,0 +1,232 @@
+"""``make improve``: the reward filter, the exploration noise, and whole short improvement runs on the real env."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from carbc.config import compose_config
+from carbc.demos.store import DemoStore
+from carbc.evaluation.episodes import ExpertSpec, run_episode
+from carbc.improvement.exploration import ExplorationNoise
+from carbc.improvement.segments import faster_segments, road_progress, steps_to_cover
+from carbc.learning.checkpoints import CHECKPOINT, read_checkpoint
+from carbc.learning.policy import RunSpec, load_driver
+from tests.tiny import train_tiny
+
+TILE = 1000 / 300  # a tile's reward on a 300-tile track
+
+
+def _drive(tiles_per_step: list[float], tile: float = TILE) -> np.ndarray:
+    """Rewards of a drive that touches ``tiles_per_step[t]`` new tiles at step t (each frame costs 0.1)."""
+    return np.array([tile * n - 0.1 for n in tiles_per_step])
+
+
+# ---------------------------------------------------------------------------------------------- the filter
+def test_road_progress_is_the_tile_reward_earned_so_far():
+    rewards = _drive([0, 1, 0, 2])
+    assert road_progress(rewards) == pytest.approx([0, 0, TILE, TILE, 3 * TILE])
+    off = np.append(rewards, -100.0)  # leaving the playfield earns nothing
+    assert road_progress(off)[-1] == pytest.approx(3 * TILE)
+
+
+def test_steps_to_cover_counts_the_frames_between_two_progress_values():
+    progress = road_progress(_drive([1, 0, 0, 1, 0, 1]))  # tiles at steps 0, 3, 5
+    assert steps_to_cover(progress, TILE, 3 * TILE) == 5  # from after step 0 to after step 5
+    assert steps_to_cover(progress, 0.0, TILE) == 1
+    assert math.isinf(steps_to_cover(progress, TILE, 4 * TILE))  # never got that far
+
+
+def test_a_window_is_kept_when_it_covers_the_road_in_fewer_frames():
+    clean = _drive([1, 0] * 60)  # a tile every other step
+    fast = _drive([1] * 20 + [1, 0] * 20 + [0, 0, 0, 1] * 10)  # twice as fast, then as fast, then half
+    kept = faster_segments(fast, clean, length=10, margin=0.05)
+    assert kept == [(0, 20)]  # the two fast windows, merged; the equal and the slow ones dropped
+    ahead = _drive([1] * 30)  # beyond the clean drive's last tile: how fast it would have been is unknown
+    assert faster_segments(ahead, _drive([1, 0] * 10), length=10, margin=0.0) == [(0, 10)]
+
+
+def test_a_drive_is_never_kept_against_itself_and_slower_stretches_never():
+    clean = _drive([1, 0] * 40)
+    assert faster_segments(clean, clean, length=10, margin=0.01) == []
+    slow = _drive([1, 0, 0, 0] * 20)
+    assert faster_segments(slow, clean, length=10, margin=0.0) == []
+
+
+def test_windows_that_earn_nothing_or_leave_the_playfield_are_dropped():
+    clean = _drive([0, 0, 0, 1] * 20)
+    stands = _drive([0] * 80)
+    assert faster_segments(stands, clean, length=10, margin=0.0) == []
+    leaves = _drive([1] * 15 + [0] * 5)
+    leaves[14] = -100.0  # the step that leaves the playfield (its tile not earned)
+    assert faster_segments(leaves, clean, length=10, margin=0.0) == [(0, 10)]
+
+
+def test_the_filter_keeps_the_faster_of_two_real_drives_of_one_track(env_cfg, expert_cfg):
+    """The expert against itself held to a low speed on the same seed: its stretches beat the slow drive's."""
+    seed, steps = 700100, 200
+    slow_cfg = {**expert_cfg, "max_speed": 35.0, "lateral_accel": 80.0}
+    fast = run_episode((ExpertSpec(env_cfg, expert_cfg), seed, steps, ("reward",))).trace["reward"]
+    slow = run_episode((ExpertSpec(env_cfg, slow_cfg), seed, 3 * steps, ("reward",))).trace["reward"]
+    assert road_progress(slow)[-1] > road_progress(fast)[-1]  # the slow drive covers the fast one's road
+    kept = faster_segments(fast, slow, length=50, margin=0.05)
+    assert sum(stop - start for start, stop in kept) >= 150  # most of the fast drive is faster
+    assert faster_segments(slow[:steps], fast, length=50, margin=0.05) == []
+
+
+# ---------------------------------------------------------------------------------------------- the noise
+def _constant(action):
+    def policy(td):
+        td.set("action", torch.tensor(action, dtype=torch.float32))
+        return td
+
+    return policy
+
+
+def _actions(noise: dict, seed: int, action=(0.0, 0.5, 0.2), steps: int = 200) -> np.ndarray:
+    policy = ExplorationNoise(_constant(action), noise, seed)
+    return np.stack([policy(TensorDict())["action"].numpy() for _ in range(steps)])
+
+
+def test_exploration_noise_is_seeded_bounded_and_moves_the_pedals_against_each_other():
+    noise = {"steer": 0.3, "pedal": 0.4, "correlation": 0.9}
+    a, b, c = _actions(noise, 1), _actions(noise, 1), _actions(noise, 2)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert (a[:, 0] >= -1).all() and (a[:, 0] <= 1).all() and (a[:, 1:] >= 0).all() and (a[:, 1:] <= 1).all()
+    inside = (a[:, 1] > 0) & (a[:, 1] < 1) & (a[:, 2] > 0) & (a[:, 2] < 1)  # neither pedal clipped
+    assert inside.sum() > 20
+    np.testing.assert_allclose((a[:, 1] - 0.5)[inside], -(a[:, 2] - 0.2)[inside], atol=1e-6)
+    assert np.corrcoef(a[:-1, 0], a[1:, 0])[0, 1] > 0.6  # slow drifts, not jitter
+
+
+def test_exploration_noise_of_zero_is_the_policy_itself():
+    quiet = _actions({"steer": 0.0, "pedal": 0.0, "correlation": 0.5}, 3)
+    assert np.array_equal(quiet, np.tile(np.float32([0.0, 0.5, 0.2]), (200, 1)))
+
+
+# ---------------------------------------------------------------------------------------------- whole runs
+TINY_IMPROVE = [
+    "improve.rounds=2",
+    "improve.episodes=1",
+    "improve.max_steps=80",
+    "improve.segment=10",
+    "improve.margin=0.0",
+    "improve.steps_per_round=4",
+    "improve.noise.pedal=0.5",
+    "protocol.name=tiny",
+    "protocol.seeds=[1000]",
+    "protocol.max_steps=10",
+    "workers=1",
+]
+
+
+@pytest.fixture(scope="module")
+def learner_run(store_path, tmp_path_factory) -> Path:
+    run = tmp_path_factory.mktemp("learner")
+    train_tiny(store_path, run)
+    return run
+
+
+def _improve(learner: Path, run_dir: Path, *extra: str, wait: bool = True):
+    command = [
+        sys.executable,
+        "-m",
+        "carbc.improve",
+        f"run_dir={learner}",
+        f"hydra.run.dir={run_dir}",
+        f"paths.root_dir='{run_dir.parent}'",
+        *TINY_IMPROVE,
+        *extra,
+    ]
+    if not wait:
+        return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    return subprocess.run(command, check=False, capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def improved(learner_run, tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("improve") / "run"
+    done = _improve(learner_run, run_dir)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return run_dir
+
+
+def test_an_improvement_run_logs_its_returns_and_rebuilds_its_policy_alone(improved, learner_run):
+    record = json.loads((improved / "improve.json").read_text())
+    assert [r["round"] for r in record["rounds"]] == [0, 1, 2]
+    assert record["parent"] == str(learner_run.resolve())
+    for r in record["rounds"][1:]:
+        assert math.isfinite(r["policy_return"]) and math.isfinite(r["noisy_return"])
+        assert r["env_steps"] >= 2 * 1 + 1  # its own drive, the exploring one, the validation episode
+    final = record["rounds"][record["final_round"]]
+    summary = json.loads((improved / "summary.json").read_text())
+    assert summary["score"] == final["score"] and summary["parent"] == record["parent"]
+    # the run directory drives alone, and scores what the record says
+    episode = run_episode((RunSpec(str(improved)), 1000, 10, ()))
+    assert episode.score.reward == pytest.approx(final["score"], abs=1e-4)
+    assert load_driver(improved).act(np.zeros((96, 96, 3), np.uint8)).shape == (3,)
+    assert (improved / "plots" / "improve.png").stat().st_size > 0
+    assert json.loads((improved / "eval" / "tiny.json").read_text())["summary"]["mean"] == final["score"]
+
+
+def test_each_round_fine_tunes_the_previous_one_on_its_kept_segments(improved, learner_run):
+    record = json.loads((improved / "improve.json").read_text())
+    for index in (1, 2):
+        cfg = read_checkpoint(improved / f"round_{index}")["config"]
+        previous = learner_run if index == 1 else improved / f"round_{index - 1}"
+        assert cfg["train"]["init_from"] == str(previous / CHECKPOINT)
+        assert cfg["train"]["steps"] == 4 and cfg["data"]["val_from"] == "store"
+        stores = [Path(s) for s in cfg["data"]["extra_stores"]]
+        assert stores == sorted((improved / "data").glob("segments_*"))[: len(stores)]
+        kept = sum(len(DemoStore.load(s)) for s in stores if s.name == f"segments_{index}")
+        assert kept == record["rounds"][index]["segment_steps"]
+    assert sum(r["segment_steps"] for r in record["rounds"]) > 0  # the tiny run kept something to learn from
+
+
+@pytest.mark.slow
+def test_resume_after_a_kill_gives_the_uninterrupted_run(improved, learner_run, tmp_path):
+    run_dir = tmp_path / "run"
+    process = _improve(learner_run, run_dir, wait=False)
+    deadline = time.monotonic() + 300
+    while not (run_dir / "round_1" / "summary.json").is_file():  # round 1 is done: kill during round 2
+        assert time.monotonic() < deadline and process.poll() is None
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (run_dir / CHECKPOINT).exists()
+    done = _improve(learner_run, run_dir, "resume=true")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "resuming" in done.stdout
+    ours = read_checkpoint(run_dir)["network"]
+    theirs = read_checkpoint(improved)["network"]
+    assert all(torch.equal(ours[k], theirs[k]) for k in theirs)
+    strip = ("seconds",)
+    rounds = [
+        {k: v for k, v in r.items() if k not in strip}
+        for r in json.loads((run_dir / "improve.json").read_text())["rounds"]
+    ]
+    expected = [
+        {k: v for k, v in r.items() if k not in strip}
+        for r in json.loads((improved / "improve.json").read_text())["rounds"]
+    ]
+    assert rounds == expected
+
+
+def test_bad_improve_settings_are_one_error_line(tmp_path, learner_run):
+    done = _improve(learner_run, tmp_path / "run", "improve.margin=1.5")
+    assert done.returncode == 2 and done.stderr.strip().splitlines()[-1].startswith("error: improve.margin=1.5")
+    done = _improve(tmp_path / "nothing", tmp_path / "run2")
+    assert done.returncode == 2 and "nothing does not exist; give run_dir=" in done.stderr
+    assert not (tmp_path / "run2" / "improve.json").exists()
+    assert compose_config("improve").improve.method == "self_imitation"
