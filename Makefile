@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install train dagger teach correct sweep evaluate report demos test test-slow lint format expert-score bench lock clean
+.PHONY: help install train dagger improve teach correct sweep evaluate report demos test test-slow lint format expert-score bench lock clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -24,6 +24,10 @@ train: $(STAMP) ## Train the default policy (collects demos if needed) and print
 
 dagger: $(STAMP) ## DAgger with the scripted expert: rounds of mixture rollouts, expert labels, retraining (ARGS=overrides)
 	$(PY) -m carbc.dagger $(ARGS)
+
+improve: $(STAMP) ## A run improves itself with the env's reward (RUN=<run dir>; default: self-imitation, conf/improve/) into a run of its own
+	@test -n "$(RUN)" || { echo "error: give RUN=<run directory>, e.g. make improve RUN=experiments/train/<date>_<time>" >&2; exit 2; }
+	$(PY) -m carbc.improve "run_dir=$(RUN)" $(ARGS)
 
 teach: $(STAMP) ## Drive CarRacing yourself (arrows; TAB save, SPACE new track, ESC quit) into experiments/demos/<name>/ (ARGS=overrides)
 	$(PY) -m carbc.teach $(ARGS)

@@ -27,25 +27,32 @@ from __future__ import annotations
 
 import json
 import shutil
+import statistics
 import sys
 import time
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
 
 import hydra
+import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
 
 from carbc.config import user_errors
 from carbc.config.schema import validate_command
+from carbc.demos.collection import obtain_store
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.evaluation.episodes import run_episode, run_episodes
 from carbc.evaluation.protocols import evaluate_protocol, expert_reference, write_report
 from carbc.files import write_json
 from carbc.improvement.exploration import NoisyRunSpec
+from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
 from carbc.improvement.segments import faster_segments
-from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint
-from carbc.learning.policy import RunSpec
+from carbc.learning.buffers import make_training_data
+from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint, save_checkpoint
+from carbc.learning.policy import RunSpec, make_policy
 from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 
@@ -169,60 +176,140 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
             ],
         }
         write_json(run_dir / RECORD, record)
-    round_steps = (
-        2 * improve.episodes * improve.max_steps
-    )  # at most: the drives end early when they leave the playfield
+    rounds = _self_imitation_rounds if improve.method == "self_imitation" else _ppo_rounds
+    for entry in rounds(improve, base, parent, protocol, cfg.workers, run_dir, record):
+        record["rounds"].append(entry)
+        write_json(run_dir / RECORD, record)
+        print(f"round {entry['round']}: {protocol['name']} {entry['score']:.2f} ({entry['env_steps']} env steps)")
+    return _finish(run_dir, record, improve.final, protocol)
+
+
+def _over_budget(improve, record: dict, next_round_steps: int) -> bool:
+    """Whether a round of ``next_round_steps`` env steps (its validation included) would pass the budget."""
+    used = sum(r["env_steps"] for r in record["rounds"])
+    if used + next_round_steps <= improve.budget_steps:
+        return False
+    index = len(record["rounds"])
+    print(f"improve.budget_steps={improve.budget_steps}: {used} env steps used, round {index} would pass it")
+    return True
+
+
+def _self_imitation_rounds(improve, base, parent, protocol, workers, run_dir, record) -> Iterator[dict]:
+    """Self-imitation's rounds after the last recorded one: explore, filter, fine-tune, score; one entry each."""
     validation_steps = record["rounds"][0]["env_steps"]
+    round_steps = 2 * improve.episodes * improve.max_steps + validation_steps  # at most: drives may end early
     for index in range(len(record["rounds"]), improve.rounds + 1):
-        used = sum(r["env_steps"] for r in record["rounds"])
-        if used + round_steps + validation_steps > improve.budget_steps:
-            print(f"improve.budget_steps={improve.budget_steps}: {used} env steps used, round {index} would pass it")
-            break
+        if _over_budget(improve, record, round_steps):
+            return
         round_started = time.perf_counter()
         learner = parent if index == 1 else run_dir / f"round_{index - 1}"
-        segment_stores = sorted((run_dir / "data").glob("segments_*"), key=lambda p: int(p.name.rpartition("_")[2]))
-        explored = explore_round(learner, improve, improve.rollout_seeds(index), index, workers)
+        stores = sorted((run_dir / "data").glob("segments_*"), key=lambda p: int(p.name.rpartition("_")[2]))
+        explored = explore_round(learner, improve, improve.rollout_seeds(index), index, worker_count(workers))
         if explored["segments"]:
-            store = DemoStore.write(
-                run_dir / "data" / f"segments_{index}",
-                explored["segments"],
-                info={
-                    "source": "self_imitation",
-                    "round": index,
-                    "learner": str(learner),
-                    "max_steps": improve.max_steps,
-                },
-            )
-            segment_stores.append(store.path)
-        summary = run_training(
-            round_config(
-                base,
-                improve,
-                protocol,
-                cfg.workers,
-                learner / CHECKPOINT if learner.is_dir() else learner,
-                segment_stores,
-            ),
-            run_dir / f"round_{index}",
-        )
-        record["rounds"].append(
-            {
-                "round": index,
-                "score": summary["score"],
-                "env_steps": explored["env_steps"] + validation_steps,
-                "segment_steps": explored["kept_steps"],
-                "policy_return": explored["policy_return"],
-                "noisy_return": explored["noisy_return"],
-                "seconds": time.perf_counter() - round_started,
-            }
-        )
-        write_json(run_dir / RECORD, record)
+            info = {"source": "self_imitation", "round": index, "learner": str(learner), "max_steps": improve.max_steps}
+            stores.append(DemoStore.write(run_dir / "data" / f"segments_{index}", explored["segments"], info=info).path)
+        init = learner / CHECKPOINT if learner.is_dir() else learner
+        summary = run_training(round_config(base, improve, protocol, workers, init, stores), run_dir / f"round_{index}")
         print(
             f"round {index}: kept {explored['kept_steps']} steps of faster driving; "
-            f"own return {explored['policy_return']:.1f}, exploring {explored['noisy_return']:.1f}; "
-            f"{protocol['name']} {summary['score']:.2f}"
+            f"own return {explored['policy_return']:.1f}, exploring {explored['noisy_return']:.1f}"
         )
-    return _finish(run_dir, record, improve.final, protocol)
+        yield {
+            "round": index,
+            "score": summary["score"],
+            "env_steps": explored["env_steps"] + validation_steps,
+            "segment_steps": explored["kept_steps"],
+            "policy_return": explored["policy_return"],
+            "noisy_return": explored["noisy_return"],
+            "seconds": time.perf_counter() - round_started,
+        }
+
+
+PPO_STATE = "ppo_state.pt"  # in round_<i>/: improve=ppo's whole state after that round, for resume=true
+
+
+def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> Iterator[dict]:
+    """PPO's rounds after the last recorded one: ``frames_per_round`` env steps of fine-tuning, then a score."""
+    train_cfg = OmegaConf.create(base)
+    train_cfg.train.init_from = str(parent)
+    torch.manual_seed(int(train_cfg.seed))
+    torch.set_num_threads(int(train_cfg.train.threads))
+    policy = make_policy(train_cfg)
+    policy.network.eval()  # frozen batch-norm statistics: the collectors and the update see one function
+    parts = make_ppo(policy, base, improve)
+    optimizer = torch.optim.Adam(list(parts.parameters()), lr=improve.lr)
+    generator = torch.Generator().manual_seed(int(train_cfg.seed))
+    stores = [obtain_store(train_cfg), *(DemoStore.load(p) for p in train_cfg.data.get("extra_stores") or [])]
+    demonstrations = make_training_data(train_cfg, stores, policy, generator).buffer
+    batches = 0
+    if len(record["rounds"]) > 1:  # resume: the state after the last finished round
+        file = run_dir / f"round_{len(record['rounds']) - 1}" / PPO_STATE
+        state = read_checkpoint(file, key="hydra.run.dir", advice="delete the run directory to start over")
+        policy.network.load_state_dict(state["network"])
+        parts.gaussian.load_state_dict(state["gaussian"])
+        parts.critic.load_state_dict(state["critic"])
+        optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"])
+        batches = int(state["batches"])
+    validation_steps = record["rounds"][0]["env_steps"]
+    left = improve.rounds + 1 - len(record["rounds"])
+    if left <= 0 or _over_budget(improve, record, improve.frames_per_round + validation_steps):
+        return
+    collector = make_collector(parts, base["env"], improve, worker_count(workers), left * improve.frames_per_round)
+    frames, returns, losses, round_started = 0, [], [], time.perf_counter()
+    try:
+        with tqdm(total=improve.frames_per_round, desc=f"ppo round {len(record['rounds'])}", unit="step") as bar:
+            for info in ppo_batches(parts, collector, improve, optimizer, demonstrations.sample, batches, generator):
+                batches += 1
+                frames += info["frames"]
+                returns += info["returns"]
+                losses.append(info)
+                bar.update(info["frames"])
+                if returns:
+                    bar.set_postfix(mean_return=f"{statistics.fmean(returns):.1f}", std=f"{info['std'][0]:.3f}")
+                if frames < improve.frames_per_round:
+                    continue
+                index = len(record["rounds"])
+                out = run_dir / f"round_{index}"
+                save_checkpoint(
+                    out / CHECKPOINT,
+                    {"network": policy.network.state_dict(), "config": base, "improved_from": str(parent)},
+                )
+                report, _ = evaluate_protocol(RunSpec(str(out)), protocol, worker_count(workers))
+                write_report(out, report)
+                save_checkpoint(
+                    out / PPO_STATE,
+                    {
+                        "network": policy.network.state_dict(),
+                        "config": base,
+                        "gaussian": parts.gaussian.state_dict(),
+                        "critic": parts.critic.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "generator": generator.get_state(),
+                        "batches": batches,
+                    },
+                )
+                yield {
+                    "round": index,
+                    "score": report["summary"]["mean"],
+                    "env_steps": frames + report["summary"]["steps"],
+                    "segment_steps": 0,
+                    "policy_return": statistics.fmean(returns) if returns else None,
+                    "episodes": len(returns),
+                    "reward_per_step": statistics.fmean(b["reward_per_step"] for b in losses),
+                    "std": info["std"],
+                    **{k: statistics.fmean(b[k] for b in losses if k in b) for k in ("loss_objective", "loss_critic")},
+                    "seconds": time.perf_counter() - round_started,
+                }
+                if index == improve.rounds or _over_budget(
+                    improve, record, improve.frames_per_round + validation_steps
+                ):
+                    return
+                frames, returns, losses, round_started = 0, [], [], time.perf_counter()
+                bar.reset()
+                bar.set_description(f"ppo round {index + 1}")
+    finally:
+        collector.shutdown()
 
 
 def _finish(run_dir: Path, record: dict, final: str, protocol: dict) -> dict:
@@ -249,7 +336,8 @@ def _finish(run_dir: Path, record: dict, final: str, protocol: dict) -> dict:
     )
     from carbc.reports.plots import rounds_curve
 
-    rounds_curve(record, run_dir / "plots" / "improve.png", "improvement round", ("segment_steps", "kept steps"))
+    bars = ("segment_steps", "kept steps") if record["method"] == "self_imitation" else ("env_steps", "env steps")
+    rounds_curve(record, run_dir / "plots" / "improve.png", "improvement round", bars)
     return record
 
 
@@ -259,7 +347,9 @@ def main(cfg: DictConfig) -> float:
     with user_errors(DemoDataError, CheckpointError, ValueError):
         record = run_improvement(cfg, run_dir)
     for r in record["rounds"]:
-        print(f"round {r['round']}  env steps {r['env_steps']}  kept {r['segment_steps']}  score {r['score']:.2f}")
+        kept = f"  kept {r['segment_steps']}" if record["method"] == "self_imitation" else ""
+        returns = f"  mean return {r['policy_return']:.1f}" if r.get("policy_return") is not None else ""
+        print(f"round {r['round']}  env steps {r['env_steps']}{kept}{returns}  score {r['score']:.2f}")
     chosen = record["rounds"][record["final_round"]]
     print(
         f"expert on {record['protocol']}: {record['expert_score']:.2f}; kept round {record['final_round']} "

@@ -14,15 +14,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from carbc.config import compose_config
+from carbc.config.schema import validate_group
 from carbc.demos.store import DemoStore
 from carbc.evaluation.episodes import ExpertSpec, run_episode
 from carbc.improvement.exploration import ExplorationNoise
+from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
 from carbc.improvement.segments import faster_segments, road_progress, steps_to_cover
+from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import CHECKPOINT, read_checkpoint
-from carbc.learning.policy import RunSpec, load_driver
+from carbc.learning.policy import RunSpec, load_driver, make_policy
 from tests.tiny import train_tiny
 
 TILE = 1000 / 300  # a tile's reward on a 300-tile track
@@ -124,11 +128,8 @@ TINY_IMPROVE = [
     "improve.margin=0.0",
     "improve.steps_per_round=4",
     "improve.noise.pedal=0.5",
-    "protocol.name=tiny",
-    "protocol.seeds=[1000]",
-    "protocol.max_steps=10",
-    "workers=1",
 ]
+TINY_PROTOCOL = ["protocol.name=tiny", "protocol.seeds=[1000]", "protocol.max_steps=10", "workers=1"]
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +139,7 @@ def learner_run(store_path, tmp_path_factory) -> Path:
     return run
 
 
-def _improve(learner: Path, run_dir: Path, *extra: str, wait: bool = True):
+def _improve(learner: Path, run_dir: Path, *extra: str, wait: bool = True, method: list[str] = TINY_IMPROVE):
     command = [
         sys.executable,
         "-m",
@@ -146,7 +147,8 @@ def _improve(learner: Path, run_dir: Path, *extra: str, wait: bool = True):
         f"run_dir={learner}",
         f"hydra.run.dir={run_dir}",
         f"paths.root_dir='{run_dir.parent}'",
-        *TINY_IMPROVE,
+        *method,
+        *TINY_PROTOCOL,
         *extra,
     ]
     if not wait:
@@ -230,3 +232,83 @@ def test_bad_improve_settings_are_one_error_line(tmp_path, learner_run):
     assert done.returncode == 2 and "nothing does not exist; give run_dir=" in done.stderr
     assert not (tmp_path / "run2" / "improve.json").exists()
     assert compose_config("improve").improve.method == "self_imitation"
+
+
+# ---------------------------------------------------------------------------------------------- PPO
+TINY_PPO = [
+    "improve=ppo",
+    "improve.frames_per_round=60",
+    "improve.frames_per_batch=30",
+    "improve.minibatch=15",
+    "improve.epochs=2",
+    "improve.critic_warmup=0",
+]
+
+
+@pytest.fixture(scope="module")
+def short_learner(store_path, tmp_path_factory) -> Path:
+    """A tiny run whose episodes end after 25 steps, so that a short collection finishes some."""
+    run = tmp_path_factory.mktemp("short")
+    train_tiny(store_path, run, "env.max_steps=25")
+    return run
+
+
+def _ppo_training(learner: Path, bc_coeff: float, batches: int = 2) -> tuple[float, float]:
+    """The cloning loss on a fixed batch of the run's demonstrations before and after PPO on the real env."""
+    base = read_checkpoint(learner)["config"]
+    overrides = [*TINY_PPO, f"improve.bc_coeff={bc_coeff}", "improve.bc_decay=1.0", "improve.lr=3e-3"]
+    improve = validate_group("improve", compose_config("improve", overrides).improve)
+    train_cfg = OmegaConf.create(base)
+    train_cfg.train.init_from = str(learner)
+    torch.manual_seed(0)
+    policy = make_policy(train_cfg)
+    policy.network.eval()
+    parts = make_ppo(policy, base, improve)
+    generator = torch.Generator().manual_seed(0)
+    demonstrations = make_training_data(train_cfg, [DemoStore.load(base["data"]["store"])], policy, generator).buffer
+    fixed = demonstrations.sample()
+    with torch.no_grad():
+        before = float(parts.cloning(fixed)[parts.cloning.loss_key])
+    optimizer = torch.optim.Adam(list(parts.parameters()), lr=improve.lr)
+    collector = make_collector(parts, base["env"], improve, 1, batches * improve.frames_per_batch)
+    try:
+        infos = list(ppo_batches(parts, collector, improve, optimizer, demonstrations.sample, 0, generator))
+    finally:
+        collector.shutdown()
+    assert len(infos) == batches and all(i["frames"] == improve.frames_per_batch for i in infos)
+    assert any(i["returns"] for i in infos)  # 25-step episodes end within 60 frames: their returns are logged
+    assert all(math.isfinite(i["loss_objective"]) and math.isfinite(i["loss_critic"]) for i in infos)
+    with torch.no_grad():
+        return before, float(parts.cloning(fixed)[parts.cloning.loss_key])
+
+
+def test_the_cloning_term_keeps_the_policy_near_its_demonstrations(short_learner):
+    start, with_term = _ppo_training(short_learner, bc_coeff=10.0)
+    same_start, without = _ppo_training(short_learner, bc_coeff=0.0)
+    assert start == same_start
+    assert with_term < start and with_term < without
+
+
+def test_ppo_refuses_a_head_it_has_no_gaussian_for(store_path, tmp_path):
+    run = tmp_path / "classes"
+    train_tiny(store_path, run, "head=classification")
+    base = read_checkpoint(run)["config"]
+    improve = validate_group("improve", compose_config("improve", TINY_PPO).improve)
+    policy = make_policy(OmegaConf.create(base))
+    with pytest.raises(ValueError, match="improve=ppo fine-tunes a regression head's policy"):
+        make_ppo(policy, base, improve)
+
+
+def test_a_ppo_run_logs_its_returns_and_rebuilds_its_policy_alone(short_learner, tmp_path):
+    run_dir = tmp_path / "ppo"
+    done = _improve(short_learner, run_dir, "improve.rounds=1", "improve.final=last", method=TINY_PPO)
+    assert done.returncode == 0, done.stderr[-3000:]
+    record = json.loads((run_dir / "improve.json").read_text())
+    last = record["rounds"][-1]
+    assert record["method"] == "ppo" and last["round"] == 1 and record["final_round"] == 1
+    assert last["episodes"] >= 2 and math.isfinite(last["policy_return"])
+    assert last["env_steps"] == 60 + 10  # the round's frames and its validation episode
+    weights, parent = read_checkpoint(run_dir)["network"], read_checkpoint(short_learner)["network"]
+    assert any(not torch.equal(weights[k], parent[k]) for k in parent)  # it trained
+    assert all(torch.equal(weights[k], parent[k]) for k in parent if "running" in k)  # batch norm frozen
+    assert run_episode((RunSpec(str(run_dir)), 1000, 10, ())).score.reward == pytest.approx(last["score"], abs=1e-4)

@@ -44,6 +44,7 @@ __all__ = [
     "DAGGER_FINALS",
     "GROUPS",
     "IMPROVE_FINALS",
+    "IMPROVE_METHODS",
     "STOP_STEPS",
     "AugmentationConfig",
     "BetaConfig",
@@ -59,9 +60,11 @@ __all__ = [
     "KeysConfig",
     "NoiseConfig",
     "OptimizerConfig",
+    "PPOConfig",
     "PersonConfig",
     "ProtocolConfig",
     "SeedsConfig",
+    "SelfImitationConfig",
     "TrainConfig",
     "VideoConfig",
     "choice",
@@ -745,48 +748,113 @@ class ExplorationConfig(Group):
 
 @dataclass(frozen=True)
 class ImproveConfig(Group):
-    """``improve`` (``conf/improve/``): how ``python -m carbc.improve`` improves a run with the env's reward."""
+    """``improve`` (``conf/improve/``): how ``python -m carbc.improve`` improves a run, what every method shares.
+
+    ``method`` picks the method's own group class (:data:`IMPROVE_METHODS`), which checks the rest.
+    """
 
     GROUP = "improve"
     STRICT = True
-    METHODS: ClassVar[dict[str, str]] = {"self_imitation": "reward-filtered self-imitation (expert iteration)"}
     method: str
-    rounds: int
+    rounds: int  # rounds, each ending in a score on the protocol
+    first_seed: int  # the method's own episodes (conf/seeds.yaml: seeds.improve)
+    final: str
+    budget_steps: int  # env steps at most, all rounds together
+
+    def check(self) -> None:
+        choice(self.at("method"), self.method, tuple(IMPROVE_METHODS))
+        whole_number(self.at("rounds"), self.rounds, 1)
+        whole_number(self.at("first_seed"), self.first_seed, 0)
+        choice(self.at("final"), self.final, IMPROVE_FINALS)
+        whole_number(self.at("budget_steps"), self.budget_steps, 1)
+
+
+@dataclass(frozen=True)
+class SelfImitationConfig(ImproveConfig):
+    """``improve=self_imitation``: reward-filtered self-imitation (expert iteration)."""
+
     episodes: int
     max_steps: int
-    first_seed: int
     noise: Any
     segment: int
     margin: float
     steps_per_round: int
     lr: float | None
-    final: str
-    budget_steps: int
 
     def check(self) -> None:
-        choice(self.at("method"), self.method, self.METHODS)
-        whole_number(self.at("rounds"), self.rounds, 1)
+        super().check()
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("max_steps"), self.max_steps, 2)
-        whole_number(self.at("first_seed"), self.first_seed, 0)
         self.set("noise", ExplorationConfig.from_mapping(self.noise, self.at("noise")))
-        whole_number(
-            self.at("segment"),
-            self.segment,
-            2,
-            self.max_steps,
-            requirement=f"a whole number of steps from 2 to {self.at('max_steps')}",
-        )
+        requirement = f"a whole number of steps from 2 to {self.at('max_steps')}"
+        whole_number(self.at("segment"), self.segment, 2, self.max_steps, requirement=requirement)
         self.set("margin", number(self.at("margin"), self.margin, minimum=0, below=1))
         whole_number(self.at("steps_per_round"), self.steps_per_round, 1)
         if self.lr is not None:
             self.set("lr", number(self.at("lr"), self.lr, above=0))
-        choice(self.at("final"), self.final, IMPROVE_FINALS)
-        whole_number(self.at("budget_steps"), self.budget_steps, 1)
 
     def rollout_seeds(self, round_index: int) -> list[int]:
         """The seeds of round ``round_index``'s (1..R) episodes: ``first_seed + (i - 1) * episodes + k``."""
         return [self.first_seed + (round_index - 1) * self.episodes + k for k in range(self.episodes)]
+
+
+@dataclass(frozen=True)
+class PPOConfig(ImproveConfig):
+    """``improve=ppo``: online fine-tuning (TorchRL's collectors, ``ClipPPOLoss``, ``GAE``) with a cloning term."""
+
+    COLLECTORS: ClassVar[dict[str, str]] = {
+        "multi_sync": "TorchRL's MultiSyncCollector",
+        "ray": "TorchRL's RayCollector",
+    }
+    collector: str
+    frames_per_round: int
+    frames_per_batch: int
+    epochs: int
+    minibatch: int
+    lr: float
+    clip_epsilon: float
+    gamma: float
+    lmbda: float
+    entropy_coeff: float
+    critic_coeff: float
+    init_std: float
+    critic_warmup: int
+    bc_coeff: float
+    bc_decay: float
+    reward_scale: float
+    max_grad_norm: float
+
+    def check(self) -> None:
+        super().check()
+        choice(self.at("collector"), self.collector, self.COLLECTORS)
+        batch = whole_number(self.at("frames_per_batch"), self.frames_per_batch, 2)
+        requirement = f"a whole number of frames, a multiple of {self.at('frames_per_batch')}={batch}"
+        rounds = whole_number(self.at("frames_per_round"), self.frames_per_round, batch, requirement=requirement)
+        if rounds % batch:
+            raise ConfigError(f"{self.at('frames_per_round')}={rounds} must be {requirement}")
+        whole_number(self.at("epochs"), self.epochs, 1)
+        whole_number(self.at("minibatch"), self.minibatch, 1, batch, requirement=f"a whole number from 1 to {batch}")
+        self.set("lr", number(self.at("lr"), self.lr, above=0))
+        self.set("clip_epsilon", number(self.at("clip_epsilon"), self.clip_epsilon, above=0, below=1))
+        self.set("gamma", number(self.at("gamma"), self.gamma, minimum=0, maximum=1))
+        self.set("lmbda", number(self.at("lmbda"), self.lmbda, minimum=0, maximum=1))
+        for name in ("entropy_coeff", "critic_coeff", "bc_coeff"):
+            self.set(name, number(self.at(name), getattr(self, name), minimum=0))
+        self.set("init_std", number(self.at("init_std"), self.init_std, above=0))
+        whole_number(self.at("critic_warmup"), self.critic_warmup, 0)
+        self.set("bc_decay", number(self.at("bc_decay"), self.bc_decay, minimum=0, maximum=1))
+        self.set("reward_scale", number(self.at("reward_scale"), self.reward_scale, above=0))
+        self.set("max_grad_norm", number(self.at("max_grad_norm"), self.max_grad_norm, above=0))
+
+
+IMPROVE_METHODS = {"self_imitation": SelfImitationConfig, "ppo": PPOConfig}  # improve.method
+
+
+def improve_config(mapping, key: str = "improve") -> ImproveConfig:
+    """The ``improve`` group checked by its method's class (:data:`IMPROVE_METHODS`)."""
+    method = _plain(mapping, key).get("method")
+    choice(f"{key}.method", method, tuple(IMPROVE_METHODS))
+    return IMPROVE_METHODS[method].from_mapping(mapping, key)
 
 
 @dataclass(frozen=True)
@@ -866,7 +934,7 @@ GROUPS: dict[str, Any] = {
     "train": TrainConfig.from_mapping,
     "dagger": DaggerConfig.from_mapping,
     "dagger.beta": BetaConfig.from_mapping,
-    "improve": ImproveConfig.from_mapping,
+    "improve": improve_config,
     "video": VideoConfig.from_mapping,
     "seeds": SeedsConfig.from_mapping,
 }  # + "head" and "network", which carbc.learning registers (register_group): their classes live there

@@ -1,0 +1,207 @@
+"""Online fine-tuning of a cloned policy with PPO, TorchRL's own parts, and a cloning term (``improve=ppo``).
+
+* **actor**: the run's own network and codec. The regression head's scores are the
+  mean of a Gaussian (``IndependentNormal``) over the unsquashed action, with a learned
+  standard deviation (``improve.init_std`` to start); a sample is squashed into the
+  action box by the codec, as the cloned policy's scores are, so the deterministic
+  policy (the mean) is exactly what the run directory drives. The ratio of two
+  policies' densities is taken on the unsquashed sample, where the squashing's
+  Jacobian cancels.
+* **critic**: a network of the run's own kind with one output and no batch norm
+  (``ValueOperator``), trained from scratch; for ``improve.critic_warmup`` batches it learns alone, so
+  the first policy updates do not follow a random critic's advantages.
+* **loss**: ``ClipPPOLoss`` on ``GAE`` advantages, plus ``improve.bc_coeff x
+  bc_decay^k`` (batch k) times the cloning loss on a batch of the run's own
+  demonstrations (:class:`~carbc.learning.loss.CloningLoss`), which keeps the policy
+  near its teacher early on, as DAPG does.
+* **collection**: TorchRL's ``MultiSyncCollector`` over ``workers`` processes (or its
+  ``RayCollector`` with ``improve.collector=ray``), each with the run's own env
+  pipeline; the batch norm statistics stay frozen (eval mode), so collection and
+  update see the same function.
+
+Each round of ``improve.frames_per_round`` env steps ends in a checkpoint that any
+carbc command drives (:func:`carbc.learning.checkpoints.save_checkpoint`, the
+parent's config), which the command scores on its protocol.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import MultiSyncCollector
+from torchrl.envs.transforms import RewardSum
+from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from carbc.learning import registry
+from carbc.learning.codecs import RegressionCodec
+from carbc.learning.loss import CloningLoss
+from carbc.learning.policy import Policy
+from carbc.sim.env import make_env, observation_channels
+
+__all__ = ["GaussianScores", "PPOParts", "make_collector", "make_ppo", "ppo_batches"]
+
+SAMPLE = "raw_action"  # the unsquashed Gaussian sample; the env's "action" is its squashed value
+LOG_PROB = "raw_action_log_prob"
+
+
+class GaussianScores(nn.Module):
+    """Scores -> ``(loc, scale)``: the scores are the mean, ``exp(log_std)`` a learned standard deviation."""
+
+    def __init__(self, dims: int, init_std: float):
+        super().__init__()
+        self.log_std = nn.Parameter(torch.full((dims,), math.log(init_std)))
+
+    def forward(self, scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return scores, self.log_std.exp().expand_as(scores)
+
+
+@dataclass
+class PPOParts:
+    """What a PPO fine-tuning holds: the actor (probabilistic, and as the collectors drive it), critic, losses."""
+
+    actor: ProbabilisticActor  # observation -> scores -> loc, scale -> raw_action (+ its log-probability)
+    collect_policy: TensorDictSequential  # actor, then raw_action -> action (the codec's squashing)
+    gaussian: GaussianScores
+    critic: ValueOperator
+    loss: ClipPPOLoss
+    advantage: GAE
+    cloning: CloningLoss
+
+    def parameters(self) -> Iterator[nn.Parameter]:
+        """Every trained parameter, once: the policy's network, the standard deviation, the critic."""
+        return iter({id(p): p for p in [*self.actor.parameters(), *self.critic.parameters()]}.values())
+
+
+def make_ppo(policy: Policy, base: dict, improve) -> PPOParts:
+    """The PPO parts around a run's ``policy`` (``base``: its training config; ``improve``: :class:`PPOConfig`).
+
+    Raises ``ValueError`` for a head without a Gaussian reading here (only ``head=regression``).
+    """
+    if not isinstance(policy.codec, RegressionCodec):
+        raise ValueError(
+            f"improve=ppo fine-tunes a regression head's policy (a Gaussian around its action); this run's head is "
+            f"{policy.codec.kind}: use improve=self_imitation, which improves any head"
+        )
+    if policy.recurrent:
+        raise ValueError(
+            "improve=ppo fine-tunes a feed-forward network; this run's is recurrent: use improve=self_imitation"
+        )
+    in_keys = list(policy.scores_module.in_keys)
+    gaussian = GaussianScores(policy.codec.num_outputs, improve.init_std)
+    actor = ProbabilisticActor(
+        TensorDictSequential(
+            policy.scores_module, TensorDictModule(gaussian, in_keys=["scores"], out_keys=["loc", "scale"])
+        ),
+        in_keys=["loc", "scale"],
+        out_keys=[SAMPLE],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+        log_prob_key=LOG_PROB,
+    )
+    squash = TensorDictModule(policy.codec.scores_to_action, in_keys=[SAMPLE], out_keys=["action"])
+    critic_cfg = {**base["network"], **({"batch_norm": False} if "batch_norm" in base["network"] else {})}
+    value = registry.build("network", critic_cfg, in_channels=observation_channels(base["env"]), num_outputs=1)
+    critic = ValueOperator(value, in_keys=in_keys)
+    loss = ClipPPOLoss(
+        actor,
+        critic,
+        clip_epsilon=improve.clip_epsilon,
+        entropy_bonus=improve.entropy_coeff > 0,
+        entropy_coeff=improve.entropy_coeff or None,
+        critic_coeff=improve.critic_coeff,
+        normalize_advantage=True,
+        loss_critic_type="smooth_l1",
+    )
+    loss.set_keys(action=SAMPLE, sample_log_prob=LOG_PROB)
+    advantage = GAE(
+        gamma=improve.gamma, lmbda=improve.lmbda, value_network=critic, average_gae=False, deactivate_vmap=True
+    )
+    cloning = CloningLoss(policy.scores_module, policy.codec)
+    return PPOParts(actor, TensorDictSequential(actor, squash), gaussian, critic, loss, advantage, cloning)
+
+
+def _collect_env(env_cfg: dict):
+    """A collector worker's env: the run's own pipeline, and each episode's return (``episode_reward``)."""
+    return make_env(env_cfg, extra_transforms=[RewardSum()])
+
+
+def make_collector(parts: PPOParts, env_cfg: dict, improve, workers: int, total_frames: int):
+    """TorchRL's collector over ``workers`` env processes: ``MultiSyncCollector``, or ``RayCollector`` (a cluster).
+
+    With ``improve.collector=ray`` the collector connects to the Ray cluster ``ray.init``
+    finds (``RAY_ADDRESS``; a local one when there is none), the way TorchRL's docs start it.
+    """
+    create = [functools.partial(_collect_env, env_cfg)] * workers
+    common = {"frames_per_batch": improve.frames_per_batch, "total_frames": total_frames}
+    if improve.collector == "ray":
+        from torchrl.collectors.distributed import RayCollector
+
+        collector = RayCollector(create, parts.collect_policy, num_collectors=workers, **common)
+    else:
+        collector = MultiSyncCollector(create, parts.collect_policy, cat_results="stack", **common)
+    collector.set_seed(improve.first_seed)
+    return collector
+
+
+def ppo_batches(
+    parts: PPOParts,
+    collector,
+    improve,
+    optimizer: torch.optim.Optimizer,
+    demonstrations: Callable[[], object],
+    first_batch: int,
+    generator: torch.Generator,
+) -> Iterator[dict]:
+    """Train on each collected batch; yields, per batch, its frames, finished episodes' returns and losses.
+
+    ``demonstrations()`` samples a batch of the run's own training rows for the cloning term;
+    ``first_batch`` counts batches already trained (a resumed run), for the warm-up and the decay.
+    """
+    index = first_batch
+    for batch in collector:
+        batch = batch.exclude("pixels", ("next", "pixels"))
+        batch["next", "reward"] = batch["next", "reward"] * improve.reward_scale
+        done = batch["next", "done"].squeeze(-1)
+        returns = (batch["next", "episode_reward"].squeeze(-1)[done] / improve.reward_scale).tolist()
+        with torch.no_grad():
+            parts.advantage(batch)
+        flat = batch.reshape(-1)
+        bc_weight = improve.bc_coeff * improve.bc_decay**index
+        warming = index < improve.critic_warmup
+        sums: dict[str, float] = {}
+        for _ in range(improve.epochs):
+            order = torch.randperm(len(flat), generator=generator)
+            for start in range(0, len(flat) - improve.minibatch + 1, improve.minibatch):
+                out = parts.loss(flat[order[start : start + improve.minibatch]])
+                total = out["loss_critic"]
+                if not warming:
+                    total = total + out["loss_objective"] + out.get("loss_entropy", torch.zeros(()))
+                    if bc_weight > 0:
+                        cloned = parts.cloning(demonstrations())[parts.cloning.loss_key]
+                        total = total + bc_weight * cloned
+                        sums["loss_cloning"] = sums.get("loss_cloning", 0.0) + float(cloned.detach())
+                optimizer.zero_grad()
+                total.backward()
+                nn.utils.clip_grad_norm_(list(parts.parameters()), improve.max_grad_norm)
+                optimizer.step()
+                for key in ("loss_objective", "loss_critic"):
+                    sums[key] = sums.get(key, 0.0) + float(out[key].detach())
+        collector.update_policy_weights_()
+        steps = improve.epochs * (len(flat) // improve.minibatch)
+        index += 1
+        yield {
+            "frames": batch.numel(),
+            "reward_per_step": float(batch["next", "reward"].mean()) / improve.reward_scale,
+            "returns": returns,
+            "std": parts.gaussian.log_std.exp().tolist(),
+            "warming": warming,
+            **{key: value / steps for key, value in sums.items()},
+        }
