@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import shutil
 import statistics
-import sys
 import time
 import zlib
 from collections.abc import Iterator
@@ -353,8 +352,7 @@ def main(cfg: DictConfig) -> float:
     chosen = record["rounds"][record["final_round"]]
     print(
         f"expert on {record['protocol']}: {record['expert_score']:.2f}; kept round {record['final_round']} "
-        f"({chosen['score']:.2f}); {record['env_steps']} env steps; run directory: {run_dir}",
-        file=sys.stdout,
+        f"({chosen['score']:.2f}); {record['env_steps']} env steps; run directory: {run_dir}"
     )
     return chosen["score"]
 

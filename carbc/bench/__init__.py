@@ -17,6 +17,7 @@ rows                        ratio                                               
 ``memory_cache``            the same with ``data.image_cache=true``              (info)   :mod:`.memory`
 ``storage``                 bytes on disk per stored step ÷ one RGB frame        <= 1.1   :mod:`.storage`
 ``inference``, ``network``  ``Driver.act`` / forward alone ÷ one gymnasium step  <= 0.10  :mod:`.inference`
+``collector``               PPO's TorchRL collector ÷ plain gymnasium processes  >= 0.90  :mod:`.collector`
 ``scaling_<w>``             evaluation speed-up on w workers ÷ plain processes'  >= 0.90  :mod:`.scaling`
 ==========================  ===================================================  =======  =================
 
@@ -30,6 +31,7 @@ not depend on their weights. Seeds are ``seeds.bench.first + i`` (conf/seeds.yam
 """
 
 from carbc.bench.collect import bench_collect
+from carbc.bench.collector import bench_collector
 from carbc.bench.core import BENCH_OVERRIDES, BENCH_SEEDS_START, DEFAULT, QUICK, Row, Sizes, Stopwatch, format_table
 from carbc.bench.env import bench_env
 from carbc.bench.inference import bench_inference
@@ -49,6 +51,7 @@ __all__ = [
     "Sizes",
     "Stopwatch",
     "bench_collect",
+    "bench_collector",
     "bench_env",
     "bench_inference",
     "bench_memory",

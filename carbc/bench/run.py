@@ -18,6 +18,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from carbc.bench.collect import bench_collect
+from carbc.bench.collector import bench_collector
 from carbc.bench.core import BENCH_OVERRIDES, DEFAULT, QUICK, Row, Sizes, format_table
 from carbc.bench.env import bench_env
 from carbc.bench.inference import bench_inference, untrained_run
@@ -43,6 +44,7 @@ ROW_ORDER = (
     "storage",
     "inference",
     "network",
+    "collector",
 )
 
 
@@ -61,6 +63,7 @@ def run_bench(sizes: Sizes = DEFAULT, overrides=()) -> tuple[list[Row], dict]:
         rows["memory"], rows["memory_cache"], peaks = bench_memory(tmp, episodes, [*BENCH_OVERRIDES, *overrides], sizes)
         run_dir = untrained_run(tmp, cfg)
         rows["inference"], rows["network"] = bench_inference(run_dir, env_cfg, sizes)
+        rows["collector"] = bench_collector(run_dir, env_cfg, sizes)
         scaling = bench_scaling(run_dir, env_cfg["id"], sizes)
     settings = {
         "sizes": asdict(sizes),

@@ -144,7 +144,8 @@ def make_collector(parts: PPOParts, env_cfg: dict, improve, workers: int, total_
     if improve.collector == "ray":
         from torchrl.collectors.distributed import RayCollector
 
-        collector = RayCollector(create, parts.collect_policy, num_collectors=workers, **common)
+        # sync: every collector's batch of one policy version (on-policy), concatenated in collector order
+        collector = RayCollector(create, parts.collect_policy, num_collectors=workers, sync=True, **common)
     else:
         collector = MultiSyncCollector(create, parts.collect_policy, cat_results="stack", **common)
     collector.set_seed(improve.first_seed)
@@ -168,6 +169,8 @@ def ppo_batches(
     index = first_batch
     for batch in collector:
         batch = batch.exclude("pixels", ("next", "pixels"))
+        if batch.ndim == 1:  # the Ray collector's: its collectors' batches one after the other
+            batch = batch.reshape(collector.num_collectors, -1)
         batch["next", "reward"] = batch["next", "reward"] * improve.reward_scale
         done = batch["next", "done"].squeeze(-1)
         returns = (batch["next", "episode_reward"].squeeze(-1)[done] / improve.reward_scale).tolist()
