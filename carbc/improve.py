@@ -109,7 +109,9 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
     segments = []
     for clean, explored in zip(own, noisy, strict=True):
         trace = explored.trace
-        for start, stop in faster_segments(trace["reward"], clean.trace["reward"], improve.segment, improve.margin):
+        for start, stop in faster_segments(
+            trace["reward"], clean.trace["reward"], improve.segment, improve.margin, improve.horizon
+        ):
             segments.append(
                 episode_frames(
                     trace["pixels"][start:stop],
@@ -128,14 +130,22 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
     }
 
 
-def _start(run_dir: Path, resume: bool) -> dict | None:
-    """The record to continue (``resume=true``), its unfinished round's leftovers removed; None to start afresh."""
+def _start(run_dir: Path, resume: bool, settings: dict) -> dict | None:
+    """The record to continue (``resume=true``), its unfinished round's leftovers removed; None to start afresh.
+
+    ``settings``: this command's ``improve`` group, which must be the one the run started with.
+    """
     file = run_dir / RECORD
     if not resume or not file.is_file():
         if resume:
             print(f"resume=true: {run_dir} has no {RECORD} yet, so the improvement starts at round 0")
         return None
     record = json.loads(file.read_text())
+    if record.get("improve") != settings:
+        raise ValueError(
+            f"{file} was started with other improve settings ({record.get('improve')}); resume with the overrides "
+            f"that started it, or give another hydra.run.dir"
+        )
     done = len(record["rounds"])
     for leftover in [*run_dir.glob("round_*"), *(run_dir / "data").glob("segments_*")]:
         if int(leftover.name.rpartition("_")[2]) >= done:
@@ -153,7 +163,8 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
     workers = worker_count(cfg.workers)
     started = time.perf_counter()
-    record = _start(run_dir, bool(cfg.resume))
+    settings = OmegaConf.to_container(cfg.improve, resolve=True)
+    record = _start(run_dir, bool(cfg.resume), settings)
     if record is None:
         expert = expert_reference(protocol, base["env"], base["expert"], workers, Path(cfg.paths.expert_cache))
         report, _ = evaluate_protocol(RunSpec(str(parent)), protocol, workers)
@@ -161,7 +172,7 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
         record = {
             "parent": str(parent.resolve()),
             "method": improve.method,
-            "improve": OmegaConf.to_container(cfg.improve, resolve=True),
+            "improve": settings,
             "protocol": protocol["name"],
             "expert_score": sum(s.reward for s in expert) / len(expert),
             "rounds": [

@@ -77,6 +77,16 @@ def test_windows_that_earn_nothing_or_leave_the_playfield_are_dropped():
     assert faster_segments(leaves, clean, length=10, margin=0.0) == [(0, 10)]
 
 
+def test_a_fast_window_before_leaving_the_road_is_dropped_with_a_horizon():
+    clean = _drive([1, 0] * 60)
+    reckless = _drive([1] * 20 + [0] * 30)  # fast, then stuck on the grass
+    assert faster_segments(reckless, clean, length=10, margin=0.0) == [(0, 20)]
+    assert faster_segments(reckless, clean, length=10, margin=0.0, horizon=20) == [(0, 10)]  # 0-30 still faster
+    assert faster_segments(reckless, clean, length=10, margin=0.0, horizon=40) == []
+    reckless[25] = -100.0  # leaves the playfield within the horizon
+    assert faster_segments(reckless, clean, length=10, margin=0.0, horizon=10) == [(0, 10)]
+
+
 def test_the_filter_keeps_the_faster_of_two_real_drives_of_one_track(env_cfg, expert_cfg):
     """The expert against itself held to a low speed on the same seed: its stretches beat the slow drive's."""
     seed, steps = 700100, 200
@@ -112,6 +122,13 @@ def test_exploration_noise_is_seeded_bounded_and_moves_the_pedals_against_each_o
     assert inside.sum() > 20
     np.testing.assert_allclose((a[:, 1] - 0.5)[inside], -(a[:, 2] - 0.2)[inside], atol=1e-6)
     assert np.corrcoef(a[:-1, 0], a[1:, 0])[0, 1] > 0.6  # slow drifts, not jitter
+
+
+def test_pressing_on_never_brakes_harder_nor_gives_less_gas_than_the_policy():
+    policy = (0.0, 0.5, 0.4)
+    a = _actions({"steer": 0.0, "pedal": 0.3, "correlation": 0.9, "press_on": True}, 4, policy)
+    assert (a[:, 0] == 0).all() and (a[:, 1] >= 0.5).all() and (a[:, 2] <= np.float32(0.4)).all()
+    assert (a[:, 1] > 0.55).mean() > 0.3  # and it does press on
 
 
 def test_exploration_noise_of_zero_is_the_policy_itself():

@@ -739,11 +739,13 @@ class ExplorationConfig(Group):
     steer: float  # the steering noise's standard deviation
     pedal: float  # the speed noise's: + more gas and less brake, - the other way
     correlation: float  # of successive values (AR(1)): slow drifts, not jitter
+    press_on: bool = False  # the speed noise's magnitude only: more gas, less brake
 
     def check(self) -> None:
         self.set("steer", number(self.at("steer"), self.steer, minimum=0, maximum=2))
         self.set("pedal", number(self.at("pedal"), self.pedal, minimum=0, maximum=1))
         self.set("correlation", number(self.at("correlation"), self.correlation, minimum=0, below=1))
+        flag(self.at("press_on"), self.press_on)
 
 
 @dataclass(frozen=True)
@@ -778,11 +780,13 @@ class SelfImitationConfig(ImproveConfig):
     noise: Any
     segment: int
     margin: float
+    horizon: int
     steps_per_round: int
     lr: float | None
 
     def check(self) -> None:
         super().check()
+        whole_number(self.at("horizon"), self.horizon, 0)
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("max_steps"), self.max_steps, 2)
         self.set("noise", ExplorationConfig.from_mapping(self.noise, self.at("noise")))

@@ -7,7 +7,9 @@ to each executed action, as DART does to the steering of a recording:
 * the steering: ``steer + n_s``;
 * the speed: ``gas + n_p`` and ``brake - n_p`` (one noise for both pedals: a positive
   value presses on, a negative one holds back), so the car now and then takes a stretch
-  faster (or slower) than the policy would.
+  faster (or slower) than the policy would; with ``press_on`` the speed noise is ``|n_p|``:
+  the car only ever presses on (a cloned policy drives at its teacher's speed, and holding
+  back never beats it: measured in experiments/LOG.md).
 
 Every value is clipped to the action box. The rollout stores the executed action, the
 label that self-imitation trains on when the stretch it drove beat the policy's own
@@ -43,6 +45,7 @@ class ExplorationNoise:
         self.policy = policy
         self.std = np.array([float(noise["steer"]), float(noise["pedal"])])
         self.correlation = float(noise["correlation"])
+        self.press_on = bool(noise.get("press_on", False))
         self.rng = np.random.default_rng(int(seed))
         self.value = np.zeros(2)
 
@@ -51,6 +54,7 @@ class ExplorationNoise:
         innovation = self.rng.normal(0.0, 1.0, 2) * self.std * math.sqrt(1.0 - self.correlation**2)
         self.value = self.correlation * self.value + innovation
         steer, pedal = (float(v) for v in self.value)
+        pedal = abs(pedal) if self.press_on else pedal
         action = tensordict["action"].clone()
         action[..., 0] += steer
         action[..., 1] += pedal

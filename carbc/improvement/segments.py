@@ -8,7 +8,9 @@ rewards (each step's reward plus its frame cost; leaving the playfield's -100 ea
 nothing); :func:`faster_segments` cuts an exploring episode into windows of
 ``length`` steps and keeps each window whose stretch of road (from the progress at its
 start to the progress at its end) the policy's own, noise-free drive on the same seed
-needed at least ``1 / (1 - margin)`` times as many frames for. A window that earns no
+needed at least ``1 / (1 - margin)`` times as many frames for (and, with a ``horizon``, the
+window and the steps after it together too: a fast entry into a bend that ends on the grass
+is not kept). A window that earns no
 tile, that leaves the playfield, or that goes beyond the road the noise-free drive
 covered (how fast that drive would have been there is unknown) is never kept;
 consecutive kept windows are merged into one segment.
@@ -43,7 +45,17 @@ def steps_to_cover(progress: np.ndarray, start: float, end: float, tolerance: fl
     return math.inf if last >= len(progress) else float(last - first)
 
 
-def faster_segments(noisy_rewards, clean_rewards, length: int, margin: float) -> list[tuple[int, int]]:
+def _faster(noisy: np.ndarray, clean: np.ndarray, start: int, stop: int, margin: float) -> bool:
+    """Whether the noisy drive took ``<= (1 - margin) x`` the clean one's frames for its road of ``start .. stop``."""
+    if noisy[stop] <= noisy[start]:
+        return False
+    needed = steps_to_cover(clean, noisy[start], noisy[stop])
+    return math.isfinite(needed) and stop - start <= (1.0 - margin) * needed
+
+
+def faster_segments(
+    noisy_rewards, clean_rewards, length: int, margin: float, horizon: int = 0
+) -> list[tuple[int, int]]:
     """``[(start, stop), ...]``: the steps of the exploring episode to imitate (see the module docstring).
 
     Args:
@@ -51,16 +63,18 @@ def faster_segments(noisy_rewards, clean_rewards, length: int, margin: float) ->
         clean_rewards: the policy's own drive on the same seed, its rewards.
         length: the window, in steps.
         margin: a window is kept when ``length <= (1 - margin) x`` the frames the clean drive needed.
+        horizon: the window and the ``horizon`` steps after it must both be that much faster (and
+            stay on the playfield), so that a fast entry into a bend that ends off the road is not kept.
     """
     noisy_rewards = np.asarray(noisy_rewards, dtype=np.float64).reshape(-1)
     noisy, clean = road_progress(noisy_rewards), road_progress(clean_rewards)
     kept: list[tuple[int, int]] = []
     for start in range(0, len(noisy_rewards) - length + 1, length):
         stop = start + length
-        if noisy[stop] <= noisy[start] or (noisy_rewards[start:stop] < OFF_PLAYFIELD).any():
+        ahead = min(stop + horizon, len(noisy_rewards))
+        if (noisy_rewards[start:ahead] < OFF_PLAYFIELD).any() or not _faster(noisy, clean, start, stop, margin):
             continue
-        needed = steps_to_cover(clean, noisy[start], noisy[stop])
-        if math.isfinite(needed) and length <= (1.0 - margin) * needed:
+        if ahead == stop or _faster(noisy, clean, start, ahead, margin):
             if kept and kept[-1][1] == start:
                 kept[-1] = (kept[-1][0], stop)
             else:

@@ -9,11 +9,13 @@ episodes: 12            # exploring episodes per round (each beside a noise-free
 max_steps: 1000         # steps per episode at most
 first_seed: ${seeds.improve.first}  # round i, episode k: first_seed + (i - 1) x episodes + k (conf/seeds.yaml)
 noise:                  # on the executed action (carbc.improvement.exploration.ExplorationNoise)
-  steer: 0.1            # steering noise's standard deviation
-  pedal: 0.3            # speed noise's: + more gas and less brake, - the other way
+  steer: 0.0            # steering noise's standard deviation
+  pedal: 0.15           # speed noise's: + more gas and less brake, - the other way
   correlation: 0.9      # of successive values: slow drifts
+  press_on: true        # the speed noise only presses on (|noise|): holding back never beat the policy
 segment: 50             # window of steps judged at a time (carbc.improvement.segments)
-margin: 0.05            # a window is kept when the policy's own drive needed >= 1 / (1 - margin) x its frames for that road
+margin: 0.03            # a window is kept when the policy's own drive needed >= 1 / (1 - margin) x its frames for that road
+horizon: 50             # ... and for the window plus the steps after it (a fast entry that ends on the grass is dropped)
 steps_per_round: 1500   # fine-tuning steps of each round, from the previous round's weights
 lr: null                # the fine-tuning's learning rate (null: the parent run's optimizer.lr)
 final: best             # the run's checkpoint.pt: best (the round scored highest on protocol) | last
