@@ -332,3 +332,24 @@ def test_training_data_reads_frames_from_the_store_and_trains_as_the_image_cache
     rows = data.buffer.storage[:]
     torch.testing.assert_close(rows["sample_weight"], keyframe_weights(rows, 1.0))
     assert data.buffer.sample()["sample_weight"].shape == (int(cfg.train.batch_size),)
+
+
+def test_extra_weight_weighs_the_extra_stores_frames_alone(store_path):
+    """``data.extra_weight``: every row of an extra store (its mirrored copy too) weighs that much; the store's 1."""
+    from carbc.config import compose_config
+    from carbc.learning.buffers import make_training_data
+    from carbc.learning.policy import make_policy
+    from tests.tiny import TINY
+
+    store = DemoStore.load(store_path)
+    cfg = compose_config(
+        "train", [*TINY, f"data.store={store_path}", f"data.extra_stores=[{store_path}]", "data.extra_weight=3"]
+    )
+    data = make_training_data(cfg, [store, store], make_policy(cfg), torch.Generator().manual_seed(0))
+    rows = data.buffer.storage[:]
+    extra = rows["episode"] >= int(store.manifest["episodes"])  # the extra store's episodes come after
+    assert extra.any() and (~extra).any()
+    assert (rows["sample_weight"][extra] == 3).all() and (rows["sample_weight"][~extra] == 1).all()
+    plain = compose_config("train", [*TINY, f"data.store={store_path}", f"data.extra_stores=[{store_path}]"])
+    rows = make_training_data(plain, [store, store], make_policy(plain), torch.Generator().manual_seed(0)).buffer
+    assert "sample_weight" not in rows.storage[:].keys()  # the default: unweighted, as before

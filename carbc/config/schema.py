@@ -502,9 +502,12 @@ class DataConfig(Group):
     balance: str
     image_cache: bool
     keys: Any = None  # a person's keys as labels (KeysConfig); absent in runs from before the option
+    extra_weight: float = 1.0  # each frame of the extra stores weighs this much in the loss; absent in older runs
 
     def check(self) -> None:
         text(self.at("store"), self.store, optional=True, what="a store's path")
+        requirement = "a number > 0 (1: the extra stores' frames weigh as much as the store's)"
+        self.set("extra_weight", number(self.at("extra_weight"), self.extra_weight, above=0, requirement=requirement))
         self.set("keys", KeysConfig.from_mapping(self.keys or {}, self.at("keys")))
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("first_seed"), self.first_seed, 0)
@@ -781,12 +784,14 @@ class SelfImitationConfig(ImproveConfig):
     segment: int
     margin: float
     horizon: int
+    segment_weight: float
     steps_per_round: int
     lr: float | None
 
     def check(self) -> None:
         super().check()
         whole_number(self.at("horizon"), self.horizon, 0)
+        self.set("segment_weight", number(self.at("segment_weight"), self.segment_weight, above=0))
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("max_steps"), self.max_steps, 2)
         self.set("noise", ExplorationConfig.from_mapping(self.noise, self.at("noise")))

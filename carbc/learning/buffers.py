@@ -219,6 +219,11 @@ def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torc
         frames, done = apply_keys(frames, pixels, keys)
         if done:
             print(f"data.keys: {', '.join(f'{k} {v}' for k, v in done.items())}")
+    extra_weight = float(cfg.data.get("extra_weight", 1.0))
+    if extra_weight != 1.0 and len(stores) > 1:  # the extra stores' frames, after the main store's
+        weight = torch.ones(len(frames))
+        weight[len(stores[0]) :] = extra_weight
+        frames["sample_weight"] = weight * frames.get("sample_weight", torch.ones(len(frames)))
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     aug = cfg.augmentation
     rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))
