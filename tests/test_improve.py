@@ -270,6 +270,24 @@ def short_learner(store_path, tmp_path_factory) -> Path:
     return run
 
 
+class _Recording:
+    """A collector that keeps a copy of every batch it hands out (as collected, before any training)."""
+
+    def __init__(self, collector):
+        self.collector, self.batches = collector, []
+
+    def __iter__(self):
+        for batch in self.collector:
+            self.batches.append(batch.clone())
+            yield batch
+
+    def update_policy_weights_(self):
+        self.collector.update_policy_weights_()
+
+    def shutdown(self):
+        self.collector.shutdown()
+
+
 def _ppo_training(learner: Path, bc_coeff: float, batches: int = 2) -> tuple[float, float]:
     """The cloning loss on a fixed batch of the run's demonstrations before and after PPO on the real env."""
     base = read_checkpoint(learner)["config"]
@@ -287,13 +305,15 @@ def _ppo_training(learner: Path, bc_coeff: float, batches: int = 2) -> tuple[flo
     with torch.no_grad():
         before = float(parts.cloning(fixed)[parts.cloning.loss_key])
     optimizer = torch.optim.Adam(list(parts.parameters()), lr=improve.lr)
-    collector = make_collector(parts, base["env"], improve, 1, batches * improve.frames_per_batch)
+    collector = _Recording(make_collector(parts, base["env"], improve, 1, batches * improve.frames_per_batch))
     try:
         infos = list(ppo_batches(parts, collector, improve, optimizer, demonstrations.sample, 0, generator))
     finally:
         collector.shutdown()
     assert len(infos) == batches and all(i["frames"] == improve.frames_per_batch for i in infos)
-    assert any(i["returns"] for i in infos)  # 25-step episodes end within 60 frames: their returns are logged
+    # 25-step episodes end within the first 30 frames: the return logged is the env's own sum of rewards
+    first = collector.batches[0].reshape(-1)
+    assert infos[0]["returns"][0] == pytest.approx(float(first["next", "reward"][:25].sum()), abs=1e-4)
     assert all(math.isfinite(i["loss_objective"]) and math.isfinite(i["loss_critic"]) for i in infos)
     with torch.no_grad():
         return before, float(parts.cloning(fixed)[parts.cloning.loss_key])

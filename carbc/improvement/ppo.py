@@ -171,9 +171,9 @@ def ppo_batches(
         batch = batch.exclude("pixels", ("next", "pixels"))
         if batch.ndim == 1:  # the Ray collector's: its collectors' batches one after the other
             batch = batch.reshape(collector.num_collectors, -1)
-        batch["next", "reward"] = batch["next", "reward"] * improve.reward_scale
         done = batch["next", "done"].squeeze(-1)
-        returns = (batch["next", "episode_reward"].squeeze(-1)[done] / improve.reward_scale).tolist()
+        returns = batch["next", "episode_reward"].squeeze(-1)[done].tolist()  # RewardSum's: the env's own rewards
+        batch["next", "reward"] = batch["next", "reward"] * improve.reward_scale
         with torch.no_grad():
             parts.advantage(batch)
         flat = batch.reshape(-1)
