@@ -58,6 +58,7 @@ from carbc.train import run_training
 __all__ = ["explore_round", "main", "round_config", "run_improvement"]
 
 RECORD = "improve.json"
+EXTENSIBLE = ("rounds", "budget_steps", "final")  # settings a resumed run may change: how long it goes, what it keeps
 
 
 def round_config(base: dict, improve, protocol: dict, workers, init_from: Path, segments: list[Path]) -> DictConfig:
@@ -142,11 +143,13 @@ def _start(run_dir: Path, resume: bool, settings: dict) -> dict | None:
             print(f"resume=true: {run_dir} has no {RECORD} yet, so the improvement starts at round 0")
         return None
     record = json.loads(file.read_text())
-    if record.get("improve") != settings:
+    started = {k: v for k, v in (record.get("improve") or {}).items() if k not in EXTENSIBLE}
+    if started != {k: v for k, v in settings.items() if k not in EXTENSIBLE}:
         raise ValueError(
             f"{file} was started with other improve settings ({record.get('improve')}); resume with the overrides "
-            f"that started it, or give another hydra.run.dir"
+            f"that started it (improve.rounds, budget_steps and final may change), or give another hydra.run.dir"
         )
+    record["improve"] = settings
     done = len(record["rounds"])
     for leftover in [*run_dir.glob("round_*"), *(run_dir / "data").glob("segments_*")]:
         if int(leftover.name.rpartition("_")[2]) >= done:
