@@ -349,3 +349,28 @@ def test_a_ppo_run_logs_its_returns_and_rebuilds_its_policy_alone(short_learner,
     assert any(not torch.equal(weights[k], parent[k]) for k in parent)  # it trained
     assert all(torch.equal(weights[k], parent[k]) for k in parent if "running" in k)  # batch norm frozen
     assert run_episode((RunSpec(str(run_dir)), 1000, 10, ())).score.reward == pytest.approx(last["score"], abs=1e-4)
+
+
+def test_a_resumed_run_may_change_how_long_it_goes_not_how_it_improves(improved, tmp_path):
+    import shutil
+
+    run_dir = tmp_path / "copy"
+    shutil.copytree(improved, run_dir)
+    other = _improve(
+        Path(json.loads((improved / "improve.json").read_text())["parent"]),
+        run_dir,
+        "resume=true",
+        "improve.margin=0.5",
+    )
+    assert other.returncode == 2 and "was started with other improve settings" in other.stderr
+    shorter = _improve(
+        Path(json.loads((improved / "improve.json").read_text())["parent"]),
+        run_dir,
+        "resume=true",
+        "improve.rounds=1",
+        "improve.final=last",
+    )
+    assert shorter.returncode == 0, shorter.stderr[-2000:]
+    record = json.loads((run_dir / "improve.json").read_text())
+    assert len(record["rounds"]) == 3 and record["final_round"] == 2  # its rounds stay; the last is kept
+    assert record["improve"]["final"] == "last"

@@ -4,7 +4,7 @@
 # own drive are added to the training data, and the policy fine-tunes on them beside
 # its demonstrations.
 method: self_imitation
-rounds: 5               # rounds of exploring, filtering and fine-tuning
+rounds: 2               # rounds of exploring, filtering and fine-tuning (measured: 2; more: improve.rounds=N)
 episodes: 12            # exploring episodes per round (each beside a noise-free drive of the same seed)
 max_steps: 1000         # steps per episode at most
 first_seed: ${seeds.improve.first}  # round i, episode k: first_seed + (i - 1) x episodes + k (conf/seeds.yaml)
@@ -16,8 +16,8 @@ noise:                  # on the executed action (carbc.improvement.exploration.
 segment: 50             # window of steps judged at a time (carbc.improvement.segments)
 margin: 0.03            # a window is kept when the policy's own drive needed >= 1 / (1 - margin) x its frames for that road
 horizon: 50             # ... and for the window plus the steps after it (a fast entry that ends on the grass is dropped)
-segment_weight: 1.0     # each kept frame's weight in the loss beside the demonstrations' 1 (data.extra_weight)
-steps_per_round: 1500   # fine-tuning steps of each round, from the previous round's weights
-lr: null                # the fine-tuning's learning rate (null: the parent run's optimizer.lr)
+segment_weight: 8.0     # each kept frame's weight in the loss beside the demonstrations' 1 (data.extra_weight; 1 fell below the parent)
+steps_per_round: 1000   # fine-tuning steps of each round, from the previous round's weights
+lr: 3.0e-4              # the fine-tuning's learning rate (null: the parent run's optimizer.lr)
 final: best             # the run's checkpoint.pt: best (the round scored highest on protocol) | last
 budget_steps: 600000    # env steps at most, all rounds together (exploring, noise-free and validation episodes)
