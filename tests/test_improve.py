@@ -145,6 +145,9 @@ TINY_IMPROVE = [
     "improve.margin=0.0",
     "improve.steps_per_round=4",
     "improve.noise.pedal=0.5",
+    "improve.noise.steer=0.1",
+    "improve.noise.press_on=false",  # a barely trained policy: noise both ways finds faster stretches
+    "improve.horizon=0",
 ]
 TINY_PROTOCOL = ["protocol.name=tiny", "protocol.seeds=[1000]", "protocol.max_steps=10", "workers=1"]
 
