@@ -41,7 +41,7 @@ from tqdm.auto import tqdm
 
 from carbc.config import user_errors
 from carbc.config.schema import validate_command
-from carbc.demos.collection import obtain_store
+from carbc.demos.collection import training_stores
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.evaluation.episodes import run_episode, run_episodes
 from carbc.evaluation.protocols import evaluate_protocol, expert_reference, write_report
@@ -253,7 +253,7 @@ def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> It
     parts = make_ppo(policy, base, improve)
     optimizer = torch.optim.Adam(list(parts.parameters()), lr=improve.lr)
     generator = torch.Generator().manual_seed(int(train_cfg.seed))
-    stores = [obtain_store(train_cfg), *(DemoStore.load(p) for p in train_cfg.data.get("extra_stores") or [])]
+    stores = training_stores(train_cfg)
     demonstrations = make_training_data(train_cfg, stores, policy, generator).buffer
     batches = 0
     if len(record["rounds"]) > 1:  # resume: the state after the last finished round

@@ -39,8 +39,8 @@ from tqdm.auto import tqdm
 
 from carbc.config import user_errors
 from carbc.config.schema import validate_command
-from carbc.demos.collection import obtain_store
-from carbc.demos.store import DemoDataError, DemoStore, package_versions
+from carbc.demos.collection import training_stores
+from carbc.demos.store import DemoDataError, package_versions
 from carbc.evaluation.episodes import print_scores
 from carbc.evaluation.protocols import evaluate_protocol, write_report
 from carbc.files import write_json
@@ -80,7 +80,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     policy = make_policy(cfg)
     dropout = history_dropout(cfg, policy.recurrent)
     generator = torch.Generator().manual_seed(int(cfg.seed))
-    stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]  # may collect
+    stores = training_stores(cfg)  # may collect
     data = make_training_data(cfg, stores, policy, generator)
     policy.network.to(device)
     loss = CloningLoss(policy.scores_module, policy.codec, weight=data.loss_weight).to(device)

@@ -21,7 +21,7 @@ import torch
 from carbc.bench.core import RGB_FRAME_BYTES, Row, Sizes
 from carbc.bench.training import train_steps
 from carbc.config import compose_config
-from carbc.demos.collection import obtain_store
+from carbc.demos.collection import training_stores
 from carbc.demos.store import DemoStore
 from carbc.learning.buffers import make_training_data
 from carbc.learning.loss import CloningLoss
@@ -56,7 +56,7 @@ def _training_peak_bytes(store: str, overrides: list[str], steps: int) -> int:
     cfg = compose_config("train", [*overrides, f"data.store={store}"])
     _reset_peak()
     policy = make_policy(cfg)
-    stores = [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]
+    stores = training_stores(cfg)
     data = make_training_data(cfg, stores, policy, torch.Generator().manual_seed(0))
     for stored in data.stores:
         pixels = stored.frames["pixels"]

@@ -45,6 +45,7 @@ __all__ = [
     "obtain_store",
     "record_expert_episode",
     "recording_noise",
+    "training_stores",
 ]
 
 
@@ -269,3 +270,8 @@ def obtain_store(cfg: DictConfig) -> DemoStore:
             f"{path} was recorded with another {' and '.join(error.differences)}; delete it, or set "
             f"data.store={path} to train on it anyway"
         ) from None
+
+
+def training_stores(cfg: DictConfig) -> list[DemoStore]:
+    """The stores a training config trains on: :func:`obtain_store` (may collect), then ``data.extra_stores``."""
+    return [obtain_store(cfg), *(DemoStore.load(path) for path in cfg.data.get("extra_stores") or [])]
