@@ -64,9 +64,8 @@ EXTENSIBLE = ("rounds", "budget_steps", "final")  # settings a resumed run may c
 def round_config(base: dict, improve, protocol: dict, workers, init_from: Path, segments: list[Path]) -> DictConfig:
     """The parent run's training config as one round's fine-tuning: its data plus ``segments``, from ``init_from``."""
     cfg = OmegaConf.create(base)
-    cfg.data.extra_stores = [*(cfg.data.get("extra_stores") or []), *(str(s) for s in segments)]
-    cfg.data.val_from = "store"  # the demonstrations validate; the segments all train
-    cfg.data.extra_weight = improve.segment_weight  # (the parent's own extra stores, if any, too)
+    cfg.data.own_stores = [*(cfg.data.get("own_stores") or []), *(str(s) for s in segments)]
+    cfg.data.own_weight = improve.segment_weight
     cfg.train.steps = improve.steps_per_round
     cfg.train.init_from = str(init_from)
     cfg.train.checkpoint = "last"  # the loss on the teacher's frames rises as the policy outgrows it

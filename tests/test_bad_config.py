@@ -237,6 +237,12 @@ def test_collect_refuses_a_bad_config_on_the_command_line(tmp_path):
         ("train", ["env.mask_score=maybe"], "env.mask_score='maybe' must be true or false"),
         (
             "train",
+            ["data.own_weight=0"],
+            "data.own_weight=0 must be a number > 0 (1: the own stores' frames weigh as much as the demonstrations')",
+        ),
+        ("train", ["data.own_stores=[3]"], "data.own_stores[0]=3 must be a store's path"),
+        (
+            "train",
             ["env.color=sepia"],
             "env.color='sepia' is not one of rgb, gray; pick env.color=rgb or env.color=gray",
         ),

@@ -148,7 +148,9 @@ TINY_IMPROVE = [
     "improve.noise.steer=0.1",
     "improve.noise.press_on=false",  # a barely trained policy: noise both ways finds faster stretches
     "improve.horizon=0",
+    "improve.segment_weight=2",
 ]
+TINY_WEIGHT = 2.0
 TINY_PROTOCOL = ["protocol.name=tiny", "protocol.seeds=[1000]", "protocol.max_steps=10", "workers=1"]
 
 
@@ -208,8 +210,8 @@ def test_each_round_fine_tunes_the_previous_one_on_its_kept_segments(improved, l
         cfg = read_checkpoint(improved / f"round_{index}")["config"]
         previous = learner_run if index == 1 else improved / f"round_{index - 1}"
         assert cfg["train"]["init_from"] == str(previous / CHECKPOINT)
-        assert cfg["train"]["steps"] == 4 and cfg["data"]["val_from"] == "store"
-        stores = [Path(s) for s in cfg["data"]["extra_stores"]]
+        assert cfg["train"]["steps"] == 4 and cfg["data"]["own_weight"] == TINY_WEIGHT
+        stores = [Path(s) for s in cfg["data"]["own_stores"]]
         assert stores == sorted((improved / "data").glob("segments_*"))[: len(stores)]
         kept = sum(len(DemoStore.load(s)) for s in stores if s.name == f"segments_{index}")
         assert kept == record["rounds"][index]["segment_steps"]

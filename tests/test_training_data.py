@@ -353,3 +353,28 @@ def test_extra_weight_weighs_the_extra_stores_frames_alone(store_path):
     plain = compose_config("train", [*TINY, f"data.store={store_path}", f"data.extra_stores=[{store_path}]"])
     rows = make_training_data(plain, [store, store], make_policy(plain), torch.Generator().manual_seed(0)).buffer
     assert "sample_weight" not in rows.storage[:].keys()  # the default: unweighted, as before
+
+
+def test_own_stores_train_as_driven_with_their_weight(store_path):
+    """``data.own_stores``: every episode trains (none validates), its labels are the store's own
+    even when ``data.keys`` relabels the demonstrations, and each of its rows weighs ``data.own_weight``."""
+    from carbc.config import compose_config
+    from carbc.learning.buffers import make_training_data
+    from carbc.learning.policy import make_policy
+    from tests.tiny import TINY
+
+    store = DemoStore.load(store_path)
+    taught = int(store.manifest["episodes"])
+    keys = ["data.keys.lag=3", "data.keys.smooth=5", "augmentation=none"]
+    cfg = compose_config(
+        "train", [*TINY, *keys, f"data.store={store_path}", f"data.own_stores=[{store_path}]", "data.own_weight=4"]
+    )
+    data = make_training_data(cfg, [store, store], make_policy(cfg), torch.Generator().manual_seed(0))
+    assert data.train_episodes[-taught:] == list(range(taught, 2 * taught)) and max(data.val_episodes) < taught
+    rows = data.buffer.storage[:]
+    own = rows["episode"] >= taught
+    assert own.sum() == len(store.frames) and (rows["sample_weight"][own] == 4).all()
+    assert (rows["sample_weight"][~own] == 1).all()
+    torch.testing.assert_close(rows["action"][own], store.frames["action"][rows["source"][own] - len(store.frames)])
+    relabelled = rows["action"][~own] != store.frames["action"][rows["source"][~own]]
+    assert relabelled.any()  # the demonstrations' labels are the keys' (lag, smoothing), the own stores' are not

@@ -503,19 +503,24 @@ class DataConfig(Group):
     image_cache: bool
     keys: Any = None  # a person's keys as labels (KeysConfig); absent in runs from before the option
     extra_weight: float = 1.0  # each frame of the extra stores weighs this much in the loss; absent in older runs
+    own_stores: list = field(default_factory=list)  # the policy's own driving (make improve); absent in older runs
+    own_weight: float = 1.0  # each frame of the own stores weighs this much in the loss
 
     def check(self) -> None:
         text(self.at("store"), self.store, optional=True, what="a store's path")
         requirement = "a number > 0 (1: the extra stores' frames weigh as much as the store's)"
         self.set("extra_weight", number(self.at("extra_weight"), self.extra_weight, above=0, requirement=requirement))
+        requirement = "a number > 0 (1: the own stores' frames weigh as much as the demonstrations')"
+        self.set("own_weight", number(self.at("own_weight"), self.own_weight, above=0, requirement=requirement))
         self.set("keys", KeysConfig.from_mapping(self.keys or {}, self.at("keys")))
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("first_seed"), self.first_seed, 0)
         whole_number(self.at("max_steps"), self.max_steps, 1)
         text(self.at("name"), self.name, what="a store name")
         self.set("noise", NoiseConfig.from_mapping(self.noise or {}, self.at("noise")))
-        for i, store in enumerate(_list(self.at("extra_stores"), self.extra_stores)):
-            text(f"{self.at('extra_stores')}[{i}]", store, what="a store's path")
+        for name in ("extra_stores", "own_stores"):
+            for i, store in enumerate(_list(self.at(name), getattr(self, name))):
+                text(f"{self.at(name)}[{i}]", store, what="a store's path")
         whole_number(self.at("val_episodes"), self.val_episodes, None)
         choice(self.at("val_from"), self.val_from, {"all": "every store", "store": "data.store only"})
         requirement = "between 0 and 1 (a fraction of each run)"

@@ -194,14 +194,9 @@ def _validated_count(data_cfg, stores: Sequence[DemoStore], count: int) -> int:
     raise ValueError(f"data.val_from={where!r} is not one of all (every store), store (data.store only)")
 
 
-def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torch.Generator) -> TrainingData:
-    """Stores -> rows -> the training buffer and the validation set (``cfg``: data, env, augmentation, train).
-
-    ``stores``: the main store first (``data.store`` or the expert's), then ``data.extra_stores``.
-    """
-    stores = list(stores)
+def _taught_frames(cfg, stores: Sequence[DemoStore]) -> tuple[TensorDict, list[int], list[int]]:
+    """The demonstrations' frames (no images) with the labels ``data.keys`` asks for, and their split."""
     frames = concat_episodes([store.frames.exclude("pixels") for store in stores])  # small: no images
-    pixels = PixelTable([store.frames["pixels"] for store in stores])  # stays memory-mapped
     count, val_episodes = int(frames["episode"].max()) + 1, int(cfg.data.val_episodes)
     if 0 < val_episodes >= count:
         fraction = float(cfg.data.get("val_tail", 0.1))
@@ -216,7 +211,7 @@ def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torc
     keys = cfg.data.get("keys")
     if keys is not None:  # a person's runs: the labels its keys call for (lag, duty cycle, drift)
         keys = OmegaConf.to_container(keys, resolve=True) if not isinstance(keys, Mapping) else dict(keys)
-        frames, done = apply_keys(frames, pixels, keys)
+        frames, done = apply_keys(frames, PixelTable([store.frames["pixels"] for store in stores]), keys)
         if done:
             print(f"data.keys: {', '.join(f'{k} {v}' for k, v in done.items())}")
     extra_weight = float(cfg.data.get("extra_weight", 1.0))
@@ -224,6 +219,33 @@ def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torc
         weight = torch.ones(len(frames))
         weight[len(stores[0]) :] = extra_weight
         frames["sample_weight"] = weight * frames.get("sample_weight", torch.ones(len(frames)))
+    return frames, train_eps, val_eps
+
+
+def _own_frames(stores: Sequence[DemoStore], weight: float) -> TensorDict:
+    """The own stores' frames (no images), each of ``weight`` in the loss."""
+    frames = concat_episodes([store.frames.exclude("pixels") for store in stores])
+    frames["sample_weight"] = torch.full((len(frames),), weight)
+    return frames
+
+
+def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torch.Generator) -> TrainingData:
+    """Stores -> rows -> the training buffer and the validation set (``cfg``: data, env, augmentation, train).
+
+    ``stores``: the main store first (``data.store`` or the expert's), then ``data.extra_stores``,
+    then ``data.own_stores`` (:func:`carbc.demos.collection.training_stores`).
+    """
+    stores = list(stores)
+    own = len(cfg.data.get("own_stores") or [])
+    taught = stores[: len(stores) - own]
+    frames, train_eps, val_eps = _taught_frames(cfg, taught)
+    if own:  # the policy's own driving: always trains, labels as driven, weighed by data.own_weight
+        first = int(frames["episode"].max()) + 1
+        if "sample_weight" not in frames.keys():
+            frames["sample_weight"] = torch.ones(len(frames))
+        frames = concat_episodes([frames, _own_frames(stores[len(taught) :], float(cfg.data.own_weight))])
+        train_eps += list(range(first, int(frames["episode"].max()) + 1))
+    pixels = PixelTable([store.frames["pixels"] for store in stores])  # stays memory-mapped
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     aug = cfg.augmentation
     rows = build_rows(frames, train_eps, list(aug.materialise), int(cfg.env.frame_stack))

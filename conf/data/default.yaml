@@ -19,7 +19,9 @@ keys:                   # a person's keyboard runs (make teach, a course folder)
   smooth: 1             # the keys' mean over this many steps around each frame: their duty cycle (1: the keys)
   drift: 0              # zero weight for this many steps before each time the car leaves the road (0: none)
 extra_stores: []        # more stores appended to the training set, e.g. human runs (make teach)
-extra_weight: 1.0       # each frame of the extra stores weighs this much in the loss (make improve's kept segments)
+extra_weight: 1.0       # each frame of the extra stores weighs this much in the loss
+own_stores: []          # the policy's own driving (make improve's kept segments): always trained on, labels as driven (keys: not applied)
+own_weight: 1.0         # each frame of the own stores weighs this much in the loss
 val_episodes: 2         # the last episodes (of all stores) validate: split by episode, never by frame...
 val_from: all           # all: the last val_episodes of all stores together | store: of data.store only (extra stores all train)
 val_tail: 0.1           # ...unless the stores hold too few: then the last 10 % of each run validates

@@ -16,7 +16,7 @@ noise:                  # on the executed action (carbc.improvement.exploration.
 segment: 50             # window of steps judged at a time (carbc.improvement.segments)
 margin: 0.03            # a window is kept when the policy's own drive needed >= 1 / (1 - margin) x its frames for that road
 horizon: 50             # ... and for the window plus the steps after it (a fast entry that ends on the grass is dropped)
-segment_weight: 8.0     # each kept frame's weight in the loss beside the demonstrations' 1 (data.extra_weight; 1 fell below the parent)
+segment_weight: 8.0     # each kept frame's weight in the loss beside the demonstrations' 1 (data.own_weight; 1 fell below the parent)
 steps_per_round: 1000   # fine-tuning steps of each round, from the previous round's weights
 lr: 3.0e-4              # the fine-tuning's learning rate (null: the parent run's optimizer.lr)
 final: best             # the run's checkpoint.pt: best (the round scored highest on protocol) | last
