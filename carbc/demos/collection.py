@@ -273,6 +273,6 @@ def obtain_store(cfg: DictConfig) -> DemoStore:
 
 
 def training_stores(cfg: DictConfig) -> list[DemoStore]:
-    """The stores a training config trains on: :func:`obtain_store` (may collect), ``data.extra_stores``, ``data.own_stores``."""
+    """The stores a config trains on: :func:`obtain_store` (may collect), data.extra_stores, data.own_stores."""
     paths = [*(cfg.data.get("extra_stores") or []), *(cfg.data.get("own_stores") or [])]
     return [obtain_store(cfg), *(DemoStore.load(path) for path in paths)]
