@@ -27,6 +27,7 @@ from carbc.improvement.segments import faster_segments, road_progress, steps_to_
 from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import CHECKPOINT, read_checkpoint
 from carbc.learning.policy import RunSpec, load_driver, make_policy
+from carbc.sim.env import make_env
 from tests.tiny import train_tiny
 
 TILE = 1000 / 300  # a tile's reward on a 300-tile track
@@ -329,6 +330,27 @@ def test_the_cloning_term_keeps_the_policy_near_its_demonstrations(short_learner
     same_start, without = _ppo_training(short_learner, bc_coeff=0.0)
     assert start == same_start
     assert with_term < start and with_term < without
+
+
+def test_the_collectors_sampler_is_the_actors_distribution(short_learner):
+    """The collectors' one-call sampler: the actor's mean, its density, and the codec's squashing."""
+    base = read_checkpoint(short_learner)["config"]
+    improve = validate_group("improve", compose_config("improve", [*TINY_PPO, "improve.init_std=0.3"]).improve)
+    policy = make_policy(OmegaConf.create(base))
+    policy.network.eval()
+    parts = make_ppo(policy, base, improve)
+    env = make_env(base["env"])
+    state = env.reset(seed=1000).expand(4096).clone()  # one real observation, drawn 4096 times
+    env.close()
+    with torch.no_grad():
+        drawn = parts.collect_policy(state.clone())
+        actor = parts.actor(state.clone())
+        density = parts.actor.get_dist(state.clone())
+    torch.testing.assert_close(drawn["raw_action_log_prob"], density.log_prob(drawn["raw_action"]))
+    torch.testing.assert_close(drawn["action"], policy.codec.scores_to_action(drawn["raw_action"]))
+    deviation = drawn["raw_action"] - actor["loc"]
+    torch.testing.assert_close(deviation.mean(0), torch.zeros(3), atol=0.03, rtol=0)
+    torch.testing.assert_close(deviation.std(0), torch.full((3,), 0.3), atol=0.03, rtol=0)
 
 
 def test_ppo_refuses_a_head_it_has_no_gaussian_for(store_path, tmp_path):

@@ -32,7 +32,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import torch
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.collectors import MultiSyncCollector
 from torchrl.envs.transforms import RewardSum
@@ -46,7 +47,7 @@ from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import Policy
 from carbc.sim.env import make_env, observation_channels
 
-__all__ = ["GaussianScores", "PPOParts", "make_collector", "make_ppo", "ppo_batches"]
+__all__ = ["GaussianSampler", "GaussianScores", "PPOParts", "make_collector", "make_ppo", "ppo_batches"]
 
 SAMPLE = "raw_action"  # the unsquashed Gaussian sample; the env's "action" is its squashed value
 LOG_PROB = "raw_action_log_prob"
@@ -63,12 +64,37 @@ class GaussianScores(nn.Module):
         return scores, self.log_std.exp().expand_as(scores)
 
 
+class GaussianSampler(TensorDictModuleBase):
+    """The collectors' policy: the actor's sample, its log-probability and its squashed action, in one call.
+
+    The same network and standard deviation as the actor, the same density
+    (``IndependentNormal``'s: a normal per action, their log-densities summed) and the codec's
+    squashing, computed directly at every env step. The actor's own chain of tensordict modules
+    and distribution objects costs more than the network at a batch of one (TensorDict 0.14's
+    ``TensorDictModule`` looks for pandas on every tensor it writes), so the collectors drive this.
+    """
+
+    def __init__(self, scores: TensorDictModule, gaussian: GaussianScores, squash: Callable):
+        super().__init__()
+        self.network, self.gaussian, self.squash = scores.module, gaussian, squash
+        self.in_keys, self.out_keys = list(scores.in_keys), [SAMPLE, LOG_PROB, "action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        loc, scale = self.gaussian(self.network(*(tensordict.get(key) for key in self.in_keys)))
+        noise = torch.randn_like(loc)
+        sample = loc + scale * noise
+        log_prob = (-0.5 * noise.square() - scale.log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+        for key, value in zip(self.out_keys, (sample, log_prob, self.squash(sample)), strict=True):
+            tensordict.set(key, value)
+        return tensordict
+
+
 @dataclass
 class PPOParts:
     """What a PPO fine-tuning holds: the actor (probabilistic, and as the collectors drive it), critic, losses."""
 
     actor: ProbabilisticActor  # observation -> scores -> loc, scale -> raw_action (+ its log-probability)
-    collect_policy: TensorDictSequential  # actor, then raw_action -> action (the codec's squashing)
+    collect_policy: GaussianSampler  # the actor's sampling and the codec's squashing, for the collectors
     gaussian: GaussianScores
     critic: ValueOperator
     loss: ClipPPOLoss
@@ -106,7 +132,7 @@ def make_ppo(policy: Policy, base: dict, improve) -> PPOParts:
         return_log_prob=True,
         log_prob_key=LOG_PROB,
     )
-    squash = TensorDictModule(policy.codec.scores_to_action, in_keys=[SAMPLE], out_keys=["action"])
+    collect_policy = GaussianSampler(policy.scores_module, gaussian, policy.codec.scores_to_action)
     critic_cfg = {**base["network"], **({"batch_norm": False} if "batch_norm" in base["network"] else {})}
     value = registry.build("network", critic_cfg, in_channels=observation_channels(base["env"]), num_outputs=1)
     critic = ValueOperator(value, in_keys=in_keys)
@@ -125,7 +151,7 @@ def make_ppo(policy: Policy, base: dict, improve) -> PPOParts:
         gamma=improve.gamma, lmbda=improve.lmbda, value_network=critic, average_gae=False, deactivate_vmap=True
     )
     cloning = CloningLoss(policy.scores_module, policy.codec)
-    return PPOParts(actor, TensorDictSequential(actor, squash), gaussian, critic, loss, advantage, cloning)
+    return PPOParts(actor, collect_policy, gaussian, critic, loss, advantage, cloning)
 
 
 def _collect_env(env_cfg: dict):
