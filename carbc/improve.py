@@ -268,8 +268,9 @@ def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> It
     left = improve.rounds + 1 - len(record["rounds"])
     if left <= 0 or _over_budget(improve, record, improve.frames_per_round + validation_steps):
         return
+    round_started = time.perf_counter()  # the collectors' start-up counts in the first round's time
     collector = make_collector(parts, base["env"], improve, worker_count(workers), left * improve.frames_per_round)
-    frames, returns, losses, round_started = 0, [], [], time.perf_counter()
+    frames, returns, losses = 0, [], []
     try:
         with tqdm(total=improve.frames_per_round, desc=f"ppo round {len(record['rounds'])}", unit="step") as bar:
             for info in ppo_batches(parts, collector, improve, optimizer, demonstrations.sample, batches, generator):

@@ -378,6 +378,21 @@ def test_a_ppo_run_logs_its_returns_and_rebuilds_its_policy_alone(short_learner,
     assert run_episode((RunSpec(str(run_dir)), 1000, 10, ())).score.reward == pytest.approx(last["score"], abs=1e-4)
 
 
+@pytest.mark.slow
+def test_the_ray_collector_is_one_config_switch(short_learner, tmp_path):
+    """``improve.collector=ray``: TorchRL's RayCollector on a local Ray cluster, the same run otherwise."""
+    pytest.importorskip("ray", reason="improve.collector=ray needs ray: pip install -e '.[cluster]'")
+    run_dir = tmp_path / "ray"
+    done = _improve(
+        short_learner, run_dir, "improve.rounds=1", "improve.final=last", "improve.collector=ray", method=TINY_PPO
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    record = json.loads((run_dir / "improve.json").read_text())
+    assert record["improve"]["collector"] == "ray" and record["rounds"][-1]["env_steps"] == 60 + 10
+    weights, parent = read_checkpoint(run_dir)["network"], read_checkpoint(short_learner)["network"]
+    assert any(not torch.equal(weights[k], parent[k]) for k in parent)  # it trained on what Ray collected
+
+
 def test_a_resumed_run_may_change_how_long_it_goes_not_how_it_improves(improved, tmp_path):
     import shutil
 
