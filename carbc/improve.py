@@ -163,6 +163,8 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
     improve = validate_command("improve", cfg)["improve"]  # every group, once, before any episode runs
     parent = Path(cfg.run_dir)
     base = read_checkpoint(parent, key="run_dir", advice="give run_dir=<a finished training run>")["config"]
+    # a parent trained before one of today's seed ranges existed: its rounds train with that range too
+    base["seeds"] = {**OmegaConf.to_container(cfg.seeds, resolve=True), **base.get("seeds", {})}
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
     workers = worker_count(cfg.workers)
     started = time.perf_counter()

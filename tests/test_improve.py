@@ -219,6 +219,23 @@ def test_each_round_fine_tunes_the_previous_one_on_its_kept_segments(improved, l
     assert sum(r["segment_steps"] for r in record["rounds"]) > 0  # the tiny run kept something to learn from
 
 
+def test_a_parent_from_before_a_seed_range_existed_improves(learner_run, tmp_path):
+    """A run trained before ``seeds.improve`` existed: its rounds train with today's range."""
+    import shutil
+
+    from carbc.learning.checkpoints import save_checkpoint
+
+    older = tmp_path / "older"
+    shutil.copytree(learner_run, older)
+    state = torch.load(older / CHECKPOINT, weights_only=True)
+    del state["config"]["seeds"]["improve"]
+    save_checkpoint(older / CHECKPOINT, state)
+    done = _improve(older, tmp_path / "improved", "improve.rounds=1")
+    assert done.returncode == 0, done.stderr[-2000:]
+    cfg = read_checkpoint(tmp_path / "improved" / "round_1")["config"]
+    assert cfg["seeds"]["improve"] == {"first": 900000, "count": 100000}
+
+
 @pytest.mark.slow
 def test_resume_after_a_kill_gives_the_uninterrupted_run(improved, learner_run, tmp_path):
     run_dir = tmp_path / "run"
