@@ -20,7 +20,7 @@ from torchrl.envs import (
 from torchrl.envs.transforms.functional import rgb_to_grayscale
 from torchrl.envs.utils import check_env_specs
 
-from carbc.sim.env import make_env, observation_channels, observation_transforms, torch_threads
+from carbc.sim.env import make_env, make_vector_env, observation_channels, observation_transforms, torch_threads
 from carbc.sim.transforms import FrameImage
 
 SEEDS = (0, 7, 123456)
@@ -139,3 +139,41 @@ def test_a_transform_with_an_inverse_still_gets_its_inverse_pass(env_cfg):
     td = env.reset(seed=SEEDS[0]).set("steer_gas_brake", torch.tensor([0.0, 1.0, 0.0]))
     stepped = env.step(td)  # without the inverse pass the base env would find no "action"
     assert stepped["next", "observation"].shape == (1, 96, 96)
+
+
+def test_a_vector_envs_sub_envs_drive_make_envs_episodes(env_cfg):
+    """make_vector_env: sub-env k of reset(seed=s) is make_env's episode of seed s + k, step for step."""
+    cfg = _cfg(env_cfg, frame_stack=2, max_steps=8)
+    actions = torch.rand(20, 2, 3, generator=torch.Generator().manual_seed(0)) * torch.tensor([2.0, 1.0, 0.2])
+    actions[..., 0] -= 1.0
+    vector = make_vector_env(cfg, 2)
+    assert vector.batch_size == (2,)
+    check_env_specs(vector, seed=None)
+    state, steps = vector.reset(seed=SEEDS[1]), []
+    for t in range(20):  # TorchRL's own loop: a finished sub-env is reset through the reset mask
+        step, state = vector.step_and_maybe_reset(state.set("action", actions[t]))
+        steps.append(step)
+    vector.close()
+    driven = torch.stack(steps, dim=1)  # [2, 20]
+    # max_steps=8: each sub-env's episode ends at step 8, then the next starts where it was reset
+    assert driven["next", "truncated"].squeeze(-1).nonzero()[:, 1].tolist() == [7, 15, 7, 15]
+    for k in range(2):
+        single = make_env(cfg)
+        first = single.reset(seed=SEEDS[1] + k)
+        alone = single.rollout(8, _Replay(actions[:8, k]), auto_reset=False, tensordict=first)
+        single.close()
+        for key in ("pixels", "observation", "sensors", "reward", "done"):
+            assert torch.equal(driven[k, :8]["next", key], alone["next", key]), key
+        assert torch.equal(driven[k, :8]["observation"], alone["observation"])
+
+
+class _Replay:
+    """A policy replaying ``actions`` one step at a time."""
+
+    def __init__(self, actions: torch.Tensor):
+        self.actions, self.step = actions, 0
+
+    def __call__(self, tensordict):
+        tensordict.set("action", self.actions[self.step])
+        self.step += 1
+        return tensordict

@@ -277,9 +277,10 @@ def test_bad_improve_settings_are_one_error_line(tmp_path, learner_run):
 # ---------------------------------------------------------------------------------------------- PPO
 TINY_PPO = [
     "improve=ppo",
-    "improve.frames_per_round=60",
-    "improve.frames_per_batch=30",
-    "improve.minibatch=15",
+    "improve.envs_per_worker=2",
+    "improve.frames_per_round=120",
+    "improve.frames_per_batch=60",
+    "improve.minibatch=30",
     "improve.epochs=2",
     "improve.critic_warmup=0",
 ]
@@ -334,7 +335,7 @@ def _ppo_training(learner: Path, bc_coeff: float, batches: int = 2) -> tuple[flo
     finally:
         collector.shutdown()
     assert len(infos) == batches and all(i["frames"] == improve.frames_per_batch for i in infos)
-    # 25-step episodes end within the first 30 frames: the return logged is the env's own sum of rewards
+    # 25-step episodes end within the first 30 steps of each of the 2 envs: the return logged is the env's own sum
     first = collector.batches[0].reshape(-1)
     assert infos[0]["returns"][0] == pytest.approx(float(first["next", "reward"][:25].sum()), abs=1e-4)
     assert all(math.isfinite(i["loss_objective"]) and math.isfinite(i["loss_critic"]) for i in infos)
@@ -388,7 +389,7 @@ def test_a_ppo_run_logs_its_returns_and_rebuilds_its_policy_alone(short_learner,
     last = record["rounds"][-1]
     assert record["method"] == "ppo" and last["round"] == 1 and record["final_round"] == 1
     assert last["episodes"] >= 2 and math.isfinite(last["policy_return"])
-    assert last["env_steps"] == 60 + 10  # the round's frames and its validation episode
+    assert last["env_steps"] == 120 + 10  # the round's frames (2 batches, 2 envs x 30 steps) and its validation
     weights, parent = read_checkpoint(run_dir)["network"], read_checkpoint(short_learner)["network"]
     assert any(not torch.equal(weights[k], parent[k]) for k in parent)  # it trained
     assert all(torch.equal(weights[k], parent[k]) for k in parent if "running" in k)  # batch norm frozen
@@ -405,7 +406,7 @@ def test_the_ray_collector_is_one_config_switch(short_learner, tmp_path):
     )
     assert done.returncode == 0, done.stderr[-3000:]
     record = json.loads((run_dir / "improve.json").read_text())
-    assert record["improve"]["collector"] == "ray" and record["rounds"][-1]["env_steps"] == 60 + 10
+    assert record["improve"]["collector"] == "ray" and record["rounds"][-1]["env_steps"] == 120 + 10
     weights, parent = read_checkpoint(run_dir)["network"], read_checkpoint(short_learner)["network"]
     assert any(not torch.equal(weights[k], parent[k]) for k in parent)  # it trained on what Ray collected
 

@@ -3,7 +3,8 @@
 carbc's PPO collector as ``make improve improve=ppo`` builds it
 (:func:`carbc.improvement.ppo.make_collector`: TorchRL's ``MultiSyncCollector`` over one
 env process per core, each with the run's env pipeline and its Gaussian policy, which
-samples an action at every step), env steps per second, over plain gymnasium
+samples an action at every step; each process steps ``improve.envs_per_worker`` envs
+together, one policy call for all), env steps per second, over plain gymnasium
 ``CarRacing-v3`` in as many persistent processes stepping a fixed action. Both sides are
 measured after their start-up, in alternating blocks of about the same number of steps.
 Bound: ratio >= 0.90.
@@ -41,7 +42,8 @@ def bench_collector(run_dir: Path, env_cfg: dict, sizes: Sizes, cores: int | Non
     """Row ``collector``: PPO's collector over ``cores`` processes ÷ plain gymnasium in ``cores`` processes."""
     cores = cores or available_cores()
     policy, cfg = load_policy(run_dir)
-    per_worker = max(2, sizes.episode_steps)
+    envs = int(compose_config("improve", ["improve=ppo"]).improve.envs_per_worker)
+    per_worker = envs * -(-max(2, sizes.episode_steps) // envs)  # steps of each process's block: whole vector steps
     improve = validate_group(
         "improve",
         compose_config(

@@ -821,6 +821,7 @@ class PPOConfig(ImproveConfig):
         "ray": "TorchRL's RayCollector",
     }
     collector: str
+    envs_per_worker: int
     frames_per_round: int
     frames_per_batch: int
     epochs: int
@@ -841,6 +842,7 @@ class PPOConfig(ImproveConfig):
     def check(self) -> None:
         super().check()
         choice(self.at("collector"), self.collector, self.COLLECTORS)
+        whole_number(self.at("envs_per_worker"), self.envs_per_worker, 1)
         batch = whole_number(self.at("frames_per_batch"), self.frames_per_batch, 2)
         requirement = f"a whole number of frames, a multiple of {self.at('frames_per_batch')}={batch}"
         rounds = whole_number(self.at("frames_per_round"), self.frames_per_round, batch, requirement=requirement)

@@ -15,9 +15,9 @@
   demonstrations (:class:`~carbc.learning.loss.CloningLoss`), which keeps the policy
   near its teacher early on, as DAPG does.
 * **collection**: TorchRL's ``MultiSyncCollector`` over ``workers`` processes (or its
-  ``RayCollector`` with ``improve.collector=ray``), each with the run's own env
-  pipeline; the batch norm statistics stay frozen (eval mode), so collection and
-  update see the same function.
+  ``RayCollector`` with ``improve.collector=ray``), each stepping ``improve.envs_per_worker``
+  envs of the run's own pipeline together (one policy call for all of them); the batch
+  norm statistics stay frozen (eval mode), so collection and update see the same function.
 
 Each round of ``improve.frames_per_round`` env steps ends in a checkpoint that any
 carbc command drives (:func:`carbc.learning.checkpoints.save_checkpoint`, the
@@ -45,7 +45,7 @@ from carbc.learning import registry
 from carbc.learning.codecs import RegressionCodec
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import Policy
-from carbc.sim.env import make_env, observation_channels
+from carbc.sim.env import make_vector_env, observation_channels
 
 __all__ = ["GaussianSampler", "GaussianScores", "PPOParts", "make_collector", "make_ppo", "ppo_batches"]
 
@@ -154,18 +154,21 @@ def make_ppo(policy: Policy, base: dict, improve) -> PPOParts:
     return PPOParts(actor, collect_policy, gaussian, critic, loss, advantage, cloning)
 
 
-def _collect_env(env_cfg: dict):
-    """A collector worker's env: the run's own pipeline, and each episode's return (``episode_reward``)."""
-    return make_env(env_cfg, extra_transforms=[RewardSum()])
+def _collect_env(env_cfg: dict, num_envs: int):
+    """A collector worker's env: ``num_envs`` envs of the run's own pipeline, and each episode's return."""
+    return make_vector_env(env_cfg, num_envs, extra_transforms=[RewardSum()])  # RewardSum: ``episode_reward``
 
 
 def make_collector(parts: PPOParts, env_cfg: dict, improve, workers: int, total_frames: int):
     """TorchRL's collector over ``workers`` env processes: ``MultiSyncCollector``, or ``RayCollector`` (a cluster).
 
+    Each process steps ``improve.envs_per_worker`` envs together (:func:`~carbc.sim.env.make_vector_env`),
+    so a batch is ``[workers, envs_per_worker, T]``; TorchRL rounds ``frames_per_batch`` up to a
+    multiple of ``workers x envs_per_worker``.
     With ``improve.collector=ray`` the collector connects to the Ray cluster ``ray.init``
     finds (``RAY_ADDRESS``; a local one when there is none), the way TorchRL's docs start it.
     """
-    create = [functools.partial(_collect_env, env_cfg)] * workers
+    create = [functools.partial(_collect_env, env_cfg, improve.envs_per_worker)] * workers
     common = {"frames_per_batch": improve.frames_per_batch, "total_frames": total_frames}
     if improve.collector == "ray":
         from torchrl.collectors.distributed import RayCollector
@@ -195,8 +198,6 @@ def ppo_batches(
     index = first_batch
     for batch in collector:
         batch = batch.exclude("pixels", ("next", "pixels"))
-        if batch.ndim == 1:  # the Ray collector's: its collectors' batches one after the other
-            batch = batch.reshape(collector.num_collectors, -1)
         done = batch["next", "done"].squeeze(-1)
         returns = batch["next", "episode_reward"].squeeze(-1)[done].tolist()  # RewardSum's: the env's own rewards
         batch["next", "reward"] = batch["next", "reward"] * improve.reward_scale

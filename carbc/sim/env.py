@@ -21,8 +21,9 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 
+import gymnasium as gym
 import torch
-from torchrl.envs import CatFrames, Compose, GymEnv, TransformedEnv
+from torchrl.envs import CatFrames, Compose, GymEnv, GymWrapper, TransformedEnv
 
 from carbc.config.schema import COLORS, validate_group
 from carbc.sim.history import OlderDashboardMask, masks_older_dashboards
@@ -32,6 +33,7 @@ __all__ = [
     "COLORS",
     "CarRacingEnv",
     "make_env",
+    "make_vector_env",
     "observation_channels",
     "observation_transforms",
     "torch_threads",
@@ -117,6 +119,44 @@ def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
     """
     transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
     env = CarRacingEnv(GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"])), transforms)
+    for transform in extra_transforms:
+        env.append_transform(transform)
+    return env
+
+
+def _frame_as_pixels(env: gym.Env) -> gym.Env:
+    """A CarRacing env whose observation is ``{"pixels": frame}``: TorchRL names a vector env's frame ``pixels`` so."""
+    return gym.wrappers.TransformObservation(env, _pixels, gym.spaces.Dict({"pixels": env.observation_space}))
+
+
+def _pixels(frame):
+    return {"pixels": frame}
+
+
+def make_vector_env(cfg: Mapping, num_envs: int, extra_transforms=()) -> CarRacingEnv:
+    """``num_envs`` CarRacing envs stepped together in this process, as one TorchRL env of batch ``[num_envs]``.
+
+    Gymnasium's ``SyncVectorEnv`` steps the envs one after the other; TorchRL's
+    ``GymWrapper`` and the pipeline's transforms (:func:`observation_transforms`, then
+    ``extra_transforms``) run once per step of all of them, over the batch, and so does
+    the policy: their per-step cost is shared by ``num_envs`` env steps (``make bench``,
+    collector row). Gymnasium's auto-reset is off (``AutoresetMode.DISABLED``, the mode
+    TorchRL prefers): TorchRL resets each finished env itself, with a reset mask, so
+    every sub-env's episodes, frames and returns are those of a :func:`make_env` env.
+    Seeds: ``env.set_seed(s)`` gives the sub-envs ``s, s + 1, ...`` (gymnasium's rule).
+    """
+    transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
+    if int(num_envs) < 1:
+        raise ValueError(f"a vector env needs num_envs >= 1, got {num_envs}")
+    vector = gym.make_vec(
+        cfg["id"],
+        num_envs=int(num_envs),
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.DISABLED},
+        wrappers=[_frame_as_pixels],
+        max_episode_steps=int(cfg["max_steps"]),
+    )
+    env = CarRacingEnv(GymWrapper(vector), transforms)
     for transform in extra_transforms:
         env.append_transform(transform)
     return env

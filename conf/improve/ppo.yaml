@@ -6,6 +6,7 @@ method: ppo
 rounds: 4               # rounds of frames_per_round env steps, each ending in a score on the protocol
 first_seed: ${seeds.improve.first}  # the collectors' seed (TorchRL's set_seed: its own episode stream)
 collector: multi_sync   # multi_sync: TorchRL's MultiSyncCollector over `workers` processes | ray: its RayCollector (a Ray cluster)
+envs_per_worker: 8      # envs each collector process steps together (one policy call for all; make bench: 1 -> 0.75, 4 -> 0.84, 8 -> 0.92)
 frames_per_round: 24000 # env steps of each round
 frames_per_batch: 2000  # env steps per collected batch (one PPO update each)
 epochs: 4               # passes over each batch
