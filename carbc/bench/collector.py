@@ -47,7 +47,13 @@ def bench_collector(run_dir: Path, env_cfg: dict, sizes: Sizes, cores: int | Non
     improve = validate_group(
         "improve",
         compose_config(
-            "improve", ["improve=ppo", f"improve.frames_per_batch={per_worker * cores}", f"improve.minibatch={cores}"]
+            "improve",
+            [
+                "improve=ppo",
+                f"improve.frames_per_batch={per_worker * cores}",
+                f"improve.frames_per_round={per_worker * cores}",  # a whole number of batches, as the schema asks
+                f"improve.minibatch={cores}",
+            ],
         ).improve,
     )
     parts = make_ppo(policy, cfg, improve)
