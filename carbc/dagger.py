@@ -44,11 +44,11 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from carbc.config import user_errors
-from carbc.config.schema import DAGGER_FINALS, BetaConfig, choice, validate_command
+from carbc.config.schema import BetaConfig, validate_command
 from carbc.demos.collection import obtain_store
 from carbc.demos.session import DrivingSession, make_teach_env
 from carbc.demos.store import DemoDataError, DemoStore, append_episodes, episode_frames
-from carbc.evaluation.protocols import expert_reference
+from carbc.evaluation.protocols import expert_reference, final_round
 from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError
 from carbc.learning.policy import load_driver, load_policy
@@ -59,12 +59,9 @@ from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 
 __all__ = [
-    "FINALS",
     "MixturePolicy",
     "beta_schedule",
-    "check_final",
     "dagger_episode",
-    "final_round",
     "main",
     "run_dagger",
     "takeover_episode",
@@ -147,27 +144,6 @@ def takeover_episode(job: tuple) -> dict:
     finally:
         env.close()
     return teacher.saved[0]
-
-
-FINALS = tuple(DAGGER_FINALS)  # last, best
-
-
-def check_final(final: str) -> None:
-    """Refuse a ``dagger.final`` that is not one of :data:`FINALS` (the schema's check of the setting)."""
-    choice("dagger.final", final, DAGGER_FINALS)
-
-
-def final_round(record: Mapping, final: str) -> int:
-    """The round whose policy the run keeps: ``last``, or ``best`` (the highest score on the rounds' protocol).
-
-    ``best`` picks by driving, not by validation loss; score the rounds on validation
-    seeds (``protocol=validation50``), never on the course's, to keep it honest.
-    """
-    check_final(final)
-    rounds = record["rounds"]
-    if final == "last":
-        return int(rounds[-1]["round"])
-    return int(max(rounds, key=lambda r: r["score"])["round"])  # the earliest of equal scores
 
 
 def _round_cfg(

@@ -44,7 +44,7 @@ from carbc.config.schema import validate_command
 from carbc.demos.collection import training_stores
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.evaluation.episodes import run_episode, run_episodes
-from carbc.evaluation.protocols import evaluate_protocol, expert_reference, write_report
+from carbc.evaluation.protocols import evaluate_protocol, expert_reference, final_round, write_report
 from carbc.files import write_json
 from carbc.improvement.exploration import NoisyRunSpec
 from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
@@ -331,7 +331,7 @@ def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> It
 def _finish(run_dir: Path, record: dict, final: str, protocol: dict) -> dict:
     """The ``final`` round's checkpoint, summary and report as the run's own; the curve."""
     rounds = record["rounds"]
-    chosen = max(rounds, key=lambda r: r["score"]) if final == "best" else rounds[-1]  # the earliest of equal scores
+    chosen = rounds[final_round(record, final)]
     record["final_round"] = chosen["round"]
     record["env_steps"] = sum(r["env_steps"] for r in rounds)
     write_json(run_dir / RECORD, record)

@@ -260,7 +260,7 @@ def test_collect_refuses_a_bad_config_on_the_command_line(tmp_path):
         ("train", ["seed=1.5"], "seed=1.5 must be a whole number"),
         ("train", ["resume=maybe"], "resume='maybe' must be true or false"),
         ("dagger", ["dagger.labels=robots"], "dagger.labels='robots' is not one of expert (DAgger), takeover (HG"),
-        ("dagger", ["dagger.final=first"], "dagger.final='first' is not one of last, best (the round scored"),
+        ("dagger", ["dagger.final=first"], "dagger.final='first' is not one of best (the round scored"),
         ("dagger", ["dagger.rounds=-1"], "dagger.rounds=-1 must be a whole number >= 0"),
         ("dagger", ["dagger.beta.kind=cosine"], "dagger.beta.kind='cosine' is not one of constant, linear, expon"),
         ("dagger", ["dagger.beta.start=1.5"], "dagger.beta.start=1.5 must be a number in [0, 1]"),

@@ -15,9 +15,9 @@ import torch
 from tensordict import TensorDict
 
 from carbc.config import compose_config
-from carbc.dagger import MixturePolicy, beta_schedule, dagger_episode, final_round, run_dagger
+from carbc.dagger import MixturePolicy, beta_schedule, dagger_episode, run_dagger
 from carbc.demos.store import FRAME_KEYS, DemoStore
-from carbc.evaluation.protocols import protocol_seeds
+from carbc.evaluation.protocols import final_round, protocol_seeds
 from carbc.learning.checkpoints import CHECKPOINT
 from carbc.learning.policy import load_driver
 from carbc.sim.expert import ScriptedExpert
@@ -59,7 +59,7 @@ def test_final_round_keeps_the_last_or_the_best_scored_round():
     assert final_round(record, "last") == 2 and final_round(record, "best") == 1
     record["rounds"].append({"round": 3, "score": 780.0})
     assert final_round(record, "best") == 1  # a tie keeps the earlier round (fewer labels)
-    with pytest.raises(ValueError, match="is not one of last, best"):
+    with pytest.raises(ValueError, match="is not one of best"):
         final_round(record, "first")
 
 

@@ -41,10 +41,9 @@ __all__ = [
     "CHECKPOINT_KEEPS",
     "COLORS",
     "COMMANDS",
-    "DAGGER_FINALS",
     "GROUPS",
-    "IMPROVE_FINALS",
     "IMPROVE_METHODS",
+    "ROUND_FINALS",
     "STOP_STEPS",
     "AugmentationConfig",
     "BetaConfig",
@@ -79,7 +78,7 @@ __all__ = [
 COLORS = ("rgb", "gray")  # env.color
 BALANCE_MODES = ("none", "class_weights", "sampler")  # data.balance
 CHECKPOINT_KEEPS = ("best", "last", "driving")  # train.checkpoint
-DAGGER_FINALS = {"last": "", "best": "the round scored highest on protocol"}  # dagger.final
+ROUND_FINALS = {"best": "the round scored highest on protocol", "last": ""}  # dagger.final, improve.final
 STOP_STEPS = 30  # a forced stop's steps when a noise config names none: the car stops and stands
 AUGMENTATIONS = {"materialise": ("mirror",), "random": ("colour", "shift", "noise")}  # augmentation.*
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._+-]*")  # a protocol name: a file name under eval/
@@ -728,14 +727,11 @@ class DaggerConfig(Group):
         flag(self.at("fine_tune"), self.fine_tune)
         whole_number(self.at("steps_per_round"), self.steps_per_round, 1)
         text(self.at("start_from"), self.start_from, optional=True, what="a finished training run")
-        choice(self.at("final"), self.final, DAGGER_FINALS)
+        choice(self.at("final"), self.final, ROUND_FINALS)
 
     def rollout_seeds(self, round_index: int) -> list[int]:
         """The seeds of round ``round_index``'s (1..R) episodes: ``first_seed + (i - 1) * episodes + k``."""
         return [self.first_seed + (round_index - 1) * self.episodes + k for k in range(self.episodes)]
-
-
-IMPROVE_FINALS = {"best": "the round scored highest on protocol (validation seeds)", "last": ""}  # improve.final
 
 
 @dataclass(frozen=True)
@@ -775,7 +771,7 @@ class ImproveConfig(Group):
         choice(self.at("method"), self.method, tuple(IMPROVE_METHODS))
         whole_number(self.at("rounds"), self.rounds, 1)
         whole_number(self.at("first_seed"), self.first_seed, 0)
-        choice(self.at("final"), self.final, IMPROVE_FINALS)
+        choice(self.at("final"), self.final, ROUND_FINALS)
         whole_number(self.at("budget_steps"), self.budget_steps, 1)
 
 

@@ -18,10 +18,11 @@ from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
 
+from carbc.config.schema import ROUND_FINALS, choice
 from carbc.evaluation.episodes import DriverSpec, Episode, EpisodeScore, ExpertSpec, run_episodes, summarise
 from carbc.files import atomic_write_text, write_json
 
-__all__ = ["CSV_FIELDS", "evaluate_protocol", "expert_reference", "protocol_seeds", "write_report"]
+__all__ = ["CSV_FIELDS", "evaluate_protocol", "expert_reference", "final_round", "protocol_seeds", "write_report"]
 
 CSV_FIELDS = ["seed", "reward", "steps", "terminated", "lap_finished", "grass_steps", "expert_reward"]
 
@@ -115,3 +116,17 @@ def write_report(out_dir: Path, report: dict) -> tuple[Path, Path]:
     writer.writerows({k: e[k] for k in CSV_FIELDS} for e in report["episodes"])
     atomic_write_text(csv_path, rows.getvalue())
     return json_path, csv_path
+
+
+def final_round(record: Mapping, final: str) -> int:
+    """The round whose policy a run of rounds keeps (DAgger, ``make improve``): ``last``, or ``best``.
+
+    ``best`` is the highest score on the rounds' protocol, the earliest of equal scores
+    (fewer labels, fewer env steps): it picks by driving, not by a loss; score the rounds on
+    validation seeds (``protocol=validation50``), never on the course's, to keep it honest.
+    """
+    choice("final", final, ROUND_FINALS)
+    rounds = record["rounds"]
+    if final == "last":
+        return int(rounds[-1]["round"])
+    return int(max(rounds, key=lambda r: r["score"])["round"])
