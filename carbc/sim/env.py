@@ -130,6 +130,7 @@ def _frame_as_pixels(env: gym.Env) -> gym.Env:
 
 
 def _pixels(frame):
+    """The frame under its TorchRL name."""
     return {"pixels": frame}
 
 
@@ -143,7 +144,8 @@ def make_vector_env(cfg: Mapping, num_envs: int, extra_transforms=()) -> CarRaci
     collector row). Gymnasium's auto-reset is off (``AutoresetMode.DISABLED``, the mode
     TorchRL prefers): TorchRL resets each finished env itself, with a reset mask, so
     every sub-env's episodes, frames and returns are those of a :func:`make_env` env.
-    Seeds: ``env.set_seed(s)`` gives the sub-envs ``s, s + 1, ...`` (gymnasium's rule).
+    Seeds: ``env.reset(seed=s)`` starts the sub-envs on the episodes of seeds ``s, s + 1, ...``
+    (gymnasium's rule; a collector's ``set_seed`` seeds them the same way).
     """
     transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
     if int(num_envs) < 1:
