@@ -331,8 +331,8 @@ def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> It
 def _finish(run_dir: Path, record: dict, final: str, protocol: dict) -> dict:
     """The ``final`` round's checkpoint, summary and report as the run's own; the curve."""
     rounds = record["rounds"]
-    chosen = rounds[final_round(record, final)]
-    record["final_round"] = chosen["round"]
+    record["final_round"] = final_round(record, final)
+    chosen = rounds[record["final_round"]]  # rounds are recorded in order, from round 0
     record["env_steps"] = sum(r["env_steps"] for r in rounds)
     write_json(run_dir / RECORD, record)
     if chosen["round"] == 0:

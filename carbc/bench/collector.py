@@ -42,20 +42,12 @@ def bench_collector(run_dir: Path, env_cfg: dict, sizes: Sizes, cores: int | Non
     """Row ``collector``: PPO's collector over ``cores`` processes ÷ plain gymnasium in ``cores`` processes."""
     cores = cores or available_cores()
     policy, cfg = load_policy(run_dir)
-    envs = int(compose_config("improve", ["improve=ppo"]).improve.envs_per_worker)
+    improve = compose_config("improve", ["improve=ppo"]).improve
+    envs = int(improve.envs_per_worker)
     per_worker = envs * -(-max(2, sizes.episode_steps) // envs)  # steps of each process's block: whole vector steps
-    improve = validate_group(
-        "improve",
-        compose_config(
-            "improve",
-            [
-                "improve=ppo",
-                f"improve.frames_per_batch={per_worker * cores}",
-                f"improve.frames_per_round={per_worker * cores}",  # a whole number of batches, as the schema asks
-                f"improve.minibatch={cores}",
-            ],
-        ).improve,
-    )
+    improve.frames_per_batch = improve.frames_per_round = per_worker * cores  # one batch a block, one round
+    improve.minibatch = cores
+    improve = validate_group("improve", improve)
     parts = make_ppo(policy, cfg, improve)
     collector = make_collector(parts, env_cfg, improve, cores, total_frames=-1)
     context = multiprocessing.get_context("forkserver")

@@ -118,7 +118,12 @@ def make_env(cfg: Mapping, extra_transforms=()) -> CarRacingEnv:
             :class:`~carbc.sim.teacher.ExpertAction`, which labels every state).
     """
     transforms = observation_transforms(cfg)  # checks cfg first: one clear error before any env is built
-    env = CarRacingEnv(GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"])), transforms)
+    return _with_pipeline(GymEnv(cfg["id"], max_episode_steps=int(cfg["max_steps"])), transforms, extra_transforms)
+
+
+def _with_pipeline(base_env, transforms: Compose, extra_transforms) -> CarRacingEnv:
+    """``base_env`` (TorchRL's, one env or a vector of them) under the pipeline, then ``extra_transforms``."""
+    env = CarRacingEnv(base_env, transforms)
     for transform in extra_transforms:
         env.append_transform(transform)
     return env
@@ -158,7 +163,4 @@ def make_vector_env(cfg: Mapping, num_envs: int, extra_transforms=()) -> CarRaci
         wrappers=[_frame_as_pixels],
         max_episode_steps=int(cfg["max_steps"]),
     )
-    env = CarRacingEnv(GymWrapper(vector), transforms)
-    for transform in extra_transforms:
-        env.append_transform(transform)
-    return env
+    return _with_pipeline(GymWrapper(vector), transforms, extra_transforms)
