@@ -24,7 +24,8 @@ every correction so far (``data.extra_stores``), validating on the demonstration
 Everything lands in one run directory: ``round_<i>/`` (a complete training run),
 ``data/aggregate/`` (the aggregated store, rewritten each round; its manifest's
 ``rounds`` tags each episode with the round that added it), ``dagger.json`` (per-round
-β, frame counts, scores, the expert's score on the same protocol, and the labelled
+β, frame counts, scores and each round's gain over round 0 seed by seed, the expert's
+score on the same protocol, and the labelled
 frames it took to reach 0.95 × the expert), ``plots/dagger.png`` and ``checkpoint.pt``
 (the last round's, or with ``dagger.final=best`` the best-scoring round's, named by
 ``dagger.json``'s ``final_round``; ``load_driver(run_dir)`` drives it).
@@ -48,7 +49,7 @@ from carbc.config.schema import BetaConfig, validate_command
 from carbc.demos.collection import obtain_store
 from carbc.demos.session import DrivingSession, make_teach_env
 from carbc.demos.store import DemoDataError, DemoStore, append_episodes, episode_frames
-from carbc.evaluation.protocols import expert_reference, final_round
+from carbc.evaluation.protocols import expert_reference, final_round, gain_text, round_gain
 from carbc.files import write_json
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError
 from carbc.learning.policy import load_driver, load_policy
@@ -308,6 +309,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
                 "expert_steps": expert_steps,
                 "total_frames": total,
                 "score": summary["score"],
+                "gain": round_gain(run_dir, i, protocol["name"]),
                 **({"takeovers": took["takeovers"]} if takeovers else {}),
             }
         )
@@ -333,7 +335,7 @@ def main(cfg: DictConfig) -> float:
         beta = f"β {r['beta']:.2f}  " if r["beta"] is not None else ""
         print(
             f"round {r['round']}  {beta}labelled {r['labelled_frames']}  frames {r['total_frames']}  "
-            f"score {r['score']:.2f}"
+            f"score {r['score']:.2f}" + (f"  ({gain_text(r['gain'])})" if r.get("gain") else "")
         )
     print(f"expert on {record['protocol']}: {record['expert_score']:.2f}; run directory: {run_dir}")
     return record["rounds"][-1]["score"]

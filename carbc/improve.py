@@ -18,7 +18,8 @@ steps. The run directory rebuilds its policy alone, like a training run's: ``rou
 (complete training runs), ``checkpoint.pt`` (the ``improve.final`` round's: ``best``
 by its validation score, or ``last``), ``summary.json`` and ``eval/<protocol>.json``
 of that round, ``improve.json`` (the parent, per-round env steps, segments, frames,
-scores, the expert's score on the same seeds, wall time) and ``plots/improve.png``.
+scores and each round's gain over round 0 seed by seed with its standard error, the
+expert's score on the same seeds, wall time) and ``plots/improve.png``.
 ``resume=true hydra.run.dir=<run dir>`` continues after the last finished round (a
 kill loses at most the round in progress).
 """
@@ -44,7 +45,14 @@ from carbc.config.schema import validate_command
 from carbc.demos.collection import training_stores
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.evaluation.episodes import run_episode, run_episodes
-from carbc.evaluation.protocols import evaluate_protocol, expert_reference, final_round, write_report
+from carbc.evaluation.protocols import (
+    evaluate_protocol,
+    expert_reference,
+    final_round,
+    gain_text,
+    round_gain,
+    write_report,
+)
 from carbc.files import write_json
 from carbc.improvement.exploration import NoisyRunSpec
 from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
@@ -165,6 +173,7 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
     base = read_checkpoint(parent, key="run_dir", advice="give run_dir=<a finished training run>")["config"]
     # a parent trained before one of today's seed ranges existed: its rounds train with that range too
     base["seeds"] = {**OmegaConf.to_container(cfg.seeds, resolve=True), **base.get("seeds", {})}
+    training_stores(OmegaConf.create(base))  # every round trains on them: a moved store is one error before any drive
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
     workers = worker_count(cfg.workers)
     started = time.perf_counter()
@@ -193,9 +202,13 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
         write_json(run_dir / RECORD, record)
     rounds = _self_imitation_rounds if improve.method == "self_imitation" else _ppo_rounds
     for entry in rounds(improve, base, parent, protocol, cfg.workers, run_dir, record):
+        entry["gain"] = round_gain(run_dir, entry["round"], protocol["name"])
         record["rounds"].append(entry)
         write_json(run_dir / RECORD, record)
-        print(f"round {entry['round']}: {protocol['name']} {entry['score']:.2f} ({entry['env_steps']} env steps)")
+        print(
+            f"round {entry['round']}: {protocol['name']} {entry['score']:.2f}, {gain_text(entry['gain'])} "
+            f"({entry['env_steps']} env steps)"
+        )
     return _finish(run_dir, record, improve.final, protocol)
 
 
@@ -365,7 +378,8 @@ def main(cfg: DictConfig) -> float:
     for r in record["rounds"]:
         kept = f"  kept {r['segment_steps']}" if record["method"] == "self_imitation" else ""
         returns = f"  mean return {r['policy_return']:.1f}" if r.get("policy_return") is not None else ""
-        print(f"round {r['round']}  env steps {r['env_steps']}{kept}{returns}  score {r['score']:.2f}")
+        gain = f"  ({gain_text(r['gain'])})" if r.get("gain") else ""
+        print(f"round {r['round']}  env steps {r['env_steps']}{kept}{returns}  score {r['score']:.2f}{gain}")
     chosen = record["rounds"][record["final_round"]]
     print(
         f"expert on {record['protocol']}: {record['expert_score']:.2f}; kept round {record['final_round']} "

@@ -210,6 +210,7 @@ def test_run_dagger_record_counts_frames(dagger_run, store_path):
         assert r["labelled_frames"] == labelled
         assert 0 <= r["expert_steps"] <= r["new_frames"]
         assert isinstance(r["score"], float)
+        assert r["gain"]["mean"] == pytest.approx(r["score"] - rounds[0]["score"], abs=1e-6)
     assert record["protocol"] == "tiny" and isinstance(record["expert_score"], float)
 
 

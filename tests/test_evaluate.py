@@ -13,7 +13,7 @@ import pytest
 
 from carbc.config import compose_config, group_dict
 from carbc.evaluate import run
-from carbc.evaluation.protocols import expert_reference, protocol_seeds
+from carbc.evaluation.protocols import expert_reference, gain_text, paired_gain, protocol_seeds
 from tests.tiny import train_tiny
 
 SUMMARY_KEYS = {"mean", "std", "min", "median", "max", "lap_share", "grass_share", "episodes", "steps"}
@@ -318,3 +318,20 @@ def test_a_multirun_evaluates_several_runs_through_the_cluster_launcher(tiny, tm
     for run_dir in runs:
         report = json.loads((run_dir / "eval" / "multi.json").read_text())
         assert report["run_dir"] == str(run_dir) and report["summary"]["episodes"] == 1
+
+
+def _report(rewards: dict[int, float]) -> dict:
+    return {"protocol": {"name": "validation50"}, "episodes": [{"seed": k, "reward": v} for k, v in rewards.items()]}
+
+
+def test_a_paired_gain_compares_seed_by_seed_with_its_standard_error():
+    before = _report({1000: 100.0, 1001: 900.0, 1002: 500.0})
+    after = _report({1002: 530.0, 1000: 110.0, 1001: 920.0})  # another order: matched by seed
+    gain = paired_gain(after, before)
+    assert gain["mean"] == pytest.approx(20.0) and gain["episodes"] == 3
+    assert gain["stderr"] == pytest.approx(10.0 / 3**0.5)  # the differences 10, 20, 30: std 10
+    assert gain_text(gain) == "+20.00 ± 5.77 over round 0 on the same seeds"
+    one = paired_gain(_report({1000: 90.0}), _report({1000: 100.0}))
+    assert one["stderr"] is None and gain_text(one) == "-10.00 over round 0 on the same seeds"
+    with pytest.raises(ValueError, match="validation50 reports drove different seeds"):
+        paired_gain(after, _report({1000: 100.0, 1001: 900.0, 1003: 500.0}))

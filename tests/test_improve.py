@@ -193,6 +193,9 @@ def test_an_improvement_run_logs_its_returns_and_rebuilds_its_policy_alone(impro
     assert record["parent"] == str(learner_run.resolve())
     for r in record["rounds"][1:]:
         assert math.isfinite(r["policy_return"]) and math.isfinite(r["noisy_return"])
+        # the tiny protocol's one seed: the gain over round 0 is the scores' difference
+        assert r["gain"]["mean"] == pytest.approx(r["score"] - record["rounds"][0]["score"], abs=1e-6)
+        assert r["gain"]["episodes"] == 1 and r["gain"]["stderr"] is None
         assert r["env_steps"] >= 2 * 1 + 1  # its own drive, the exploring one, the validation episode
     final = record["rounds"][record["final_round"]]
     summary = json.loads((improved / "summary.json").read_text())
@@ -271,6 +274,14 @@ def test_bad_improve_settings_are_one_error_line(tmp_path, learner_run):
     done = _improve(tmp_path / "nothing", tmp_path / "run2")
     assert done.returncode == 2 and "nothing does not exist; give run_dir=" in done.stderr
     assert not (tmp_path / "run2" / "improve.json").exists()
+    moved = tmp_path / "moved"  # a parent whose demonstrations are gone: refused before round 0 drives
+    moved.mkdir()
+    checkpoint = read_checkpoint(learner_run)
+    checkpoint["config"]["data"]["store"] = str(tmp_path / "gone")
+    torch.save(checkpoint, moved / CHECKPOINT)
+    done = _improve(moved, tmp_path / "run3")
+    assert done.returncode == 2 and "gone is not a demonstration store" in done.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "run3" / "improve.json").exists() and not (tmp_path / "run3" / "round_0").exists()
     assert compose_config("improve").improve.method == "self_imitation"
 
 

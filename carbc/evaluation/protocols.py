@@ -3,7 +3,8 @@
 A protocol (``conf/protocol/``) is a named seed list and a step count. :func:`evaluate_protocol`
 runs a driver on it; :func:`expert_reference` gives the scripted expert's scores on the
 same seeds (cached under ``paths.expert_cache``, keyed by expert config, seeds and steps);
-:func:`write_report` writes ``eval/<protocol>.json`` and ``.csv`` (one row per seed).
+:func:`write_report` writes ``eval/<protocol>.json`` and ``.csv`` (one row per seed);
+:func:`paired_gain` compares two reports of one protocol seed by seed.
 Training scores its run with these, ``carbc.evaluate`` its protocol and benchmark, DAgger its rounds.
 """
 
@@ -13,6 +14,8 @@ import csv
 import hashlib
 import io
 import json
+import math
+import statistics
 import sys
 from collections.abc import Mapping
 from dataclasses import asdict
@@ -22,7 +25,17 @@ from carbc.config.schema import ROUND_FINALS, choice
 from carbc.evaluation.episodes import DriverSpec, Episode, EpisodeScore, ExpertSpec, run_episodes, summarise
 from carbc.files import atomic_write_text, write_json
 
-__all__ = ["CSV_FIELDS", "evaluate_protocol", "expert_reference", "final_round", "protocol_seeds", "write_report"]
+__all__ = [
+    "CSV_FIELDS",
+    "evaluate_protocol",
+    "expert_reference",
+    "final_round",
+    "gain_text",
+    "paired_gain",
+    "protocol_seeds",
+    "round_gain",
+    "write_report",
+]
 
 CSV_FIELDS = ["seed", "reward", "steps", "terminated", "lap_finished", "grass_steps", "expert_reward"]
 
@@ -130,3 +143,39 @@ def final_round(record: Mapping, final: str) -> int:
     if final == "last":
         return int(rounds[-1]["round"])
     return int(max(rounds, key=lambda r: r["score"])["round"])
+
+
+def paired_gain(report: Mapping, baseline: Mapping) -> dict:
+    """``report``'s mean gain over ``baseline`` seed by seed, and that mean's standard error.
+
+    Two reports of one protocol drive the same seeds, so each seed's difference leaves out
+    the seeds' own spread (one track is harder than another for every driver): the
+    standard error of the mean difference says whether a change is more than noise, where
+    the two means' standard deviations cannot. Returns ``{"mean", "stderr", "episodes"}``
+    (``stderr`` None for one seed). Raises ``ValueError`` when the reports' seeds differ.
+    """
+    ours = {int(e["seed"]): float(e["reward"]) for e in report["episodes"]}
+    theirs = {int(e["seed"]): float(e["reward"]) for e in baseline["episodes"]}
+    if set(ours) != set(theirs) or not ours:
+        name = report.get("protocol", {}).get("name")
+        raise ValueError(
+            f"the two {name} reports drove different seeds ({len(ours)} and {len(theirs)}, "
+            f"{len(set(ours) ^ set(theirs))} not in both): score both on one protocol to compare them"
+        )
+    gains = [ours[seed] - theirs[seed] for seed in sorted(ours)]
+    stderr = statistics.stdev(gains) / math.sqrt(len(gains)) if len(gains) > 1 else None
+    return {"mean": statistics.fmean(gains), "stderr": stderr, "episodes": len(gains)}
+
+
+def round_gain(run_dir: Path, index: int, name: str) -> dict:
+    """Round ``index``'s :func:`paired_gain` over round 0 (DAgger, improve: ``round_<i>/eval/<name>.json``)."""
+    report, first = (
+        json.loads((Path(run_dir) / f"round_{i}" / "eval" / f"{name}.json").read_text()) for i in (index, 0)
+    )
+    return paired_gain(report, first)
+
+
+def gain_text(gain: Mapping) -> str:
+    """A :func:`paired_gain` as ``+12.30 ± 4.10 over round 0 on the same seeds`` (± left out for one seed)."""
+    spread = f" ± {gain['stderr']:.2f}" if gain.get("stderr") is not None else ""
+    return f"{gain['mean']:+.2f}{spread} over round 0 on the same seeds"
