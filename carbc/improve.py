@@ -55,7 +55,7 @@ from carbc.evaluation.protocols import (
 )
 from carbc.files import write_json
 from carbc.improvement.exploration import NoisyRunSpec
-from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
+from carbc.improvement.ppo import collector_seed, make_collector, make_ppo, ppo_batches
 from carbc.improvement.segments import faster_segments
 from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint, save_checkpoint
@@ -284,7 +284,10 @@ def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> It
     if left <= 0 or _over_budget(improve, record, improve.frames_per_round + validation_steps):
         return
     round_started = time.perf_counter()  # the collectors' start-up counts in the first round's time
-    collector = make_collector(parts, base["env"], improve, worker_count(workers), left * improve.frames_per_round)
+    seed = collector_seed(improve, batches)  # a resumed run drives fresh training episodes
+    collector = make_collector(
+        parts, base["env"], improve, worker_count(workers), left * improve.frames_per_round, seed=seed
+    )
     frames, returns, losses = 0, [], []
     try:
         with tqdm(total=improve.frames_per_round, desc=f"ppo round {len(record['rounds'])}", unit="step") as bar:
@@ -325,6 +328,7 @@ def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> It
                     "segment_steps": 0,
                     "policy_return": statistics.fmean(returns) if returns else None,
                     "episodes": len(returns),
+                    "collector_seed": seed,  # the seed of the collector that drove it (TorchRL's set_seed)
                     "reward_per_step": statistics.fmean(b["reward_per_step"] for b in losses),
                     "std": info["std"],
                     **{k: statistics.fmean(b[k] for b in losses if k in b) for k in ("loss_objective", "loss_critic")},

@@ -392,7 +392,7 @@ def test_ppo_refuses_a_head_it_has_no_gaussian_for(store_path, tmp_path):
         make_ppo(policy, base, improve)
 
 
-def test_a_ppo_run_logs_its_returns_and_rebuilds_its_policy_alone(short_learner, tmp_path):
+def test_a_ppo_run_logs_its_returns_rebuilds_alone_and_resumes_on_fresh_tracks(short_learner, tmp_path):
     run_dir = tmp_path / "ppo"
     done = _improve(short_learner, run_dir, "improve.rounds=1", "improve.final=last", method=TINY_PPO)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -405,6 +405,18 @@ def test_a_ppo_run_logs_its_returns_and_rebuilds_its_policy_alone(short_learner,
     assert any(not torch.equal(weights[k], parent[k]) for k in parent)  # it trained
     assert all(torch.equal(weights[k], parent[k]) for k in parent if "running" in k)  # batch norm frozen
     assert run_episode((RunSpec(str(run_dir)), 1000, 10, ())).score.reward == pytest.approx(last["score"], abs=1e-4)
+    # one more round, resumed from round 1's whole state, on episodes its first collector never drove
+    done = _improve(short_learner, run_dir, "improve.rounds=2", "improve.final=last", "resume=true", method=TINY_PPO)
+    assert done.returncode == 0, done.stderr[-3000:]
+    rounds = json.loads((run_dir / "improve.json").read_text())["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1, 2]
+    assert rounds[1]["collector_seed"] == record["improve"]["first_seed"]
+    assert rounds[2]["collector_seed"] == rounds[1]["collector_seed"] + 2 * 2  # past 2 batches of 2 envs' seeds
+    state = torch.load(run_dir / "round_1" / "ppo_state.pt", weights_only=True)
+    resumed = torch.load(run_dir / "round_2" / "ppo_state.pt", weights_only=True)
+    assert state["batches"] == 2 and resumed["batches"] == 4
+    assert any(not torch.equal(resumed["critic"][k], state["critic"][k]) for k in state["critic"])
+    assert any(not torch.equal(resumed["network"][k], state["network"][k]) for k in state["network"])
 
 
 @pytest.mark.slow

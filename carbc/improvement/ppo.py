@@ -47,7 +47,15 @@ from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import Policy
 from carbc.sim.env import make_vector_env, observation_channels
 
-__all__ = ["GaussianSampler", "GaussianScores", "PPOParts", "make_collector", "make_ppo", "ppo_batches"]
+__all__ = [
+    "GaussianSampler",
+    "GaussianScores",
+    "PPOParts",
+    "collector_seed",
+    "make_collector",
+    "make_ppo",
+    "ppo_batches",
+]
 
 SAMPLE = "raw_action"  # the unsquashed Gaussian sample; the env's "action" is its squashed value
 LOG_PROB = "raw_action_log_prob"
@@ -159,7 +167,17 @@ def _collect_env(env_cfg: dict, num_envs: int):
     return make_vector_env(env_cfg, num_envs, extra_transforms=[RewardSum()])  # RewardSum: ``episode_reward``
 
 
-def make_collector(parts: PPOParts, env_cfg: dict, improve, workers: int, total_frames: int):
+def collector_seed(improve, batches: int) -> int:
+    """The seed of a collector that starts after ``batches`` trained batches (a resumed run: not 0).
+
+    ``improve.first_seed`` for a new run; a resumed run's collectors start fresh episode streams
+    past it, so its rounds never replay the first collector's training tracks (its first
+    process's envs start from ``seed + k``, its others from seeds TorchRL derives from it).
+    """
+    return int(improve.first_seed) + batches * int(improve.envs_per_worker)
+
+
+def make_collector(parts: PPOParts, env_cfg: dict, improve, workers: int, total_frames: int, seed: int | None = None):
     """TorchRL's collector over ``workers`` env processes: ``MultiSyncCollector``, or ``RayCollector`` (a cluster).
 
     Each process steps ``improve.envs_per_worker`` envs together (:func:`~carbc.sim.env.make_vector_env`),
@@ -167,6 +185,7 @@ def make_collector(parts: PPOParts, env_cfg: dict, improve, workers: int, total_
     multiple of ``workers x envs_per_worker``.
     With ``improve.collector=ray`` the collector connects to the Ray cluster ``ray.init``
     finds (``RAY_ADDRESS``; a local one when there is none), the way TorchRL's docs start it.
+    ``seed``: the collector's ``set_seed`` (default ``improve.first_seed``; see :func:`collector_seed`).
     """
     create = [functools.partial(_collect_env, env_cfg, improve.envs_per_worker)] * workers
     common = {"frames_per_batch": improve.frames_per_batch, "total_frames": total_frames}
@@ -177,7 +196,7 @@ def make_collector(parts: PPOParts, env_cfg: dict, improve, workers: int, total_
         collector = RayCollector(create, parts.collect_policy, num_collectors=workers, sync=True, **common)
     else:
         collector = MultiSyncCollector(create, parts.collect_policy, cat_results="stack", **common)
-    collector.set_seed(improve.first_seed)
+    collector.set_seed(improve.first_seed if seed is None else seed)
     return collector
 
 
