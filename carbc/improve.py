@@ -258,6 +258,10 @@ PPO_STATE = "ppo_state.pt"  # in round_<i>/: improve=ppo's whole state after tha
 
 def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> Iterator[dict]:
     """PPO's rounds after the last recorded one: ``frames_per_round`` env steps of fine-tuning, then a score."""
+    validation_steps = record["rounds"][0]["env_steps"]
+    left = improve.rounds + 1 - len(record["rounds"])
+    if left <= 0 or _over_budget(improve, record, improve.frames_per_round + validation_steps):
+        return
     train_cfg = OmegaConf.create(base)
     train_cfg.train.init_from = str(parent)
     torch.manual_seed(int(train_cfg.seed))
@@ -279,10 +283,6 @@ def _ppo_rounds(improve, base, parent, protocol, workers, run_dir, record) -> It
         optimizer.load_state_dict(state["optimizer"])
         generator.set_state(state["generator"])
         batches = int(state["batches"])
-    validation_steps = record["rounds"][0]["env_steps"]
-    left = improve.rounds + 1 - len(record["rounds"])
-    if left <= 0 or _over_budget(improve, record, improve.frames_per_round + validation_steps):
-        return
     round_started = time.perf_counter()  # the collectors' start-up counts in the first round's time
     seed = collector_seed(improve, batches)  # a resumed run drives fresh training episodes
     collector = make_collector(
