@@ -545,7 +545,8 @@ def rounds_curve(record: Mapping[str, Any], out: str | os.PathLike, what: str, b
     """Score per round (policy) beside the expert's score, one count per round as bars on a second axis.
 
     Args:
-        record: ``rounds`` (``round``, ``score`` and the bars' key), ``expert_score`` and ``protocol``.
+        record: ``rounds`` (``round``, ``score``, the bars' key, and ``gain`` where recorded: its
+            ``stderr`` is the round's error bar), ``expert_score`` and ``protocol``.
         out: the PNG to write.
         what: the x axis (``DAgger round``); the title is its score per round.
         bars: ``(key, label)`` of the per-round count drawn as bars.
@@ -557,7 +558,10 @@ def rounds_curve(record: Mapping[str, Any], out: str | os.PathLike, what: str, b
     key, label = bars
     with _drawing(6.5, 4.0, out) as fig:
         ax = fig.subplots()
-        ax.plot(x, [r["score"] for r in rounds], marker="o", color="tab:blue", label="policy")
+        # each round's error bar: the standard error of its gain over round 0, seed by seed
+        spread = [(r.get("gain") or {}).get("stderr") or 0.0 for r in rounds]
+        scores = [r["score"] for r in rounds]
+        ax.errorbar(x, scores, yerr=spread, marker="o", color="tab:blue", capsize=3, label="policy (± paired s.e.)")
         if record.get("expert_score") is not None:
             ax.axhline(float(record["expert_score"]), color="tab:orange", linestyle="--", label="expert")
         ax.set_xlabel(what)
@@ -569,7 +573,7 @@ def rounds_curve(record: Mapping[str, Any], out: str | os.PathLike, what: str, b
         counts.set_ylabel(label)
         lines, labels = ax.get_legend_handles_labels()
         patches, patch_labels = counts.get_legend_handles_labels()
-        ax.legend(lines + patches, labels + patch_labels, loc="lower right", fontsize="small")
+        ax.legend(lines + patches, labels + patch_labels, loc="best", fontsize="small")
         ax.set_zorder(counts.get_zorder() + 1)
         ax.patch.set_visible(False)
         fig.suptitle(f"{what.split()[0]}: score per round")
