@@ -25,8 +25,8 @@ Everything lands in one run directory: ``round_<i>/`` (a complete training run),
 ``data/aggregate/`` (the aggregated store, rewritten each round; its manifest's
 ``rounds`` tags each episode with the round that added it), ``dagger.json`` (per-round
 β, frame counts, scores and each round's gain over round 0 seed by seed, the expert's
-score on the same protocol, and the labelled
-frames it took to reach 0.95 × the expert), ``plots/dagger.png`` and ``checkpoint.pt``
+score on the same protocol, and the labelled frames it took to reach 0.95 × the
+expert), ``plots/dagger.png`` and ``checkpoint.pt``
 (the last round's, or with ``dagger.final=best`` the best-scoring round's, named by
 ``dagger.json``'s ``final_round``; ``load_driver(run_dir)`` drives it).
 """
