@@ -87,8 +87,16 @@ def round_config(base: dict, improve, protocol: dict, workers, init_from: Path, 
     return cfg
 
 
+def noise_seed(seed: int, index: int, attempt: int) -> int:
+    """The exploring noise's seed for round ``index``'s ``attempt``-th drive (from 0) of episode ``seed``."""
+    key = f"{seed}:{index}" if attempt == 0 else f"{seed}:{index}:{attempt}"  # the first: as before tries existed
+    return zlib.crc32(key.encode())
+
+
 def explore_round(learner: Path, improve, seeds: list[int], index: int, workers: int) -> dict:
-    """One round's drives of ``learner`` on ``seeds``: noise-free and exploring; the faster stretches kept.
+    """``learner`` drives ``seeds`` once noise-free and ``improve.tries`` times exploring; the faster stretches kept.
+
+    Each exploring drive is judged against the noise-free drive of its seed.
 
     Returns ``segments`` (store episodes, numbered from 0), ``env_steps``,
     ``kept_steps``, and the two drives' mean returns (``policy_return``, ``noisy_return``).
@@ -98,14 +106,15 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
         RunSpec(learner), seeds, improve.max_steps, workers, keep=("reward",), desc=f"round {index}: own"
     )
     noise = improve.noise.values()
+    tries = [(seed, k) for seed in seeds for k in range(improve.tries)]
     jobs = [
         (
-            NoisyRunSpec(learner, noise, seed=zlib.crc32(f"{seed}:{index}".encode())),
+            NoisyRunSpec(learner, noise, seed=noise_seed(seed, index, k)),
             seed,
             improve.max_steps,
             ("pixels", "action", "reward"),
         )
-        for seed in seeds
+        for seed, k in tries
     ]
     noisy = map_episodes(
         run_episode,
@@ -115,9 +124,10 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
         lambda e: e.score.steps,
         preload=[NoisyRunSpec.__module__],
     )
+    own_drive = dict(zip(seeds, own, strict=True))
     segments = []
-    for clean, explored in zip(own, noisy, strict=True):
-        trace = explored.trace
+    for (seed, _), explored in zip(tries, noisy, strict=True):
+        clean, trace = own_drive[seed], explored.trace
         for start, stop in faster_segments(
             trace["reward"], clean.trace["reward"], improve.segment, improve.margin, improve.horizon
         ):
@@ -225,7 +235,8 @@ def _over_budget(improve, record: dict, next_round_steps: int) -> bool:
 def _self_imitation_rounds(improve, base, parent, protocol, workers, run_dir, record) -> Iterator[dict]:
     """Self-imitation's rounds after the last recorded one: explore, filter, fine-tune, score; one entry each."""
     validation_steps = record["rounds"][0]["env_steps"]
-    round_steps = 2 * improve.episodes * improve.max_steps + validation_steps  # at most: drives may end early
+    # at most: drives may end early
+    round_steps = (1 + improve.tries) * improve.episodes * improve.max_steps + validation_steps
     for index in range(len(record["rounds"]), improve.rounds + 1):
         if _over_budget(improve, record, round_steps):
             return

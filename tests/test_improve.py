@@ -21,6 +21,7 @@ from carbc.config import compose_config
 from carbc.config.schema import validate_group
 from carbc.demos.store import DemoStore
 from carbc.evaluation.episodes import ExpertSpec, run_episode
+from carbc.improve import explore_round
 from carbc.improvement.exploration import ExplorationNoise
 from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
 from carbc.improvement.segments import faster_segments, road_progress, steps_to_cover
@@ -220,6 +221,27 @@ def test_each_round_fine_tunes_the_previous_one_on_its_kept_segments(improved, l
         kept = sum(len(DemoStore.load(s)) for s in stores if s.name == f"segments_{index}")
         assert kept == record["rounds"][index]["segment_steps"]
     assert sum(r["segment_steps"] for r in record["rounds"]) > 0  # the tiny run kept something to learn from
+
+
+def test_each_exploring_try_of_a_track_is_its_own_drive_judged_against_the_one_noise_free_drive(learner_run):
+    """``improve.tries``: more exploring drives of one track, each with its own noise; the first as with one try."""
+
+    def explore(tries: int) -> dict:
+        overrides = [*TINY_IMPROVE, "improve.max_steps=60", f"improve.tries={tries}"]
+        improve = validate_group("improve", compose_config("improve", overrides).improve)
+        return explore_round(learner_run, improve, [700200], 1, 1)
+
+    one, three = explore(1), explore(3)
+    assert three["env_steps"] == one["env_steps"] + 2 * 60  # two more exploring drives of 60 steps
+    assert three["policy_return"] == one["policy_return"]  # one noise-free drive for the three tries
+    others = 3 * three["noisy_return"] - one["noisy_return"]  # the second and third tries' returns together
+    assert others != pytest.approx(2 * one["noisy_return"], abs=1e-3)  # other noise, other drives
+    # the first try's kept stretches are the one try's, the others' come after them
+    first = one["segments"]
+    assert first, "the tiny learner kept nothing to compare"
+    assert len(three["segments"]) >= len(first) and three["kept_steps"] >= one["kept_steps"]
+    for a, b in zip(first, three["segments"][: len(first)], strict=True):
+        assert torch.equal(a["action"], b["action"])
 
 
 def test_a_parent_from_before_a_seed_range_existed_improves(learner_run, tmp_path):

@@ -780,6 +780,7 @@ class SelfImitationConfig(ImproveConfig):
     """``improve=self_imitation``: reward-filtered self-imitation (expert iteration)."""
 
     episodes: int
+    tries: int
     max_steps: int
     noise: Any
     segment: int
@@ -794,6 +795,7 @@ class SelfImitationConfig(ImproveConfig):
         whole_number(self.at("horizon"), self.horizon, 0)
         self.set("segment_weight", number(self.at("segment_weight"), self.segment_weight, above=0))
         whole_number(self.at("episodes"), self.episodes, 1)
+        whole_number(self.at("tries"), self.tries, 1)
         whole_number(self.at("max_steps"), self.max_steps, 2)
         self.set("noise", ExplorationConfig.from_mapping(self.noise, self.at("noise")))
         requirement = f"a whole number of steps from 2 to {self.at('max_steps')}"

@@ -6,6 +6,7 @@
 method: self_imitation
 rounds: 2               # rounds of exploring, filtering and fine-tuning (measured: 2; more: improve.rounds=N)
 episodes: 12            # exploring episodes per round (each beside a noise-free drive of the same seed)
+tries: 1                # exploring drives of each episode's track, each with its own noise, each judged against the one noise-free drive
 max_steps: 1000         # steps per episode at most
 first_seed: ${seeds.improve.first}  # round i, episode k: first_seed + (i - 1) x episodes + k (conf/seeds.yaml)
 noise:                  # on the executed action (carbc.improvement.exploration.ExplorationNoise)
