@@ -46,6 +46,7 @@ from carbc.demos.collection import training_stores
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.evaluation.episodes import run_episode, run_episodes
 from carbc.evaluation.protocols import (
+    cached_evaluation,
     evaluate_protocol,
     expert_reference,
     final_round,
@@ -191,7 +192,10 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
     record = _start(run_dir, bool(cfg.resume), settings)
     if record is None:
         expert = expert_reference(protocol, base["env"], base["expert"], workers, Path(cfg.paths.expert_cache))
-        report, _ = evaluate_protocol(RunSpec(str(parent)), protocol, workers)
+        file = parent if parent.is_file() else parent / CHECKPOINT
+        report, cached = cached_evaluation(RunSpec(str(parent)), file, protocol, workers, Path(cfg.paths.score_cache))
+        if cached:
+            print(f"round 0: the parent's {protocol['name']} score from the cache (the same checkpoint, torch and CPU)")
         write_report(run_dir / "round_0", report)
         record = {
             "parent": str(parent.resolve()),

@@ -479,3 +479,24 @@ def test_a_resumed_run_may_change_how_long_it_goes_not_how_it_improves(improved,
     record = json.loads((run_dir / "improve.json").read_text())
     assert len(record["rounds"]) == 3 and record["final_round"] == 2  # its rounds stay; the last is kept
     assert record["improve"]["final"] == "last"
+
+
+def test_round_0_reuses_the_parents_score_on_the_same_checkpoint_and_only_then(improved, learner_run):
+    """A second run from the same parent takes round 0 from the score cache; another checkpoint drives."""
+    first = json.loads((improved / "round_0" / "eval" / "tiny.json").read_text())
+    again = _improve(learner_run, improved.parent / "again", "improve.budget_steps=1")  # round 0 alone
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "from the cache" in again.stdout
+    second = json.loads((improved.parent / "again" / "round_0" / "eval" / "tiny.json").read_text())
+    assert second["episodes"] == first["episodes"]
+    (cache,) = [
+        f
+        for f in (improved.parent / "experiments" / "run_scores").glob("tiny-*.json")
+        if f.read_text() and json.loads(f.read_text())["run_dir"] == str(learner_run)
+    ]
+    cache.write_text("{not json")  # a broken cache entry is scored again, and rewritten
+    broken = _improve(learner_run, improved.parent / "broken", "improve.budget_steps=1")
+    assert broken.returncode == 0 and "ignoring the" in broken.stderr and "from the cache" not in broken.stdout
+    assert json.loads(cache.read_text())["episodes"] == first["episodes"]
+    other = _improve(improved / "round_1", improved.parent / "from_round_1", "improve.budget_steps=1")  # fine-tuned
+    assert other.returncode == 0 and "from the cache" not in other.stdout

@@ -3,6 +3,7 @@
 A protocol (``conf/protocol/``) is a named seed list and a step count. :func:`evaluate_protocol`
 runs a driver on it; :func:`expert_reference` gives the scripted expert's scores on the
 same seeds (cached under ``paths.expert_cache``, keyed by expert config, seeds and steps);
+:func:`cached_evaluation` a trained run's, cached by its checkpoint's bytes (``paths.score_cache``);
 :func:`write_report` writes ``eval/<protocol>.json`` and ``.csv`` (one row per seed);
 :func:`paired_gain` compares two reports of one protocol seed by seed.
 Training scores its run with these, ``carbc.evaluate`` its protocol and benchmark, DAgger its rounds.
@@ -21,12 +22,16 @@ from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
 
+import torch
+
 from carbc.config.schema import ROUND_FINALS, choice
 from carbc.evaluation.episodes import DriverSpec, Episode, EpisodeScore, ExpertSpec, run_episodes, summarise
 from carbc.files import atomic_write_text, write_json
 
 __all__ = [
     "CSV_FIELDS",
+    "cached_evaluation",
+    "checkpoint_identity",
     "evaluate_protocol",
     "expert_reference",
     "final_round",
@@ -47,18 +52,18 @@ def protocol_seeds(protocol: Mapping) -> list[int]:
     return [int(protocol["first_seed"]) + i for i in range(int(protocol["count"]))]
 
 
-def _cache_file(cache_dir: Path, protocol: dict, expert_cfg: dict) -> Path:
-    key = json.dumps(
-        {"expert": expert_cfg, "seeds": protocol_seeds(protocol), "max_steps": protocol["max_steps"]}, sort_keys=True
-    )
-    return Path(cache_dir) / f"{protocol['name']}-{hashlib.sha256(key.encode()).hexdigest()[:12]}.json"
+def _cache_file(cache_dir: Path, protocol: dict, who: dict) -> Path:
+    """The file of ``who``'s episodes on ``protocol`` (``who``: ``{"expert": config}`` or a checkpoint's identity)."""
+    key = {**who, "seeds": protocol_seeds(protocol), "max_steps": protocol["max_steps"]}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    return Path(cache_dir) / f"{protocol['name']}-{digest}.json"
 
 
 def expert_reference(
     protocol: dict, env_cfg: dict, expert_cfg: dict, workers: int, cache_dir: Path | None
 ) -> list[EpisodeScore]:
     """The expert's scores on the protocol's seeds, from the cache when it has them."""
-    file = _cache_file(cache_dir, protocol, expert_cfg) if cache_dir is not None else None
+    file = _cache_file(cache_dir, protocol, {"expert": expert_cfg}) if cache_dir is not None else None
     if file is not None and file.is_file():
         try:
             return [EpisodeScore(**e) for e in json.loads(file.read_text())["episodes"]]
@@ -115,6 +120,35 @@ def evaluate_protocol(
         "episodes": [asdict(s) for s in scores],
     }
     return report, episodes
+
+
+def checkpoint_identity(file: Path) -> dict:
+    """What a checkpoint's scores depend on: its bytes, and the torch build and CPU kernels that run it."""
+    digest = hashlib.sha256(Path(file).read_bytes()).hexdigest()
+    return {"checkpoint": digest, "torch": torch.__version__, "cpu": torch.backends.cpu.get_cpu_capability()}
+
+
+def cached_evaluation(
+    driver: DriverSpec, file: Path, protocol: dict, workers: int, cache_dir: Path
+) -> tuple[dict, bool]:
+    """:func:`evaluate_protocol`'s report of ``driver`` (its checkpoint ``file``), and whether it came from the cache.
+
+    The cache under ``cache_dir`` is keyed by :func:`checkpoint_identity`, the seeds and the step
+    count: the same checkpoint on the same torch and CPU kernels drives the same episodes.
+    """
+    who = {**checkpoint_identity(file), "also_at": list(protocol.get("also_at") or [])}
+    cache = _cache_file(cache_dir, protocol, who)
+    if cache.is_file():
+        try:
+            report = json.loads(cache.read_text())
+            if report["protocol"] == protocol and len(report["episodes"]) == len(protocol_seeds(protocol)):
+                return {**report, "run_dir": driver.run_dir}, True
+        except (ValueError, KeyError, TypeError):
+            pass
+        print(f"warning: ignoring the unreadable score cache {cache}; scoring the run again", file=sys.stderr)
+    report, _ = evaluate_protocol(driver, protocol, workers)
+    write_json(cache, report)
+    return report, False
 
 
 def write_report(out_dir: Path, report: dict) -> tuple[Path, Path]:
