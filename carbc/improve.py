@@ -77,6 +77,7 @@ def round_config(base: dict, improve, protocol: dict, workers, init_from: Path, 
     cfg.data.own_weight = improve.segment_weight
     cfg.train.steps = improve.steps_per_round
     cfg.train.init_from = str(init_from)
+    cfg.train.interpolate = improve.interpolate
     cfg.train.checkpoint = "last"  # the loss on the teacher's frames rises as the policy outgrows it
     if cfg.train.get("scheduler") and "T_max" in cfg.train.scheduler:
         cfg.train.scheduler.T_max = improve.steps_per_round  # the parent's schedule, over this round's steps

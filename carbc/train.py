@@ -45,9 +45,9 @@ from carbc.evaluation.episodes import print_scores
 from carbc.evaluation.protocols import evaluate_protocol, write_report
 from carbc.files import write_json
 from carbc.learning import registry
-from carbc.learning.averaging import WeightAverage
+from carbc.learning.averaging import WeightAverage, interpolate
 from carbc.learning.buffers import make_training_data
-from carbc.learning.checkpoints import LAST, CheckpointError
+from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.loggers import check_logger, close_logger, make_logger
 from carbc.learning.loss import CloningLoss
 from carbc.learning.policy import RunSpec, make_policy
@@ -146,6 +146,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                     run.save_last(step, {})
                 raise TrainingInterrupted(run_dir, step, stop.requested)
     train_seconds = time.perf_counter() - started
+    if float(cfg.train.get("interpolate", 1.0)) < 1:
+        _keep_share_of_fine_tuning(run_dir / CHECKPOINT, cfg)
 
     protocol = OmegaConf.to_container(cfg.protocol, resolve=True)
     report, episodes = evaluate_protocol(RunSpec(str(run_dir), allowed=registry.targets_of(cfg)), protocol, workers)
@@ -165,6 +167,15 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     write_json(run_dir / "summary.json", summary)
     close_logger(logger)
     return summary
+
+
+def _keep_share_of_fine_tuning(file: Path, cfg: DictConfig) -> None:
+    """Move ``checkpoint.pt``'s weights back towards ``train.init_from``'s: keep ``train.interpolate`` of the change."""
+    share = float(cfg.train.interpolate)
+    state = read_checkpoint(file, allowed=registry.targets_of(cfg))
+    start = read_checkpoint(cfg.train.init_from, key="train.init_from")["network"]
+    state["network"] = interpolate(start, state["network"], share)
+    save_checkpoint(file, state)
 
 
 def _resume_command(run_dir: Path) -> str:

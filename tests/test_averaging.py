@@ -1,11 +1,11 @@
-"""The weights' moving average (``train.ema_decay``): its arithmetic, and what a training run keeps of it."""
+"""The weights' averages: the moving one (``train.ema_decay``) and a fine-tuning's share (``train.interpolate``)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from carbc.learning.averaging import WeightAverage
+from carbc.learning.averaging import WeightAverage, interpolate
 from carbc.learning.checkpoints import CHECKPOINT, LAST, CheckpointError
 from tests.tiny import train_tiny
 
@@ -76,3 +76,40 @@ def test_resuming_with_another_decay_is_one_sentence(store_path, tmp_path):
     train_tiny(store_path, tmp_path, "train.ema_decay=0.9", "train.steps=3")
     with pytest.raises(CheckpointError, match=r"trained with train.ema_decay=0.9, this config has train.ema_decay=0;"):
         train_tiny(store_path, tmp_path, "resume=true")
+
+
+# ------------------------------------------------------------------ a fine-tuning's share (train.interpolate)
+def test_interpolate_moves_float_tensors_by_the_share_and_takes_integer_buffers_from_the_end():
+    start, end = _net().state_dict(), _net().state_dict()
+    end = {k: v + 2 if v.is_floating_point() else v + 7 for k, v in end.items()}
+    mixed = interpolate(start, end, 0.25)
+    torch.testing.assert_close(mixed["0.weight"], start["0.weight"] + 0.5)
+    torch.testing.assert_close(mixed["1.running_var"], start["1.running_var"] + 0.5)
+    assert int(mixed["1.num_batches_tracked"]) == int(end["1.num_batches_tracked"])
+    with pytest.raises(ValueError, match="not of one network"):
+        interpolate(start, {"0.weight": end["0.weight"]}, 0.5)
+
+
+def test_a_fine_tuning_keeps_its_share_of_the_change_and_resumes_from_the_tuned_weights(store_path, tmp_path):
+    train_tiny(store_path, tmp_path / "base")
+    tuning = (f"train.init_from='{tmp_path / 'base'}'", "train.checkpoint=last", "train.scheduler=null", "seed=3")
+    train_tiny(store_path, tmp_path / "tuned", *tuning)
+    train_tiny(store_path, tmp_path / "half", *tuning, "train.interpolate=0.5")
+    base, end, mid = (
+        torch.load(tmp_path / name / CHECKPOINT, weights_only=True)["network"] for name in ("base", "tuned", "half")
+    )
+    for key, value in end.items():
+        if value.is_floating_point():
+            torch.testing.assert_close(mid[key], base[key] + 0.5 * (value - base[key]))
+        else:
+            assert torch.equal(mid[key], value)
+    assert not torch.equal(mid["head.2.weight"], end["head.2.weight"])
+    last = torch.load(tmp_path / "half" / LAST, weights_only=True)["network"]
+    assert all(torch.equal(last[key], value) for key, value in end.items())  # resume=true goes on from the tuned
+
+
+@pytest.mark.parametrize(("value", "message"), [(0, "must be a number in \\(0, 1\\]"), (0.5, "needs train.init_from")])
+def test_a_bad_share_is_one_sentence(store_path, tmp_path, value, message):
+    with pytest.raises(ValueError, match=rf"^train.interpolate={value}.* {message}"):
+        train_tiny(store_path, tmp_path, f"train.interpolate={value}")
+    assert not (tmp_path / CHECKPOINT).exists()

@@ -631,6 +631,7 @@ class TrainConfig(Group):
     frame_from: str | None
     scheduler: Any
     selection: Any = None  # needed by checkpoint=driving alone
+    interpolate: float = 1.0  # with init_from: the share of the fine-tuning's change checkpoint.pt keeps
 
     COUNTS: ClassVar[tuple[str, ...]] = ("steps", "batch_size", "eval_every", "log_every", "threads", "sequence_length")
 
@@ -658,6 +659,14 @@ class TrainConfig(Group):
             raise ConfigError(f"{self.at('device')}={device} is not one of auto, cpu, cuda (or cuda:<index>)")
         flag(self.at("deterministic"), self.deterministic)
         text(self.at("init_from"), self.init_from, optional=True, what="a run directory or checkpoint.pt")
+        requirement = "a number in (0, 1] (1: the fine-tuned weights as they are)"
+        self.set(
+            "interpolate", number(self.at("interpolate"), self.interpolate, above=0, maximum=1, requirement=requirement)
+        )
+        if self.interpolate < 1 and not self.init_from:
+            raise ConfigError(
+                f"{self.at('interpolate')}={self.interpolate} needs {self.at('init_from')}: the weights to move from"
+            )
         text(self.at("frame_from"), self.frame_from, optional=True, what="a run directory or checkpoint.pt")
         if self.scheduler is not None:
             _plain(self.scheduler, self.at("scheduler"))
@@ -789,10 +798,15 @@ class SelfImitationConfig(ImproveConfig):
     segment_weight: float
     steps_per_round: int
     lr: float | None
+    interpolate: float = 1.0
 
     def check(self) -> None:
         super().check()
         whole_number(self.at("horizon"), self.horizon, 0)
+        requirement = "a number in (0, 1] (1: each round's fine-tuned weights as they are)"
+        self.set(
+            "interpolate", number(self.at("interpolate"), self.interpolate, above=0, maximum=1, requirement=requirement)
+        )
         self.set("segment_weight", number(self.at("segment_weight"), self.segment_weight, above=0))
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("tries"), self.tries, 1)

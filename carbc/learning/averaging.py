@@ -1,4 +1,4 @@
-"""An exponential moving average of a network's weights (``train.ema_decay``), for validation and driving.
+"""Averages of a network's weights: a moving one (``train.ema_decay``), a fine-tuning's share (``train.interpolate``).
 
 The weights after the last gradient step are one noisy draw around where training is
 heading; their running average is a smoother policy (Polyak averaging, as TD3's target
@@ -14,6 +14,10 @@ within the first few hundred steps instead of lingering: each update averages wi
 ``get_ema_multi_avg_fn`` of that decay. Float tensors (weights, batch norm's running
 statistics) are averaged; integer buffers (batch norm's step count) are copied from the
 network.
+
+:func:`interpolate` keeps a share of a fine-tuning's change: ``start + share x (end - start)``
+(WiSE-FT, Wortsman et al. 2022: the weights between a model and its fine-tuned copy often
+generalise better than either).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from carbc.config.schema import number
 
-__all__ = ["WeightAverage", "check_decay"]
+__all__ = ["WeightAverage", "check_decay", "interpolate"]
 
 
 def check_decay(decay) -> float:
@@ -92,3 +96,10 @@ class WeightAverage:
             {"n_averaged": torch.tensor(int(state["updates"]) + 1)}
             | {f"module.{key}": value for key, value in state["weights"].items()}
         )
+
+
+def interpolate(start: dict, end: dict, share: float) -> dict:
+    """``start + share x (end - start)`` of two state dicts of one network; integer buffers are ``end``'s."""
+    if start.keys() != end.keys():
+        raise ValueError("the two state dicts are not of one network (their keys differ)")
+    return {k: torch.lerp(start[k].to(v.dtype), v, share) if v.is_floating_point() else v for k, v in end.items()}

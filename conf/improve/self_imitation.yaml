@@ -20,5 +20,6 @@ horizon: 50             # ... and for the window plus the steps after it (a fast
 segment_weight: 8.0     # each kept frame's weight in the loss beside the demonstrations' 1 (data.own_weight; 1 fell below the parent)
 steps_per_round: 1000   # fine-tuning steps of each round, from the previous round's weights
 lr: 3.0e-4              # the fine-tuning's learning rate (null: the parent run's optimizer.lr)
+interpolate: 1.0        # each round keeps this share of its fine-tuning's change from the previous round's weights (train.interpolate)
 final: best             # the run's checkpoint.pt: best (the round scored highest on protocol) | last
 budget_steps: 600000    # env steps at most, all rounds together (exploring, noise-free and validation episodes)

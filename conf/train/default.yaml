@@ -18,6 +18,7 @@ threads: 2              # torch intra-op threads
 device: auto            # auto (cuda when torch sees a GPU) | cpu | cuda | cuda:<index>: batches, network, loss, optimiser
 deterministic: false    # torch's deterministic algorithms (CUDA; CPU training is bit-reproducible anyway)
 init_from: null         # a run directory or checkpoint.pt whose weights to start from (fine-tuning)
+interpolate: 1.0        # with init_from: checkpoint.pt keeps this share of the fine-tuning's change, init + share x (tuned - init) (WiSE-FT); 1 = the tuned weights
 frame_from: null        # network=gru_residual: the single-frame run (directory or checkpoint.pt) whose scores its memory corrects
 scheduler:              # optional learning-rate schedule (null = constant)
   _target_: torch.optim.lr_scheduler.CosineAnnealingLR
