@@ -193,8 +193,7 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
     record = _start(run_dir, bool(cfg.resume), settings)
     if record is None:
         expert = expert_reference(protocol, base["env"], base["expert"], workers, Path(cfg.paths.expert_cache))
-        file = parent if parent.is_file() else parent / CHECKPOINT
-        report, cached = cached_evaluation(RunSpec(str(parent)), file, protocol, workers, Path(cfg.paths.score_cache))
+        report, cached = cached_evaluation(RunSpec(str(parent)), protocol, workers, Path(cfg.paths.score_cache))
         if cached:
             print(f"round 0: the parent's {protocol['name']} score from the cache (the same checkpoint, torch and CPU)")
         write_report(run_dir / "round_0", report)

@@ -119,6 +119,13 @@ def whole_number(key: str, value, minimum: int | None = 1, maximum: int | None =
     raise ConfigError(f"{key}={value} must be {requirement}")
 
 
+def change_share(key: str, value) -> float:
+    """A fine-tuning's share of its change to keep (``train.interpolate``, ``improve.interpolate``): in (0, 1]."""
+    return number(
+        key, value, above=0, maximum=1, requirement="a number in (0, 1] (1: the fine-tuned weights as they are)"
+    )
+
+
 def number(
     key: str,
     value,
@@ -659,10 +666,7 @@ class TrainConfig(Group):
             raise ConfigError(f"{self.at('device')}={device} is not one of auto, cpu, cuda (or cuda:<index>)")
         flag(self.at("deterministic"), self.deterministic)
         text(self.at("init_from"), self.init_from, optional=True, what="a run directory or checkpoint.pt")
-        requirement = "a number in (0, 1] (1: the fine-tuned weights as they are)"
-        self.set(
-            "interpolate", number(self.at("interpolate"), self.interpolate, above=0, maximum=1, requirement=requirement)
-        )
+        self.set("interpolate", change_share(self.at("interpolate"), self.interpolate))
         if self.interpolate < 1 and not self.init_from:
             raise ConfigError(
                 f"{self.at('interpolate')}={self.interpolate} needs {self.at('init_from')}: the weights to move from"
@@ -803,10 +807,7 @@ class SelfImitationConfig(ImproveConfig):
     def check(self) -> None:
         super().check()
         whole_number(self.at("horizon"), self.horizon, 0)
-        requirement = "a number in (0, 1] (1: each round's fine-tuned weights as they are)"
-        self.set(
-            "interpolate", number(self.at("interpolate"), self.interpolate, above=0, maximum=1, requirement=requirement)
-        )
+        self.set("interpolate", change_share(self.at("interpolate"), self.interpolate))
         self.set("segment_weight", number(self.at("segment_weight"), self.segment_weight, above=0))
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("tries"), self.tries, 1)

@@ -128,15 +128,15 @@ def checkpoint_identity(file: Path) -> dict:
     return {"checkpoint": digest, "torch": torch.__version__, "cpu": torch.backends.cpu.get_cpu_capability()}
 
 
-def cached_evaluation(
-    driver: DriverSpec, file: Path, protocol: dict, workers: int, cache_dir: Path
-) -> tuple[dict, bool]:
-    """:func:`evaluate_protocol`'s report of ``driver`` (its checkpoint ``file``), and whether it came from the cache.
+def cached_evaluation(driver: DriverSpec, protocol: dict, workers: int, cache_dir: Path) -> tuple[dict, bool]:
+    """:func:`evaluate_protocol`'s report of a trained ``driver``, and whether it came from the cache.
+
+    ``driver``: a run's driver spec with a ``checkpoint_file`` (:class:`~carbc.learning.policy.RunSpec`).
 
     The cache under ``cache_dir`` is keyed by :func:`checkpoint_identity`, the seeds and the step
     count: the same checkpoint on the same torch and CPU kernels drives the same episodes.
     """
-    who = {**checkpoint_identity(file), "also_at": list(protocol.get("also_at") or [])}
+    who = {**checkpoint_identity(driver.checkpoint_file), "also_at": list(protocol.get("also_at") or [])}
     cache = _cache_file(cache_dir, protocol, who)
     if cache.is_file():
         try:

@@ -214,8 +214,13 @@ class RunSpec:
     allowed: frozenset[str] = frozenset()  # more targets its saved config may name: the calling command's own
     kind: ClassVar[str] = "run"
 
+    @property
+    def checkpoint_file(self) -> Path:
+        """The checkpoint this driver loads: ``run_dir`` itself when it is a file, else its ``checkpoint.pt``."""
+        return Path(self.run_dir) if Path(self.run_dir).is_file() else Path(self.run_dir) / CHECKPOINT
+
     def parts(self) -> DrivingParts:
-        file = Path(self.run_dir) if Path(self.run_dir).is_file() else Path(self.run_dir) / CHECKPOINT
+        file = self.checkpoint_file
         stat = file.stat() if file.is_file() else None
         version = (stat.st_ino, stat.st_mtime_ns, stat.st_size) if stat else None
         policy, env_cfg = _cached_policy(str(self.run_dir), version, self.allowed)
