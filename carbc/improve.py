@@ -57,14 +57,14 @@ from carbc.evaluation.protocols import (
 from carbc.files import write_json
 from carbc.improvement.exploration import NoisyRunSpec
 from carbc.improvement.ppo import collector_seed, make_collector, make_ppo, ppo_batches
-from carbc.improvement.segments import faster_segments
+from carbc.improvement.segments import faster_segments, stalls
 from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.policy import RunSpec, make_policy
 from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 
-__all__ = ["explore_round", "main", "round_config", "run_improvement"]
+__all__ = ["explore_round", "exploring_drives", "main", "noise_seed", "round_config", "run_improvement"]
 
 RECORD = "improve.json"
 EXTENSIBLE = ("rounds", "budget_steps", "final")  # settings a resumed run may change: how long it goes, what it keeps
@@ -89,34 +89,56 @@ def round_config(base: dict, improve, protocol: dict, workers, init_from: Path, 
     return cfg
 
 
-def noise_seed(seed: int, index: int, attempt: int) -> int:
-    """The exploring noise's seed for round ``index``'s ``attempt``-th drive (from 0) of episode ``seed``."""
+def noise_seed(seed: int, index: int, attempt: int, start: int = 0) -> int:
+    """The exploring noise's seed for round ``index``'s ``attempt``-th drive (from 0) of episode ``seed``.
+
+    ``start``: the step a branching drive's noise starts at (0: a drive noisy from its first step).
+    """
     key = f"{seed}:{index}" if attempt == 0 else f"{seed}:{index}:{attempt}"  # the first: as before tries existed
-    return zlib.crc32(key.encode())
+    return zlib.crc32((key if start == 0 else f"{key}@{start}").encode())
+
+
+def exploring_drives(improve, own: dict[int, list[float]]) -> list[tuple[int, int, int, int]]:
+    """``(seed, attempt, start, max_steps)`` of each exploring drive of a round, ``own``: each seed's noise-free rewards.
+
+    Without ``improve.branch`` each seed is driven ``improve.tries`` times, noisy from its first step.
+    With it, each of the noise-free drive's first ``branch.stalls`` stalls
+    (:func:`~carbc.improvement.segments.stalls`) is branched off ``branch.lead`` steps before it,
+    ``improve.tries`` times, each branch driven ``branch.length`` steps past its branching point.
+    """
+    branch = improve.branch
+    drives = []
+    for seed, rewards in own.items():
+        if branch is None:
+            drives += [(seed, k, 0, improve.max_steps) for k in range(improve.tries)]
+            continue
+        for stall in stalls(rewards, improve.segment, branch.slow, branch.stalls):
+            start = max(0, stall - branch.lead)
+            steps = min(improve.max_steps, start + branch.length)
+            drives += [(seed, k, start, steps) for k in range(improve.tries)]
+    return drives
 
 
 def explore_round(learner: Path, improve, seeds: list[int], index: int, workers: int) -> dict:
-    """``learner`` drives ``seeds`` once noise-free and ``improve.tries`` times exploring; the faster stretches kept.
+    """``learner`` drives ``seeds`` once noise-free, then its exploring drives (:func:`exploring_drives`).
 
-    Each exploring drive is judged against the noise-free drive of its seed.
+    Each exploring drive is judged against the noise-free drive of its seed; a branch cut
+    short at its ``branch.length`` keeps no window whose ``improve.horizon`` it did not drive.
 
     Returns ``segments`` (store episodes, numbered from 0), ``env_steps``,
-    ``kept_steps``, and the two drives' mean returns (``policy_return``, ``noisy_return``).
+    ``kept_steps``, ``drives`` (the exploring drives) and the two kinds' mean returns
+    (``policy_return``, ``noisy_return``: 0 when no stall was branched off).
     """
     learner = str(learner)
     own = run_episodes(
         RunSpec(learner), seeds, improve.max_steps, workers, keep=("reward",), desc=f"round {index}: own"
     )
+    own_drive = dict(zip(seeds, own, strict=True))
     noise = improve.noise.values()
-    tries = [(seed, k) for seed in seeds for k in range(improve.tries)]
+    drives = exploring_drives(improve, {seed: e.trace["reward"] for seed, e in own_drive.items()})
     jobs = [
-        (
-            NoisyRunSpec(learner, noise, seed=noise_seed(seed, index, k)),
-            seed,
-            improve.max_steps,
-            ("pixels", "action", "reward"),
-        )
-        for seed, k in tries
+        (NoisyRunSpec(learner, noise, noise_seed(seed, index, k, start), start), seed, steps, ("pixels", "action", "reward"))
+        for seed, k, start, steps in drives
     ]
     noisy = map_episodes(
         run_episode,
@@ -126,13 +148,15 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
         lambda e: e.score.steps,
         preload=[NoisyRunSpec.__module__],
     )
-    own_drive = dict(zip(seeds, own, strict=True))
     segments = []
-    for (seed, _), explored in zip(tries, noisy, strict=True):
+    for (seed, _, _, steps), explored in zip(drives, noisy, strict=True):
         clean, trace = own_drive[seed], explored.trace
+        cut = steps < improve.max_steps and explored.score.steps == steps  # a branch stopped at its length
         for start, stop in faster_segments(
             trace["reward"], clean.trace["reward"], improve.segment, improve.margin, improve.horizon
         ):
+            if cut and stop + improve.horizon > steps:
+                continue
             segments.append(
                 episode_frames(
                     trace["pixels"][start:stop],
@@ -146,8 +170,9 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
         "segments": segments,
         "env_steps": steps,
         "kept_steps": sum(len(s) for s in segments),
+        "drives": len(noisy),
         "policy_return": sum(e.score.reward for e in own) / len(own),
-        "noisy_return": sum(e.score.reward for e in noisy) / len(noisy),
+        "noisy_return": sum(e.score.reward for e in noisy) / len(noisy) if noisy else 0.0,
     }
 
 
@@ -240,7 +265,8 @@ def _self_imitation_rounds(improve, base, parent, protocol, workers, run_dir, re
     """Self-imitation's rounds after the last recorded one: explore, filter, fine-tune, score; one entry each."""
     validation_steps = record["rounds"][0]["env_steps"]
     # at most: drives may end early
-    round_steps = (1 + improve.tries) * improve.episodes * improve.max_steps + validation_steps
+    drives = improve.tries * (1 if improve.branch is None else improve.branch.stalls)  # a track's exploring drives
+    round_steps = (1 + drives) * improve.episodes * improve.max_steps + validation_steps
     for index in range(len(record["rounds"]), improve.rounds + 1):
         if _over_budget(improve, record, round_steps):
             return
@@ -262,6 +288,7 @@ def _self_imitation_rounds(improve, base, parent, protocol, workers, run_dir, re
             "score": summary["score"],
             "env_steps": explored["env_steps"] + validation_steps,
             "segment_steps": explored["kept_steps"],
+            "exploring_drives": explored["drives"],
             "policy_return": explored["policy_return"],
             "noisy_return": explored["noisy_return"],
             "seconds": time.perf_counter() - round_started,

@@ -21,10 +21,10 @@ from carbc.config import compose_config
 from carbc.config.schema import validate_group
 from carbc.demos.store import DemoStore
 from carbc.evaluation.episodes import ExpertSpec, run_episode
-from carbc.improve import explore_round
-from carbc.improvement.exploration import ExplorationNoise
+from carbc.improve import explore_round, exploring_drives, noise_seed
+from carbc.improvement.exploration import ExplorationNoise, NoisyRunSpec
 from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
-from carbc.improvement.segments import faster_segments, road_progress, steps_to_cover
+from carbc.improvement.segments import faster_segments, road_progress, stalls, steps_to_cover
 from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import CHECKPOINT, read_checkpoint
 from carbc.learning.policy import RunSpec, load_driver, make_policy
@@ -242,6 +242,40 @@ def test_each_exploring_try_of_a_track_is_its_own_drive_judged_against_the_one_n
     assert len(three["segments"]) >= len(first) and three["kept_steps"] >= one["kept_steps"]
     for a, b in zip(first, three["segments"][: len(first)], strict=True):
         assert torch.equal(a["action"], b["action"])
+
+
+def test_stalls_are_where_a_drive_falls_below_its_usual_pace():
+    pace = np.full(400, 0.9)  # a tile's 1.0 a step, less the frame's 0.1
+    pace[160:230] = -0.1  # off the road from step 160 to 230
+    pace[330:] = -0.1  # and from 330 on
+    assert stalls(pace, 50, 0.5, 3) == [150, 350]  # 150-200 earns 10, 350-400 nothing: the mean 32.5
+    assert stalls(pace, 50, 0.5, 1) == [150]
+    pace[:50] = -0.1  # the standing start is not a stall
+    assert stalls(pace, 50, 0.5, 3) == [150, 350]
+    assert stalls(np.full(400, 0.9), 50, 0.5, 3) == []
+    assert stalls(pace[:90], 50, 0.5, 3) == []  # one whole window: no pace to fall below
+
+
+def test_a_branch_drives_as_the_noise_free_drive_until_shortly_before_its_stall(learner_run):
+    """``improve.branch``: each exploring drive is the noise-free one up to its branching point, then explores."""
+    overrides = [*TINY_IMPROVE, "improve.tries=2", "improve.branch={lead:5,length:30,stalls:2,slow:1.0}"]
+    improve = validate_group("improve", compose_config("improve", overrides).improve)
+    seed = 700200
+    own = run_episode((RunSpec(str(learner_run)), seed, 80, ("action", "reward")))
+    drives = exploring_drives(improve, {seed: own.trace["reward"]})
+    branching = [max(0, stall - 5) for stall in stalls(own.trace["reward"], 10, 1.0, 2)]
+    assert branching, "the tiny learner's drive has no window below its mean"
+    assert drives == [(seed, k, start, min(80, start + 30)) for start in branching for k in range(2)]
+    _, k, start, steps = drives[-1]
+    assert start > 0
+    spec = NoisyRunSpec(str(learner_run), improve.noise.values(), noise_seed(seed, 1, k, start), start)
+    branch = run_episode((spec, seed, steps, ("action", "reward")))
+    assert branch.score.steps == steps
+    assert np.array_equal(branch.trace["action"][:start], own.trace["action"][:start])  # the same drive ...
+    assert not np.allclose(branch.trace["action"][start:], own.trace["action"][start:steps])  # ... then its own
+    explored = explore_round(learner_run, improve, [seed], 1, 1)
+    assert explored["drives"] == len(drives)
+    assert explored["env_steps"] == own.score.steps + sum(s for *_, s in drives)
 
 
 def test_a_parent_from_before_a_seed_range_existed_improves(learner_run, tmp_path):

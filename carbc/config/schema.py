@@ -766,6 +766,24 @@ class ExplorationConfig(Group):
 
 
 @dataclass(frozen=True)
+class BranchConfig(Group):
+    """``improve.branch``: exploring drives that branch off the noise-free one shortly before it stalls."""
+
+    GROUP = "improve.branch"
+    STRICT = True
+    lead: int  # the noise starts this many steps before a stall
+    length: int  # a branch drives this many steps from its branching point
+    stalls: int  # a track's first stalls branched off, at most
+    slow: float  # a window stalls below this share of the drive's mean window's tiles
+
+    def check(self) -> None:
+        whole_number(self.at("lead"), self.lead, 0)
+        whole_number(self.at("length"), self.length, 1)
+        whole_number(self.at("stalls"), self.stalls, 1)
+        self.set("slow", number(self.at("slow"), self.slow, above=0, maximum=1))
+
+
+@dataclass(frozen=True)
 class ImproveConfig(Group):
     """``improve`` (``conf/improve/``): how ``python -m carbc.improve`` improves a run, what every method shares.
 
@@ -803,10 +821,13 @@ class SelfImitationConfig(ImproveConfig):
     steps_per_round: int
     lr: float | None
     interpolate: float = 1.0
+    branch: Any = None
 
     def check(self) -> None:
         super().check()
         whole_number(self.at("horizon"), self.horizon, 0)
+        if self.branch is not None:
+            self.set("branch", BranchConfig.from_mapping(self.branch, self.at("branch")))
         self.set("interpolate", change_share(self.at("interpolate"), self.interpolate))
         self.set("segment_weight", number(self.at("segment_weight"), self.segment_weight, above=0))
         whole_number(self.at("episodes"), self.episodes, 1)

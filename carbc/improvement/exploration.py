@@ -11,6 +11,8 @@ to each executed action, as DART does to the steering of a recording:
   the car only ever presses on (a cloned policy drives at its teacher's speed, and holding
   back never beats it: measured in experiments/LOG.md).
 
+With a ``start`` the first ``start`` actions are the policy's own, untouched: a drive that
+branches off the noise-free one there (at a stall of it, :func:`~carbc.improvement.segments.stalls`).
 Every value is clipped to the action box. The rollout stores the executed action, the
 label that self-imitation trains on when the stretch it drove beat the policy's own
 (:mod:`carbc.improvement.segments`). :class:`NoisyRunSpec` is that driver for the
@@ -38,19 +40,24 @@ class ExplorationNoise:
     """Wrap a policy: its action plus correlated steering and speed noise (``noise``: ``improve.noise``).
 
     ``n_t = rho n_(t-1) + sqrt(1 - rho^2) std e_t`` for each of the two noises, drawn from a
-    generator seeded by ``seed``.
+    generator seeded by ``seed``; the first ``start`` steps' actions are the policy's, as they are.
     """
 
-    def __init__(self, policy, noise: dict, seed: int):
+    def __init__(self, policy, noise: dict, seed: int, start: int = 0):
         self.policy = policy
         self.std = np.array([float(noise["steer"]), float(noise["pedal"])])
         self.correlation = float(noise["correlation"])
         self.press_on = bool(noise.get("press_on", False))
         self.rng = np.random.default_rng(int(seed))
         self.value = np.zeros(2)
+        self.start = int(start)
+        self.steps = 0  # actions taken so far
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict = self.policy(tensordict)
+        self.steps += 1
+        if self.steps <= self.start:
+            return tensordict
         innovation = self.rng.normal(0.0, 1.0, 2) * self.std * math.sqrt(1.0 - self.correlation**2)
         self.value = self.correlation * self.value + innovation
         steer, pedal = (float(v) for v in self.value)
@@ -66,15 +73,16 @@ class ExplorationNoise:
 
 @dataclass(frozen=True)
 class NoisyRunSpec:
-    """A trained run drives with :class:`ExplorationNoise` (``noise``, seeded by ``seed``): a driver spec."""
+    """A trained run drives with :class:`ExplorationNoise` (``noise``, seeded by ``seed``, from step ``start``): a driver spec."""
 
     run_dir: str
     noise: dict = field(hash=False)
     seed: int = 0
+    start: int = 0
     allowed: frozenset[str] = frozenset()
     expert: ClassVar[None] = None
     kind: ClassVar[str] = "run+noise"
 
     def parts(self) -> DrivingParts:
         parts = RunSpec(self.run_dir, allowed=self.allowed).parts()
-        return parts._replace(actor=ExplorationNoise(parts.actor, self.noise, self.seed))
+        return parts._replace(actor=ExplorationNoise(parts.actor, self.noise, self.seed, self.start))

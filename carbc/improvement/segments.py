@@ -14,6 +14,10 @@ is not kept). A window that earns no
 tile, that leaves the playfield, or that goes beyond the road the noise-free drive
 covered (how fast that drive would have been there is unknown) is never kept;
 consecutive kept windows are merged into one segment.
+
+:func:`stalls` finds where the noise-free drive itself goes wrong (a window of road it
+covers far slower than its usual pace: off on the grass, spun, stopped), the places an
+exploring drive that branches off it shortly before is most likely to beat it.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import math
 
 import numpy as np
 
-__all__ = ["FRAME_COST", "faster_segments", "road_progress", "steps_to_cover"]
+__all__ = ["FRAME_COST", "faster_segments", "road_progress", "stalls", "steps_to_cover"]
 
 FRAME_COST = 0.1  # CarRacing's reward per frame without a new tile: -0.1
 OFF_PLAYFIELD = -50.0  # a step's reward below this is the -100 of leaving the playfield
@@ -80,3 +84,21 @@ def faster_segments(
             else:
                 kept.append((start, stop))
     return kept
+
+
+def stalls(rewards, length: int, slow: float, count: int) -> list[int]:
+    """The first steps of the drive's first ``count`` stalls (``rewards``: its rewards, ``[T]``).
+
+    The drive is cut into windows of ``length`` steps; a window stalls when it earns less tile
+    reward than ``slow`` x the drive's mean window (the first, from a standstill, the last,
+    partial one and a drive too short for two whole windows are not judged). A stall is a run of stalling windows; its first
+    step is the start of its first window.
+    """
+    progress = road_progress(rewards)
+    whole = (len(progress) - 1) // length
+    if whole < 2:
+        return []
+    earned = np.diff(progress[: whole * length + 1 : length])
+    threshold = slow * float(earned.mean())
+    starts = [k * length for k in range(1, whole) if earned[k] < threshold <= earned[k - 1]]
+    return starts[:count]

@@ -14,6 +14,10 @@ noise:                  # on the executed action (carbc.improvement.exploration.
   pedal: 0.15           # speed noise's: + more gas and less brake, - the other way
   correlation: 0.9      # of successive values: slow drifts
   press_on: true        # the speed noise only presses on (|noise|): holding back never beat the policy
+branch: null            # exploring drives from each track's first step; or branch off the noise-free drive before it stalls:
+#   {lead: 40, length: 200, stalls: 2, slow: 0.5}: the noise starts `lead` steps before each of the drive's
+#   first `stalls` stalls (50-step windows earning below `slow` x its mean window's tiles: off the road,
+#   spun, stopped), `tries` branches each, each `length` steps long (carbc.improvement.segments.stalls)
 segment: 50             # window of steps judged at a time (carbc.improvement.segments)
 margin: 0.03            # a window is kept when the policy's own drive needed >= 1 / (1 - margin) x its frames for that road
 horizon: 50             # ... and for the window plus the steps after it (a fast entry that ends on the grass is dropped)
