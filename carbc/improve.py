@@ -98,8 +98,11 @@ def noise_seed(seed: int, index: int, attempt: int, start: int = 0) -> int:
     return zlib.crc32((key if start == 0 else f"{key}@{start}").encode())
 
 
+TRACE = ("pixels", "action", "reward")  # what an exploring drive keeps: a kept stretch's frames, labels, rewards
+
+
 def exploring_drives(improve, own: dict[int, list[float]]) -> list[tuple[int, int, int, int]]:
-    """``(seed, attempt, start, max_steps)`` of each exploring drive of a round, ``own``: each seed's noise-free rewards.
+    """``(seed, attempt, start, max_steps)`` of a round's exploring drives; ``own``: each seed's noise-free rewards.
 
     Without ``improve.branch`` each seed is driven ``improve.tries`` times, noisy from its first step.
     With it, each of the noise-free drive's first ``branch.stalls`` stalls
@@ -137,7 +140,7 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
     noise = improve.noise.values()
     drives = exploring_drives(improve, {seed: e.trace["reward"] for seed, e in own_drive.items()})
     jobs = [
-        (NoisyRunSpec(learner, noise, noise_seed(seed, index, k, start), start), seed, steps, ("pixels", "action", "reward"))
+        (NoisyRunSpec(learner, noise, noise_seed(seed, index, k, start), start), seed, steps, TRACE)
         for seed, k, start, steps in drives
     ]
     noisy = map_episodes(

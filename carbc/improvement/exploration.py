@@ -73,7 +73,7 @@ class ExplorationNoise:
 
 @dataclass(frozen=True)
 class NoisyRunSpec:
-    """A trained run drives with :class:`ExplorationNoise` (``noise``, seeded by ``seed``, from step ``start``): a driver spec."""
+    """A driver spec: a trained run with :class:`ExplorationNoise` (``noise``, its ``seed``, from step ``start``)."""
 
     run_dir: str
     noise: dict = field(hash=False)

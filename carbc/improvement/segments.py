@@ -91,8 +91,8 @@ def stalls(rewards, length: int, slow: float, count: int) -> list[int]:
 
     The drive is cut into windows of ``length`` steps; a window stalls when it earns less tile
     reward than ``slow`` x the drive's mean window (the first, from a standstill, the last,
-    partial one and a drive too short for two whole windows are not judged). A stall is a run of stalling windows; its first
-    step is the start of its first window.
+    partial one and a drive too short for two whole windows are not judged). A stall is a
+    run of stalling windows; its first step is the start of its first window.
     """
     progress = road_progress(rewards)
     whole = (len(progress) - 1) // length
