@@ -272,6 +272,16 @@ def test_collect_refuses_a_bad_config_on_the_command_line(tmp_path):
         ("improve", ["run_dir=x", "improve.segment=5000"], "improve.segment=5000 must be a whole number of steps"),
         ("improve", ["run_dir=x", "improve.noise.pedal=-1"], "improve.noise.pedal=-1 must be a number in [0, 1]"),
         ("improve", ["run_dir=x", "+improve.noise.jitter=1"], "unknown improve.noise option(s) ['jitter']"),
+        (
+            "improve",
+            ["run_dir=x", "improve.branch={lead:40,length:200,stalls:0,slow:0.5}"],
+            "improve.branch.stalls=0 must be a whole number >= 1",
+        ),
+        (
+            "improve",
+            ["run_dir=x", "improve.branch={lead:40,length:200,stalls:2,slow:0.5,far:1}"],
+            "unknown improve.branch option(s) ['far']",
+        ),
         ("improve", ["run_dir=x", "improve.final=first"], "improve.final='first' is not one of best"),
         ("improve", ["run_dir=x", "improve=ppo", "improve.collector=mpi"], "improve.collector='mpi' is not one of"),
         (
