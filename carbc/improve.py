@@ -51,6 +51,7 @@ from carbc.evaluation.protocols import (
     expert_reference,
     final_round,
     gain_text,
+    remember_evaluation,
     round_gain,
     write_report,
 )
@@ -244,6 +245,9 @@ def run_improvement(cfg: DictConfig, run_dir: Path) -> dict:
         write_json(run_dir / RECORD, record)
     rounds = _self_imitation_rounds if improve.method == "self_imitation" else _ppo_rounds
     for entry in rounds(improve, base, parent, protocol, cfg.workers, run_dir, record):
+        scored = run_dir / f"round_{entry['round']}"
+        report = json.loads((scored / "eval" / f"{protocol['name']}.json").read_text())
+        remember_evaluation(RunSpec(str(scored)), protocol, report, Path(cfg.paths.score_cache))
         entry["gain"] = round_gain(run_dir, entry["round"], protocol["name"])
         record["rounds"].append(entry)
         write_json(run_dir / RECORD, record)

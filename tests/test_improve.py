@@ -516,7 +516,7 @@ def test_a_resumed_run_may_change_how_long_it_goes_not_how_it_improves(improved,
 
 
 def test_round_0_reuses_the_parents_score_on_the_same_checkpoint_and_only_then(improved, learner_run):
-    """A second run from the same parent takes round 0 from the score cache; another checkpoint drives."""
+    """A second run from the same parent takes round 0 from the score cache, as does a run from a scored round."""
     first = json.loads((improved / "round_0" / "eval" / "tiny.json").read_text())
     again = _improve(learner_run, improved.parent / "again", "improve.budget_steps=1")  # round 0 alone
     assert again.returncode == 0, again.stderr[-2000:]
@@ -532,5 +532,20 @@ def test_round_0_reuses_the_parents_score_on_the_same_checkpoint_and_only_then(i
     broken = _improve(learner_run, improved.parent / "broken", "improve.budget_steps=1")
     assert broken.returncode == 0 and "ignoring the" in broken.stderr and "from the cache" not in broken.stdout
     assert json.loads(cache.read_text())["episodes"] == first["episodes"]
+    # a round's own score is kept too: a run from that round starts from it, not from the parent's
     other = _improve(improved / "round_1", improved.parent / "from_round_1", "improve.budget_steps=1")  # fine-tuned
-    assert other.returncode == 0 and "from the cache" not in other.stdout
+    assert other.returncode == 0 and "from the cache" in other.stdout
+    round_1 = json.loads((improved / "round_1" / "eval" / "tiny.json").read_text())["episodes"]
+    from_round_1 = json.loads((improved.parent / "from_round_1" / "round_0" / "eval" / "tiny.json").read_text())
+    assert from_round_1["episodes"] == round_1
+    kept = {
+        json.loads(f.read_text())["run_dir"] for f in (improved.parent / "experiments" / "run_scores").glob("tiny-*")
+    }
+    assert {str(improved / "round_1"), str(improved / "round_2")} <= kept  # each round's own entry
+    empty = f"paths.score_cache={improved.parent / 'no_scores'}"  # none kept: round 0 drives
+    fresh = _improve(improved / "round_1", improved.parent / "fresh_round_1", "improve.budget_steps=1", empty)
+    assert fresh.returncode == 0 and "from the cache" not in fresh.stdout
+    assert (
+        json.loads((improved.parent / "fresh_round_1" / "round_0" / "eval" / "tiny.json").read_text())["episodes"]
+        == round_1
+    )

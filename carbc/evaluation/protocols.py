@@ -38,6 +38,7 @@ __all__ = [
     "gain_text",
     "paired_gain",
     "protocol_seeds",
+    "remember_evaluation",
     "round_gain",
     "write_report",
 ]
@@ -136,8 +137,7 @@ def cached_evaluation(driver: DriverSpec, protocol: dict, workers: int, cache_di
     The cache under ``cache_dir`` is keyed by :func:`checkpoint_identity`, the seeds and the step
     count: the same checkpoint on the same torch and CPU kernels drives the same episodes.
     """
-    who = {**checkpoint_identity(driver.checkpoint_file), "also_at": list(protocol.get("also_at") or [])}
-    cache = _cache_file(cache_dir, protocol, who)
+    cache = _score_file(driver, protocol, cache_dir)
     if cache.is_file():
         try:
             report = json.loads(cache.read_text())
@@ -149,6 +149,21 @@ def cached_evaluation(driver: DriverSpec, protocol: dict, workers: int, cache_di
     report, _ = evaluate_protocol(driver, protocol, workers)
     write_json(cache, report)
     return report, False
+
+
+def remember_evaluation(driver: DriverSpec, protocol: dict, report: dict, cache_dir: Path) -> None:
+    """Keep ``report``, a trained ``driver``'s on ``protocol``, for :func:`cached_evaluation`.
+
+    A round of ``make improve`` scored on its validation seeds: a later run that starts from
+    it (or from the run that kept it) takes its round 0 from here.
+    """
+    write_json(_score_file(driver, protocol, cache_dir), report)
+
+
+def _score_file(driver: DriverSpec, protocol: dict, cache_dir: Path) -> Path:
+    """The score cache's file for a trained ``driver`` (a ``checkpoint_file``) on ``protocol``."""
+    who = {**checkpoint_identity(driver.checkpoint_file), "also_at": list(protocol.get("also_at") or [])}
+    return _cache_file(cache_dir, protocol, who)
 
 
 def write_report(out_dir: Path, report: dict) -> tuple[Path, Path]:
