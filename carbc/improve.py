@@ -35,6 +35,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import hydra
+import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
@@ -102,7 +103,7 @@ def noise_seed(seed: int, index: int, attempt: int, start: int = 0) -> int:
 TRACE = ("pixels", "action", "reward")  # what an exploring drive keeps: a kept stretch's frames, labels, rewards
 
 
-def exploring_drives(improve, own: dict[int, list[float]]) -> list[tuple[int, int, int, int]]:
+def exploring_drives(improve, own: dict[int, np.ndarray]) -> list[tuple[int, int, int, int]]:
     """``(seed, attempt, start, max_steps)`` of a round's exploring drives; ``own``: each seed's noise-free rewards.
 
     Without ``improve.branch`` each seed is driven ``improve.tries`` times, noisy from its first step.
