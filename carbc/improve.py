@@ -57,7 +57,7 @@ from carbc.evaluation.protocols import (
     write_report,
 )
 from carbc.files import write_json
-from carbc.improvement.exploration import NoisyRunSpec
+from carbc.improvement.exploration import NoisyRunSpec, noisy_window
 from carbc.improvement.ppo import collector_seed, make_collector, make_ppo, ppo_batches
 from carbc.improvement.segments import faster_segments, stalls
 from carbc.learning.buffers import make_training_data
@@ -128,7 +128,8 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
     """``learner`` drives ``seeds`` once noise-free, then its exploring drives (:func:`exploring_drives`).
 
     Each exploring drive is judged against the noise-free drive of its seed; a branch cut
-    short at its ``branch.length`` keeps no window whose ``improve.horizon`` it did not drive.
+    short at its ``branch.length`` keeps no window whose ``improve.horizon`` it did not drive,
+    and with pulsed noise (``improve.noise.pulse``) only the windows a pulse drove are kept.
 
     Returns ``segments`` (store episodes, numbered from 0), ``env_steps``,
     ``kept_steps``, ``drives`` (the exploring drives) and the two kinds' mean returns
@@ -154,14 +155,14 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
         preload=[NoisyRunSpec.__module__],
     )
     segments = []
-    for (seed, _, _, steps), explored in zip(drives, noisy, strict=True):
+    for (seed, _, branched, steps), explored in zip(drives, noisy, strict=True):
         clean, trace = own_drive[seed], explored.trace
         cut = steps < improve.max_steps and explored.score.steps == steps  # a branch stopped at its length
         for start, stop in faster_segments(
             trace["reward"], clean.trace["reward"], improve.segment, improve.margin, improve.horizon
         ):
-            if cut and stop + improve.horizon > steps:
-                continue
+            if (cut and stop + improve.horizon > steps) or not noisy_window(noise, branched, start, stop):
+                continue  # its horizon not driven, or the policy's own actions between two pulses
             segments.append(
                 episode_frames(
                     trace["pixels"][start:stop],

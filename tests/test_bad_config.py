@@ -272,6 +272,8 @@ def test_collect_refuses_a_bad_config_on_the_command_line(tmp_path):
         ("improve", ["run_dir=x", "improve.segment=5000"], "improve.segment=5000 must be a whole number of steps"),
         ("improve", ["run_dir=x", "improve.noise.pedal=-1"], "improve.noise.pedal=-1 must be a number in [0, 1]"),
         ("improve", ["run_dir=x", "+improve.noise.jitter=1"], "unknown improve.noise option(s) ['jitter']"),
+        ("improve", ["run_dir=x", "improve.noise.pulse=0"], "improve.noise.pulse=0 must be a whole number >= 1"),
+        ("improve", ["run_dir=x", "improve.noise.pause=-5"], "improve.noise.pause=-5 must be a whole number >= 0"),
         (
             "improve",
             ["run_dir=x", "improve.branch={lead:40,length:200,stalls:0,slow:0.5}"],

@@ -22,7 +22,7 @@ from carbc.config.schema import validate_group
 from carbc.demos.store import DemoStore
 from carbc.evaluation.episodes import ExpertSpec, run_episode
 from carbc.improve import explore_round, exploring_drives, noise_seed
-from carbc.improvement.exploration import ExplorationNoise, NoisyRunSpec
+from carbc.improvement.exploration import ExplorationNoise, NoisyRunSpec, noisy_step, noisy_window
 from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
 from carbc.improvement.segments import faster_segments, road_progress, stalls, steps_to_cover
 from carbc.learning.buffers import make_training_data
@@ -136,6 +136,19 @@ def test_pressing_on_never_brakes_harder_nor_gives_less_gas_than_the_policy():
 def test_exploration_noise_of_zero_is_the_policy_itself():
     quiet = _actions({"steer": 0.0, "pedal": 0.0, "correlation": 0.5}, 3)
     assert np.array_equal(quiet, np.tile(np.float32([0.0, 0.5, 0.2]), (200, 1)))
+
+
+def test_pulsed_noise_leaves_the_policy_alone_between_pulses():
+    noise = {"steer": 0.3, "pedal": 0.3, "correlation": 0.9, "pulse": 3, "pause": 4}
+    assert [noisy_step(noise, 0, t) for t in range(9)] == [False] * 4 + [True] * 3 + [False] * 2
+    assert not noisy_step(noise, 10, 6) and noisy_step(noise, 10, 14)  # the pulses count from the start
+    assert noisy_window(noise, 0, 2, 5) and not noisy_window(noise, 0, 7, 11)
+    a = _actions(noise, 1)
+    pulsed = np.array([noisy_step(noise, 0, t) for t in range(len(a))])
+    assert np.array_equal(a[~pulsed], np.tile(np.float32([0.0, 0.5, 0.2]), ((~pulsed).sum(), 1)))
+    assert (a[pulsed] != np.float32([0.0, 0.5, 0.2])).any(axis=1).all()
+    always = _actions({**noise, "pulse": None}, 1)
+    assert np.array_equal(always, _actions({"steer": 0.3, "pedal": 0.3, "correlation": 0.9}, 1))
 
 
 # ---------------------------------------------------------------------------------------------- whole runs
@@ -276,6 +289,22 @@ def test_a_branch_drives_as_the_noise_free_drive_until_shortly_before_its_stall(
     explored = explore_round(learner_run, improve, [seed], 1, 1)
     assert explored["drives"] == len(drives)
     assert explored["env_steps"] == own.score.steps + sum(s for *_, s in drives)
+
+
+def test_pulsed_exploring_drives_keep_only_the_windows_a_pulse_drove(learner_run):
+    """``improve.noise.pulse/pause``: the stretches between pulses are the policy's own actions, never kept."""
+    pulses = ["improve.noise.pulse=20", "improve.noise.pause=20", "improve.max_steps=100"]
+    improve = validate_group("improve", compose_config("improve", [*TINY_IMPROVE, *pulses]).improve)
+    seed = 700200
+    explored = explore_round(learner_run, improve, [seed], 1, 1)
+    spec = NoisyRunSpec(str(learner_run), improve.noise.values(), noise_seed(seed, 1, 0))
+    drive = run_episode((spec, seed, 100, ("action",))).trace["action"]
+    windows = [drive[start : start + 10] for start in (20, 30, 60, 70)]  # the pulses: steps 20-39 and 60-79
+    assert explored["segments"], "the tiny learner kept nothing to compare"
+    for segment in explored["segments"]:
+        actions = segment["action"].numpy()
+        starts = [k for k in range(0, len(actions), 10)]
+        assert all(any(np.array_equal(actions[k : k + 10], w) for w in windows) for k in starts)
 
 
 def test_a_parent_from_before_a_seed_range_existed_improves(learner_run, tmp_path):

@@ -757,8 +757,13 @@ class ExplorationConfig(Group):
     pedal: float  # the speed noise's: + more gas and less brake, - the other way
     correlation: float  # of successive values (AR(1)): slow drifts, not jitter
     press_on: bool = False  # the speed noise's magnitude only: more gas, less brake
+    pulse: int | None = None  # the noise in pulses of this many steps (None: all the way) ...
+    pause: int = 0  # ... each after this many noise-free steps
 
     def check(self) -> None:
+        if self.pulse is not None:
+            whole_number(self.at("pulse"), self.pulse, 1)
+        whole_number(self.at("pause"), self.pause, 0)
         self.set("steer", number(self.at("steer"), self.steer, minimum=0, maximum=2))
         self.set("pedal", number(self.at("pedal"), self.pedal, minimum=0, maximum=1))
         self.set("correlation", number(self.at("correlation"), self.correlation, minimum=0, below=1))

@@ -13,6 +13,9 @@ to each executed action, as DART does to the steering of a recording:
 
 With a ``start`` the first ``start`` actions are the policy's own, untouched: a drive that
 branches off the noise-free one there (at a stall of it, :func:`~carbc.improvement.segments.stalls`).
+With a ``pulse`` the noise comes in pulses: ``pause`` noise-free steps, then ``pulse`` noisy ones, again
+and again (:func:`noisy_step`), so that a drive pressed on for a while shows whether the policy
+itself can drive on from where the pulse left it.
 Every value is clipped to the action box. The rollout stores the executed action, the
 label that self-imitation trains on when the stretch it drove beat the policy's own
 (:mod:`carbc.improvement.segments`). :class:`NoisyRunSpec` is that driver for the
@@ -33,18 +36,39 @@ from carbc.evaluation.episodes import DrivingParts
 from carbc.learning.policy import RunSpec
 from carbc.sim.actions import ACTION_HIGH, ACTION_LOW
 
-__all__ = ["ExplorationNoise", "NoisyRunSpec"]
+__all__ = ["ExplorationNoise", "NoisyRunSpec", "noisy_step", "noisy_window"]
+
+
+def noisy_step(noise: dict, start: int, step: int) -> bool:
+    """Whether the exploring drive's action at ``step`` (from 0) carries noise (``noise``: ``improve.noise``).
+
+    From ``start`` on; with ``noise["pulse"]``, in pulses: ``pause`` noise-free steps, then ``pulse`` noisy ones.
+    """
+    if step < start:
+        return False
+    pulse = noise.get("pulse")
+    if pulse is None:
+        return True
+    pause = int(noise.get("pause") or 0)
+    return (step - start) % (int(pulse) + pause) >= pause
+
+
+def noisy_window(noise: dict, start: int, first: int, stop: int) -> bool:
+    """Whether any action of steps ``first .. stop - 1`` carries noise (:func:`noisy_step`)."""
+    return any(noisy_step(noise, start, step) for step in range(first, stop))
 
 
 class ExplorationNoise:
     """Wrap a policy: its action plus correlated steering and speed noise (``noise``: ``improve.noise``).
 
     ``n_t = rho n_(t-1) + sqrt(1 - rho^2) std e_t`` for each of the two noises, drawn from a
-    generator seeded by ``seed``; the first ``start`` steps' actions are the policy's, as they are.
+    generator seeded by ``seed``, from step ``start`` on (the actions before it are the policy's, as
+    they are); an action between two pulses (:func:`noisy_step`) is the policy's too.
     """
 
     def __init__(self, policy, noise: dict, seed: int, start: int = 0):
         self.policy = policy
+        self.noise = dict(noise)
         self.std = np.array([float(noise["steer"]), float(noise["pedal"])])
         self.correlation = float(noise["correlation"])
         self.press_on = bool(noise.get("press_on", False))
@@ -55,11 +79,13 @@ class ExplorationNoise:
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict = self.policy(tensordict)
-        self.steps += 1
-        if self.steps <= self.start:
+        step, self.steps = self.steps, self.steps + 1
+        if step < self.start:
             return tensordict
         innovation = self.rng.normal(0.0, 1.0, 2) * self.std * math.sqrt(1.0 - self.correlation**2)
         self.value = self.correlation * self.value + innovation
+        if not noisy_step(self.noise, self.start, step):
+            return tensordict
         steer, pedal = (float(v) for v in self.value)
         pedal = abs(pedal) if self.press_on else pedal
         action = tensordict["action"].clone()

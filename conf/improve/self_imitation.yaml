@@ -14,6 +14,8 @@ noise:                  # on the executed action (carbc.improvement.exploration.
   pedal: 0.15           # speed noise's: + more gas and less brake, - the other way
   correlation: 0.9      # of successive values: slow drifts
   press_on: true        # the speed noise only presses on (|noise|): holding back never beat the policy
+  pulse: null           # the noise in pulses of this many steps (null: all the way), each after `pause` noise-free
+  pause: 0              #   steps: only a pulse's windows are kept, judged with the policy's own drive after it
 branch: null            # exploring drives from each track's first step; or branch off the noise-free drive before it stalls:
 #   {lead: 40, length: 200, stalls: 2, slow: 0.5}: the noise starts `lead` steps before each of the drive's
 #   first `stalls` stalls (50-step windows earning below `slow` x its mean window's tiles: off the road,
