@@ -303,8 +303,7 @@ def test_pulsed_exploring_drives_keep_only_the_windows_a_pulse_drove(learner_run
     assert explored["segments"], "the tiny learner kept nothing to compare"
     for segment in explored["segments"]:
         actions = segment["action"].numpy()
-        starts = [k for k in range(0, len(actions), 10)]
-        assert all(any(np.array_equal(actions[k : k + 10], w) for w in windows) for k in starts)
+        assert all(any(np.array_equal(actions[k : k + 10], w) for w in windows) for k in range(0, len(actions), 10))
 
 
 def test_a_parent_from_before_a_seed_range_existed_improves(learner_run, tmp_path):
