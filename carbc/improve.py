@@ -66,7 +66,7 @@ from carbc.learning.policy import RunSpec, make_policy
 from carbc.sim.workers import map_episodes, worker_count
 from carbc.train import run_training
 
-__all__ = ["explore_round", "exploring_drives", "main", "noise_seed", "round_config", "run_improvement"]
+__all__ = ["explore_round", "exploring_drives", "kept_windows", "main", "noise_seed", "round_config", "run_improvement"]
 
 RECORD = "improve.json"
 EXTENSIBLE = ("rounds", "budget_steps", "final")  # settings a resumed run may change: how long it goes, what it keeps
@@ -124,6 +124,24 @@ def exploring_drives(improve, own: dict[int, np.ndarray]) -> list[tuple[int, int
     return drives
 
 
+def kept_windows(improve, drive: tuple, rewards, own_rewards) -> list[tuple[int, int]]:
+    """The stretches of exploring ``drive`` (:func:`exploring_drives`' tuple) to imitate: ``[(start, stop), ...]``.
+
+    ``rewards``: its rewards; ``own_rewards``: the noise-free drive's of its seed. Windows that
+    covered the road faster (:func:`~carbc.improvement.segments.faster_segments`), each of
+    which a pulse of the noise drove (``improve.noise.pulse``: not the policy's own actions
+    between two pulses) and, for a branch cut at its length, whose ``improve.horizon`` it drove.
+    """
+    _, _, branched, steps = drive
+    cut = steps < improve.max_steps and len(rewards) == steps  # a branch stopped at its length
+    noise = improve.noise.values()
+
+    def allowed(start: int, stop: int) -> bool:
+        return not (cut and stop + improve.horizon > steps) and noisy_window(noise, branched, start, stop)
+
+    return faster_segments(rewards, own_rewards, improve.segment, improve.margin, improve.horizon, allowed)
+
+
 def explore_round(learner: Path, improve, seeds: list[int], index: int, workers: int) -> dict:
     """``learner`` drives ``seeds`` once noise-free, then its exploring drives (:func:`exploring_drives`).
 
@@ -155,14 +173,9 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
         preload=[NoisyRunSpec.__module__],
     )
     segments = []
-    for (seed, _, branched, steps), explored in zip(drives, noisy, strict=True):
-        clean, trace = own_drive[seed], explored.trace
-        cut = steps < improve.max_steps and explored.score.steps == steps  # a branch stopped at its length
-        for start, stop in faster_segments(
-            trace["reward"], clean.trace["reward"], improve.segment, improve.margin, improve.horizon
-        ):
-            if (cut and stop + improve.horizon > steps) or not noisy_window(noise, branched, start, stop):
-                continue  # its horizon not driven, or the policy's own actions between two pulses
+    for drive, explored in zip(drives, noisy, strict=True):
+        trace = explored.trace
+        for start, stop in kept_windows(improve, drive, trace["reward"], own_drive[drive[0]].trace["reward"]):
             segments.append(
                 episode_frames(
                     trace["pixels"][start:stop],

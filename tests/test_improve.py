@@ -21,7 +21,7 @@ from carbc.config import compose_config
 from carbc.config.schema import validate_group
 from carbc.demos.store import DemoStore
 from carbc.evaluation.episodes import ExpertSpec, run_episode
-from carbc.improve import explore_round, exploring_drives, noise_seed
+from carbc.improve import explore_round, exploring_drives, kept_windows, noise_seed
 from carbc.improvement.exploration import ExplorationNoise, NoisyRunSpec, noisy_step, noisy_window
 from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
 from carbc.improvement.segments import faster_segments, road_progress, stalls, steps_to_cover
@@ -66,6 +66,8 @@ def test_a_window_is_kept_when_it_covers_the_road_in_fewer_frames():
 def test_a_drive_is_never_kept_against_itself_and_slower_stretches_never():
     clean = _drive([1, 0] * 40)
     assert faster_segments(clean, clean, length=10, margin=0.01) == []
+    stalled = _drive([1, 0] * 20 + [0] * 30 + [1, 0] * 20)  # stands from step 40 to 70
+    assert faster_segments(stalled, stalled, length=10, margin=0.01) == []  # nor after standing still
     slow = _drive([1, 0, 0, 0] * 20)
     assert faster_segments(slow, clean, length=10, margin=0.0) == []
 
@@ -240,12 +242,12 @@ def test_each_exploring_try_of_a_track_is_its_own_drive_judged_against_the_one_n
     """``improve.tries``: more exploring drives of one track, each with its own noise; the first as with one try."""
 
     def explore(tries: int) -> dict:
-        overrides = [*TINY_IMPROVE, "improve.max_steps=60", f"improve.tries={tries}"]
+        overrides = [*TINY_IMPROVE, "improve.max_steps=100", f"improve.tries={tries}"]
         improve = validate_group("improve", compose_config("improve", overrides).improve)
         return explore_round(learner_run, improve, [700200], 1, 1)
 
     one, three = explore(1), explore(3)
-    assert three["env_steps"] == one["env_steps"] + 2 * 60  # two more exploring drives of 60 steps
+    assert three["env_steps"] == one["env_steps"] + 2 * 100  # two more exploring drives of 100 steps
     assert three["policy_return"] == one["policy_return"]  # one noise-free drive for the three tries
     others = 3 * three["noisy_return"] - one["noisy_return"]  # the second and third tries' returns together
     assert others != pytest.approx(2 * one["noisy_return"], abs=1e-3)  # other noise, other drives
@@ -291,19 +293,21 @@ def test_a_branch_drives_as_the_noise_free_drive_until_shortly_before_its_stall(
     assert explored["env_steps"] == own.score.steps + sum(s for *_, s in drives)
 
 
-def test_pulsed_exploring_drives_keep_only_the_windows_a_pulse_drove(learner_run):
+def test_pulsed_exploring_drives_keep_only_the_windows_a_pulse_drove():
     """``improve.noise.pulse/pause``: the stretches between pulses are the policy's own actions, never kept."""
-    pulses = ["improve.noise.pulse=20", "improve.noise.pause=20", "improve.max_steps=100"]
-    improve = validate_group("improve", compose_config("improve", [*TINY_IMPROVE, *pulses]).improve)
-    seed = 700200
-    explored = explore_round(learner_run, improve, [seed], 1, 1)
-    spec = NoisyRunSpec(str(learner_run), improve.noise.values(), noise_seed(seed, 1, 0))
-    drive = run_episode((spec, seed, 100, ("action",))).trace["action"]
-    windows = [drive[start : start + 10] for start in (20, 30, 60, 70)]  # the pulses: steps 20-39 and 60-79
-    assert explored["segments"], "the tiny learner kept nothing to compare"
-    for segment in explored["segments"]:
-        actions = segment["action"].numpy()
-        assert all(any(np.array_equal(actions[k : k + 10], w) for w in windows) for k in range(0, len(actions), 10))
+
+    def settings(*extra: str):
+        overrides = [*TINY_IMPROVE, "improve.max_steps=80", *extra]
+        return validate_group("improve", compose_config("improve", overrides).improve)
+
+    fast, clean = _drive([1] * 80), _drive([1, 0] * 80)  # every window twice as fast
+    pulsed = settings("improve.noise.pulse=10", "improve.noise.pause=10")
+    assert kept_windows(settings(), (7, 0, 0, 80), fast, clean) == [(0, 80)]
+    assert kept_windows(pulsed, (7, 0, 0, 80), fast, clean) == [(10, 20), (30, 40), (50, 60), (70, 80)]
+    # a branch from step 20, cut at 60: its pulses 30-39 and 50-59; the last one's horizon not driven
+    branch = settings("improve.noise.pulse=10", "improve.noise.pause=10", "improve.horizon=10")
+    assert kept_windows(branch, (7, 0, 20, 60), fast[:60], clean) == [(30, 40)]
+    assert kept_windows(settings("improve.horizon=10"), (7, 0, 20, 60), fast[:60], clean) == [(20, 50)]
 
 
 def test_a_parent_from_before_a_seed_range_existed_improves(learner_run, tmp_path):

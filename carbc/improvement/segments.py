@@ -44,21 +44,31 @@ def steps_to_cover(progress: np.ndarray, start: float, end: float, tolerance: fl
 
     ``inf`` when it never got to ``end`` (the exploring drive went further than it did).
     """
-    first = int(np.searchsorted(progress, start - tolerance, side="left"))
-    last = int(np.searchsorted(progress, end - tolerance, side="left"))
+    first, last = _reached(progress, start, tolerance), _reached(progress, end, tolerance)
     return math.inf if last >= len(progress) else float(last - first)
 
 
+def _reached(progress: np.ndarray, value: float, tolerance: float = 1e-6) -> int:
+    """The first index of ``progress`` at ``value`` or beyond (``len(progress)``: never)."""
+    return int(np.searchsorted(progress, value - tolerance, side="left"))
+
+
 def _faster(noisy: np.ndarray, clean: np.ndarray, start: int, stop: int, margin: float) -> bool:
-    """Whether the noisy drive took ``<= (1 - margin) x`` the clean one's frames for its road of ``start .. stop``."""
+    """Whether the noisy drive took ``<= (1 - margin) x`` the clean one's frames for its road of ``start .. stop``.
+
+    Both drives are timed from the first step at the window's first progress: a window that starts
+    while its drive stands still is not credited with the standing time the other drive spent
+    there (a drive never beats itself), and the noisy one is timed to the window's end.
+    """
     if noisy[stop] <= noisy[start]:
         return False
     needed = steps_to_cover(clean, noisy[start], noisy[stop])
-    return math.isfinite(needed) and stop - start <= (1.0 - margin) * needed
+    took = stop - _reached(noisy, noisy[start])  # its window and the steps it stood still before it
+    return math.isfinite(needed) and took <= (1.0 - margin) * needed
 
 
 def faster_segments(
-    noisy_rewards, clean_rewards, length: int, margin: float, horizon: int = 0
+    noisy_rewards, clean_rewards, length: int, margin: float, horizon: int = 0, allowed=None
 ) -> list[tuple[int, int]]:
     """``[(start, stop), ...]``: the steps of the exploring episode to imitate (see the module docstring).
 
@@ -69,12 +79,15 @@ def faster_segments(
         margin: a window is kept when ``length <= (1 - margin) x`` the frames the clean drive needed.
         horizon: the window and the ``horizon`` steps after it must both be that much faster (and
             stay on the playfield), so that a fast entry into a bend that ends off the road is not kept.
+        allowed: ``allowed(start, stop)``, whether a window may be kept at all (None: every one).
     """
     noisy_rewards = np.asarray(noisy_rewards, dtype=np.float64).reshape(-1)
     noisy, clean = road_progress(noisy_rewards), road_progress(clean_rewards)
     kept: list[tuple[int, int]] = []
     for start in range(0, len(noisy_rewards) - length + 1, length):
         stop = start + length
+        if allowed is not None and not allowed(start, stop):
+            continue
         ahead = min(stop + horizon, len(noisy_rewards))
         if (noisy_rewards[start:ahead] < OFF_PLAYFIELD).any() or not _faster(noisy, clean, start, stop, margin):
             continue
