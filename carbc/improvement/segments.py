@@ -76,7 +76,8 @@ def faster_segments(
         noisy_rewards: the exploring episode's rewards, ``[T]``.
         clean_rewards: the policy's own drive on the same seed, its rewards.
         length: the window, in steps.
-        margin: a window is kept when ``length <= (1 - margin) x`` the frames the clean drive needed.
+        margin: a window is kept when its frames (from the first step at its starting progress,
+            :func:`_faster`) are ``<= (1 - margin) x`` the frames the clean drive needed.
         horizon: the window and the ``horizon`` steps after it must both be that much faster (and
             stay on the playfield), so that a fast entry into a bend that ends off the road is not kept.
         allowed: ``allowed(start, stop)``, whether a window may be kept at all (None: every one).
