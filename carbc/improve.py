@@ -11,7 +11,9 @@ Cloning stops at its teacher; the env's reward does not. ``improve=self_imitatio
   (``data/segments_<i>/``, their executed actions the labels); the policy fine-tunes
   ``improve.steps_per_round`` steps from the previous round's weights on the parent's
   demonstrations plus every round's segments (validating on the demonstrations), with
-  the parent's own training config, and is scored on ``protocol``.
+  the parent's own training config, and is scored on ``protocol``; with ``improve.anchor``
+  the noise-free drives' steady stretches (``data/anchor_<i>/``, the round's only) train
+  beside them, so the policy keeps its driving where it drove well.
 
 Rounds stop at ``improve.rounds`` or before one would pass ``improve.budget_steps`` env
 steps. The run directory rebuilds its policy alone, like a training run's: ``round_<i>/``
@@ -38,7 +40,7 @@ import hydra
 import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from carbc.config import user_errors
@@ -59,7 +61,7 @@ from carbc.evaluation.protocols import (
 from carbc.files import write_json
 from carbc.improvement.exploration import NoisyRunSpec, noisy_window
 from carbc.improvement.ppo import collector_seed, make_collector, make_ppo, ppo_batches
-from carbc.improvement.segments import faster_segments, stalls
+from carbc.improvement.segments import faster_segments, stalls, steady_windows
 from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.policy import RunSpec, make_policy
@@ -72,11 +74,24 @@ RECORD = "improve.json"
 EXTENSIBLE = ("rounds", "budget_steps", "final")  # settings a resumed run may change: how long it goes, what it keeps
 
 
-def round_config(base: dict, improve, protocol: dict, workers, init_from: Path, segments: list[Path]) -> DictConfig:
-    """The parent run's training config as one round's fine-tuning: its data plus ``segments``, from ``init_from``."""
+def round_config(
+    base: dict, improve, protocol: dict, workers, init_from: Path, segments: list[Path], anchor: Path | None = None
+) -> DictConfig:
+    """The parent run's training config as one round's fine-tuning: its data plus ``segments``, from ``init_from``.
+
+    The parent's own stores (a parent that is itself an improvement round) keep their weights.
+    ``anchor``: the round's store of the learner's own steady driving (``improve.anchor``), of its weight.
+    """
     cfg = OmegaConf.create(base)
-    cfg.data.own_stores = [*(cfg.data.get("own_stores") or []), *(str(s) for s in segments)]
-    cfg.data.own_weight = improve.segment_weight
+    inherited = list(cfg.data.get("own_stores") or [])
+    weights = cfg.data.get("own_weight", 1.0)
+    weights = list(weights) if isinstance(weights, ListConfig) else [weights] * len(inherited)
+    stores = [*inherited, *(str(s) for s in segments)]
+    weights += [improve.segment_weight] * len(segments)
+    if anchor is not None:
+        stores, weights = [*stores, str(anchor)], [*weights, improve.anchor.weight]
+    cfg.data.own_stores = stores
+    cfg.data.own_weight = weights if len(set(weights)) > 1 else weights[0] if weights else improve.segment_weight
     cfg.train.steps = improve.steps_per_round
     cfg.train.init_from = str(init_from)
     cfg.train.interpolate = improve.interpolate
@@ -150,13 +165,15 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
     and with pulsed noise (``improve.noise.pulse``) only the windows a pulse drove are kept.
 
     Returns ``segments`` (store episodes, numbered from 0), ``env_steps``,
-    ``kept_steps``, ``drives`` (the exploring drives) and the two kinds' mean returns
-    (``policy_return``, ``noisy_return``: 0 when no stall was branched off).
+    ``kept_steps``, ``drives`` (the exploring drives), the two kinds' mean returns
+    (``policy_return``, ``noisy_return``: 0 when no stall was branched off) and ``anchor``:
+    with ``improve.anchor``, the noise-free drives' steady stretches
+    (:func:`~carbc.improvement.segments.steady_windows`) as store episodes, else ``[]``.
     """
     learner = str(learner)
-    own = run_episodes(
-        RunSpec(learner), seeds, improve.max_steps, workers, keep=("reward",), desc=f"round {index}: own"
-    )
+    anchor = improve.anchor
+    keep = TRACE if anchor else ("reward",)
+    own = run_episodes(RunSpec(learner), seeds, improve.max_steps, workers, keep=keep, desc=f"round {index}: own")
     own_drive = dict(zip(seeds, own, strict=True))
     noise = improve.noise.values()
     drives = exploring_drives(improve, {seed: e.trace["reward"] for seed, e in own_drive.items()})
@@ -174,25 +191,30 @@ def explore_round(learner: Path, improve, seeds: list[int], index: int, workers:
     )
     segments = []
     for drive, explored in zip(drives, noisy, strict=True):
-        trace = explored.trace
-        for start, stop in kept_windows(improve, drive, trace["reward"], own_drive[drive[0]].trace["reward"]):
-            segments.append(
-                episode_frames(
-                    trace["pixels"][start:stop],
-                    trace["action"][start:stop],
-                    trace["reward"][start:stop],
-                    len(segments),
-                )
-            )
+        windows = kept_windows(improve, drive, explored.trace["reward"], own_drive[drive[0]].trace["reward"])
+        segments += _stretches(explored.trace, windows, len(segments))
+    steady = []
+    for drive in own if anchor else []:
+        windows = steady_windows(drive.trace["reward"], improve.segment, anchor.slow, anchor.lead)
+        steady += _stretches(drive.trace, windows, len(steady))
     steps = sum(e.score.steps for e in own) + sum(e.score.steps for e in noisy)
     return {
         "segments": segments,
+        "anchor": steady,
         "env_steps": steps,
         "kept_steps": sum(len(s) for s in segments),
         "drives": len(noisy),
         "policy_return": sum(e.score.reward for e in own) / len(own),
         "noisy_return": sum(e.score.reward for e in noisy) / len(noisy) if noisy else 0.0,
     }
+
+
+def _stretches(trace: dict, windows: list[tuple[int, int]], first: int) -> list:
+    """Store episodes (numbered from ``first``) of a drive's ``trace`` (:data:`TRACE`) over ``windows``."""
+    return [
+        episode_frames(trace["pixels"][a:b], trace["action"][a:b], trace["reward"][a:b], first + i)
+        for i, (a, b) in enumerate(windows)
+    ]
 
 
 def _start(run_dir: Path, resume: bool, settings: dict) -> dict | None:
@@ -214,7 +236,8 @@ def _start(run_dir: Path, resume: bool, settings: dict) -> dict | None:
         )
     record["improve"] = settings
     done = len(record["rounds"])
-    for leftover in [*run_dir.glob("round_*"), *(run_dir / "data").glob("segments_*")]:
+    data = run_dir / "data"
+    for leftover in [*run_dir.glob("round_*"), *data.glob("segments_*"), *data.glob("anchor_*")]:
         if int(leftover.name.rpartition("_")[2]) >= done:
             shutil.rmtree(leftover)
     print(f"resuming {run_dir} after round {done - 1}")
@@ -299,8 +322,13 @@ def _self_imitation_rounds(improve, base, parent, protocol, workers, run_dir, re
         if explored["segments"]:
             info = {"source": "self_imitation", "round": index, "learner": str(learner), "max_steps": improve.max_steps}
             stores.append(DemoStore.write(run_dir / "data" / f"segments_{index}", explored["segments"], info=info).path)
+        anchor = None  # only this round's: the driving of the learner it fine-tunes
+        if explored["anchor"]:
+            info = {"source": "self_imitation_anchor", "round": index, "learner": str(learner)}
+            anchor = DemoStore.write(run_dir / "data" / f"anchor_{index}", explored["anchor"], info=info).path
         init = learner / CHECKPOINT if learner.is_dir() else learner
-        summary = run_training(round_config(base, improve, protocol, workers, init, stores), run_dir / f"round_{index}")
+        cfg = round_config(base, improve, protocol, workers, init, stores, anchor)
+        summary = run_training(cfg, run_dir / f"round_{index}")
         print(
             f"round {index}: kept {explored['kept_steps']} steps of faster driving; "
             f"own return {explored['policy_return']:.1f}, exploring {explored['noisy_return']:.1f}"
@@ -310,6 +338,7 @@ def _self_imitation_rounds(improve, base, parent, protocol, workers, run_dir, re
             "score": summary["score"],
             "env_steps": explored["env_steps"] + validation_steps,
             "segment_steps": explored["kept_steps"],
+            "anchor_steps": sum(len(e) for e in explored["anchor"]),
             "exploring_drives": explored["drives"],
             "policy_return": explored["policy_return"],
             "noisy_return": explored["noisy_return"],

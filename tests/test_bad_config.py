@@ -243,6 +243,12 @@ def test_collect_refuses_a_bad_config_on_the_command_line(tmp_path):
         ("train", ["data.own_stores=[3]"], "data.own_stores[0]=3 must be a store's path"),
         (
             "train",
+            ["data.own_stores=[a,b]", "data.own_weight=[1.0]"],
+            "data.own_weight=[1.0] must hold one weight per own store (data.own_stores names 2), or be one number",
+        ),
+        ("train", ["data.own_stores=[a]", "data.own_weight=[-2]"], "data.own_weight[0]=-2 must be a number > 0"),
+        (
+            "train",
             ["env.color=sepia"],
             "env.color='sepia' is not one of rgb, gray; pick env.color=rgb or env.color=gray",
         ),
@@ -283,6 +289,16 @@ def test_collect_refuses_a_bad_config_on_the_command_line(tmp_path):
             "improve",
             ["run_dir=x", "improve.branch={lead:40,length:200,stalls:2,slow:0.5,far:1}"],
             "unknown improve.branch option(s) ['far']",
+        ),
+        (
+            "improve",
+            ["run_dir=x", "improve.anchor={weight:0,slow:0.5,lead:1}"],
+            "improve.anchor.weight=0 must be a number > 0",
+        ),
+        (
+            "improve",
+            ["run_dir=x", "improve.anchor={weight:1,slow:0.5}"],
+            "improve.anchor has no lead; give improve.anchor.lead=",
         ),
         ("improve", ["run_dir=x", "improve.final=first"], "improve.final='first' is not one of best"),
         ("improve", ["run_dir=x", "improve=ppo", "improve.collector=mpi"], "improve.collector='mpi' is not one of"),

@@ -21,10 +21,10 @@ from carbc.config import compose_config
 from carbc.config.schema import validate_group
 from carbc.demos.store import DemoStore
 from carbc.evaluation.episodes import ExpertSpec, run_episode
-from carbc.improve import explore_round, exploring_drives, kept_windows, noise_seed
+from carbc.improve import explore_round, exploring_drives, kept_windows, noise_seed, round_config
 from carbc.improvement.exploration import ExplorationNoise, NoisyRunSpec, noisy_step, noisy_window
 from carbc.improvement.ppo import make_collector, make_ppo, ppo_batches
-from carbc.improvement.segments import faster_segments, road_progress, stalls, steps_to_cover
+from carbc.improvement.segments import faster_segments, road_progress, stalls, steady_windows, steps_to_cover
 from carbc.learning.buffers import make_training_data
 from carbc.learning.checkpoints import CHECKPOINT, read_checkpoint
 from carbc.learning.policy import RunSpec, load_driver, make_policy
@@ -269,6 +269,50 @@ def test_stalls_are_where_a_drive_falls_below_its_usual_pace():
     assert stalls(pace, 50, 0.5, 3) == [150, 350]
     assert stalls(np.full(400, 0.9), 50, 0.5, 3) == []
     assert stalls(pace[:90], 50, 0.5, 3) == []  # one whole window: no pace to fall below
+
+
+def test_steady_windows_are_the_drives_usual_pace_with_no_stall_soon_after():
+    pace = np.full(400, 0.9)
+    pace[160:230] = -0.1  # off the road from step 160 to 230 (windows 150-200 and 200-250 earn 10 and 20)
+    pace[330:] = -0.1  # and from 330 on
+    assert steady_windows(pace, 50, 0.5, 0) == [(0, 150), (200, 350)]  # the mean 30.6: 20 is steady, 10 not
+    assert steady_windows(pace, 50, 0.5, 1) == [(0, 100), (200, 300)]  # nor the window before each stall
+    assert steady_windows(np.full(400, 0.9), 50, 0.5, 1) == [(0, 350)]  # the last: what came after is unknown
+    crash = np.full(400, 0.9)
+    crash[-1] = -100.0  # off the playfield at the end
+    assert steady_windows(crash, 50, 0.5, 1) == [(0, 300)]
+    assert steady_windows(pace[:40], 50, 0.5, 0) == []  # no whole window
+
+
+def test_an_anchored_round_trains_on_the_learners_own_steady_driving_as_driven(learner_run, tmp_path):
+    """``improve.anchor``: the noise-free drive's steady stretches, its own frames and actions, of their own weight."""
+    anchor = "improve.anchor={weight:0.5,slow:0.5,lead:1}"
+    improve = validate_group("improve", compose_config("improve", [*TINY_IMPROVE, anchor]).improve)
+    seed = 700200
+    own = run_episode((RunSpec(str(learner_run)), seed, 80, ("pixels", "action", "reward")))
+    windows = steady_windows(own.trace["reward"], 10, 0.5, 1)
+    assert windows and sum(b - a for a, b in windows) < 80, "the tiny learner's drive has no stall to leave out"
+    explored = explore_round(learner_run, improve, [seed], 1, 1)
+    assert [len(e) for e in explored["anchor"]] == [b - a for a, b in windows]
+    for (a, b), episode in zip(windows, explored["anchor"], strict=True):
+        assert torch.equal(episode["action"], torch.as_tensor(own.trace["action"][a:b]))
+        assert torch.equal(episode["pixels"], torch.as_tensor(own.trace["pixels"][a:b]))
+    assert explored["segments"], "the tiny learner kept no faster stretch"
+    kept = DemoStore.write(tmp_path / "segments_1", explored["segments"]).path
+    steady = DemoStore.write(tmp_path / "anchor_1", explored["anchor"]).path
+    base = read_checkpoint(learner_run)["config"]
+    cfg = round_config(base, improve, {"name": "tiny"}, 1, learner_run / CHECKPOINT, [kept], steady)
+    assert list(cfg.data.own_stores) == [str(kept), str(steady)]
+    assert list(cfg.data.own_weight) == [TINY_WEIGHT, 0.5]
+    assert round_config(base, improve, {}, 1, learner_run / CHECKPOINT, [kept]).data.own_weight == TINY_WEIGHT
+    stores = [DemoStore.load(base["data"]["store"]), DemoStore.load(kept), DemoStore.load(steady)]
+    data = make_training_data(cfg, stores, make_policy(cfg), torch.Generator().manual_seed(0))
+    rows = data.buffer.storage[:]  # each row's frame: the demonstrations', then the kept ones', then the anchor's
+    taught, first_anchor = len(stores[0]), len(stores[0]) + len(stores[1])
+    own = rows["source"] >= taught
+    assert torch.all(rows["sample_weight"][own & (rows["source"] < first_anchor)] == TINY_WEIGHT)
+    assert torch.all(rows["sample_weight"][rows["source"] >= first_anchor] == 0.5)
+    assert int((rows["source"] >= first_anchor).sum()) >= len(stores[2])  # every anchor frame trains
 
 
 def test_a_branch_drives_as_the_noise_free_drive_until_shortly_before_its_stall(learner_run):

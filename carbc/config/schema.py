@@ -510,14 +510,13 @@ class DataConfig(Group):
     keys: Any = None  # a person's keys as labels (KeysConfig); absent in runs from before the option
     extra_weight: float = 1.0  # each frame of the extra stores weighs this much in the loss; absent in older runs
     own_stores: list = field(default_factory=list)  # the policy's own driving (make improve); absent in older runs
-    own_weight: float = 1.0  # each frame of the own stores weighs this much in the loss
+    own_weight: Any = 1.0  # each frame of the own stores weighs this much in the loss (a list: one per own store)
 
     def check(self) -> None:
         text(self.at("store"), self.store, optional=True, what="a store's path")
         requirement = "a number > 0 (1: the extra stores' frames weigh as much as the store's)"
         self.set("extra_weight", number(self.at("extra_weight"), self.extra_weight, above=0, requirement=requirement))
-        requirement = "a number > 0 (1: the own stores' frames weigh as much as the demonstrations')"
-        self.set("own_weight", number(self.at("own_weight"), self.own_weight, above=0, requirement=requirement))
+        self.set("own_weight", self._own_weights())
         self.set("keys", KeysConfig.from_mapping(self.keys or {}, self.at("keys")))
         whole_number(self.at("episodes"), self.episodes, 1)
         whole_number(self.at("first_seed"), self.first_seed, 0)
@@ -533,6 +532,22 @@ class DataConfig(Group):
         number(self.at("val_tail"), self.val_tail, above=0, below=1, requirement=requirement)
         choice(self.at("balance"), self.balance, BALANCE_MODES)
         flag(self.at("image_cache"), self.image_cache)
+
+    def _own_weights(self) -> float | list[float]:
+        """``own_weight``: one number > 0 for every own store, or a list of them, one per own store."""
+        requirement = "a number > 0 (1: the own stores' frames weigh as much as the demonstrations')"
+        if not isinstance(self.own_weight, list | tuple | ListConfig):
+            return number(self.at("own_weight"), self.own_weight, above=0, requirement=requirement)
+        weights = _list(self.at("own_weight"), self.own_weight)
+        stores = len(_list(self.at("own_stores"), self.own_stores))
+        if len(weights) != stores:
+            raise ConfigError(
+                f"{self.at('own_weight')}={weights} must hold one weight per own store ({self.at('own_stores')} "
+                f"names {stores}), or be one number for all"
+            )
+        return [
+            number(f"{self.at('own_weight')}[{i}]", w, above=0, requirement=requirement) for i, w in enumerate(weights)
+        ]
 
 
 @dataclass(frozen=True)
@@ -789,6 +804,22 @@ class BranchConfig(Group):
 
 
 @dataclass(frozen=True)
+class AnchorConfig(Group):
+    """``improve.anchor``: the noise-free drives' steady stretches, trained on as driven beside the kept ones."""
+
+    GROUP = "improve.anchor"
+    STRICT = True
+    weight: float  # each of their frames' weight in the loss
+    slow: float  # a window below this share of the drive's mean window's tiles is not steady
+    lead: int  # ... nor are the this many windows before it
+
+    def check(self) -> None:
+        self.set("weight", number(self.at("weight"), self.weight, above=0))
+        self.set("slow", number(self.at("slow"), self.slow, minimum=0, maximum=1))
+        whole_number(self.at("lead"), self.lead, 0)
+
+
+@dataclass(frozen=True)
 class ImproveConfig(Group):
     """``improve`` (``conf/improve/``): how ``python -m carbc.improve`` improves a run, what every method shares.
 
@@ -827,12 +858,15 @@ class SelfImitationConfig(ImproveConfig):
     lr: float | None
     interpolate: float = 1.0
     branch: Any = None
+    anchor: Any = None
 
     def check(self) -> None:
         super().check()
         whole_number(self.at("horizon"), self.horizon, 0)
         if self.branch is not None:
             self.set("branch", BranchConfig.from_mapping(self.branch, self.at("branch")))
+        if self.anchor is not None:
+            self.set("anchor", AnchorConfig.from_mapping(self.anchor, self.at("anchor")))
         self.set("interpolate", change_share(self.at("interpolate"), self.interpolate))
         self.set("segment_weight", number(self.at("segment_weight"), self.segment_weight, above=0))
         whole_number(self.at("episodes"), self.episodes, 1)

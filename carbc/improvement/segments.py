@@ -17,7 +17,9 @@ consecutive kept windows are merged into one segment.
 
 :func:`stalls` finds where the noise-free drive itself goes wrong (a window of road it
 covers far slower than its usual pace: off on the grass, spun, stopped), the places an
-exploring drive that branches off it shortly before is most likely to beat it.
+exploring drive that branches off it shortly before is most likely to beat it;
+:func:`steady_windows` the stretches where it drives at its usual pace with no stall soon after,
+the driving a round keeps as it is (``improve.anchor``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import math
 
 import numpy as np
 
-__all__ = ["FRAME_COST", "faster_segments", "road_progress", "stalls", "steps_to_cover"]
+__all__ = ["FRAME_COST", "faster_segments", "road_progress", "stalls", "steady_windows", "steps_to_cover"]
 
 FRAME_COST = 0.1  # CarRacing's reward per frame without a new tile: -0.1
 OFF_PLAYFIELD = -50.0  # a step's reward below this is the -100 of leaving the playfield
@@ -67,6 +69,14 @@ def _faster(noisy: np.ndarray, clean: np.ndarray, start: int, stop: int, margin:
     return math.isfinite(needed) and took <= (1.0 - margin) * needed
 
 
+def _append_merged(kept: list[tuple[int, int]], start: int, stop: int) -> None:
+    """Append window ``start .. stop`` to ``kept``, merged into the last stretch when it continues it."""
+    if kept and kept[-1][1] == start:
+        kept[-1] = (kept[-1][0], stop)
+    else:
+        kept.append((start, stop))
+
+
 def faster_segments(
     noisy_rewards, clean_rewards, length: int, margin: float, horizon: int = 0, allowed=None
 ) -> list[tuple[int, int]]:
@@ -93,11 +103,15 @@ def faster_segments(
         if (noisy_rewards[start:ahead] < OFF_PLAYFIELD).any() or not _faster(noisy, clean, start, stop, margin):
             continue
         if ahead == stop or _faster(noisy, clean, start, ahead, margin):
-            if kept and kept[-1][1] == start:
-                kept[-1] = (kept[-1][0], stop)
-            else:
-                kept.append((start, stop))
+            _append_merged(kept, start, stop)
     return kept
+
+
+def _window_earnings(rewards, length: int) -> np.ndarray:
+    """The tile reward each whole window of ``length`` steps earned, ``[T // length]``."""
+    progress = road_progress(rewards)
+    whole = (len(progress) - 1) // length
+    return np.diff(progress[: whole * length + 1 : length])
 
 
 def stalls(rewards, length: int, slow: float, count: int) -> list[int]:
@@ -108,11 +122,33 @@ def stalls(rewards, length: int, slow: float, count: int) -> list[int]:
     partial one and a drive too short for two whole windows are not judged). A stall is a
     run of stalling windows; its first step is the start of its first window.
     """
-    progress = road_progress(rewards)
-    whole = (len(progress) - 1) // length
-    if whole < 2:
+    earned = _window_earnings(rewards, length)
+    if len(earned) < 2:
         return []
-    earned = np.diff(progress[: whole * length + 1 : length])
     threshold = slow * float(earned.mean())
-    starts = [k * length for k in range(1, whole) if earned[k] < threshold <= earned[k - 1]]
+    starts = [k * length for k in range(1, len(earned)) if earned[k] < threshold <= earned[k - 1]]
     return starts[:count]
+
+
+def steady_windows(rewards, length: int, slow: float, lead: int) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: the stretches of a drive at its usual pace, no stall within ``lead`` windows after.
+
+    A whole window of ``length`` steps is steady when it earns at least ``slow`` x the drive's
+    mean window's tile reward (:func:`stalls`' rule, the standing start judged too) and so do the
+    ``lead`` windows after it; a window followed by the drive leaving the playfield, or by the
+    drive's end with fewer than ``lead`` whole windows left, is not (how it went on is unknown).
+    Consecutive steady windows are merged.
+    """
+    rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+    earned = _window_earnings(rewards, length)
+    if len(earned) == 0:
+        return []
+    good = earned >= slow * float(earned.mean())
+    if (rewards < OFF_PLAYFIELD).any():
+        good[min(len(good), int(np.argmax(rewards < OFF_PLAYFIELD)) // length) :] = False
+    kept: list[tuple[int, int]] = []
+    for k in range(len(good) - lead):
+        if good[k : k + lead + 1].all():
+            start, stop = k * length, (k + 1) * length
+            _append_merged(kept, start, stop)
+    return kept

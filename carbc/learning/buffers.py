@@ -18,7 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
-from omegaconf import OmegaConf
+from omegaconf import ListConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.data import (
     LazyTensorStorage,
@@ -222,10 +222,13 @@ def _taught_frames(cfg, stores: Sequence[DemoStore]) -> tuple[TensorDict, list[i
     return frames, train_eps, val_eps
 
 
-def _own_frames(stores: Sequence[DemoStore], weight: float) -> TensorDict:
-    """The own stores' frames (no images), each of ``weight`` in the loss."""
+def _own_frames(stores: Sequence[DemoStore], weight) -> TensorDict:
+    """The own stores' frames (no images), each of ``weight`` in the loss (a list: each store's own)."""
+    weights = list(weight) if isinstance(weight, Sequence | ListConfig) else [weight] * len(stores)
     frames = concat_episodes([store.frames.exclude("pixels") for store in stores])
-    frames["sample_weight"] = torch.full((len(frames),), weight)
+    frames["sample_weight"] = torch.cat(
+        [torch.full((len(store),), float(w)) for store, w in zip(stores, weights, strict=True)]
+    )
     return frames
 
 
@@ -243,7 +246,7 @@ def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torc
         first = int(frames["episode"].max()) + 1
         if "sample_weight" not in frames.keys():
             frames["sample_weight"] = torch.ones(len(frames))
-        frames = concat_episodes([frames, _own_frames(stores[len(taught) :], float(cfg.data.own_weight))])
+        frames = concat_episodes([frames, _own_frames(stores[len(taught) :], cfg.data.own_weight)])
         train_eps += list(range(first, int(frames["episode"].max()) + 1))
     pixels = PixelTable([store.frames["pixels"] for store in stores])  # stays memory-mapped
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)

@@ -20,6 +20,10 @@ branch: null            # exploring drives from each track's first step; or bran
 #   {lead: 40, length: 200, stalls: 2, slow: 0.5}: the noise starts `lead` steps before each of the drive's
 #   first `stalls` stalls (50-step windows earning below `slow` x its mean window's tiles: off the road,
 #   spun, stopped), `tries` branches each, each `length` steps long (carbc.improvement.segments.stalls)
+anchor: null            # or {weight: 1.0, slow: 0.5, lead: 1}: the noise-free drives' steady stretches (their windows
+#   earning >= `slow` x the drive's mean window's tiles, and the `lead` windows after each too) train as driven, each
+#   frame of `weight`, so the kept windows change the policy where it went wrong and not elsewhere
+#   (carbc.improvement.segments.steady_windows; the round's own drives only)
 segment: 50             # window of steps judged at a time (carbc.improvement.segments)
 margin: 0.03            # a window is kept when the policy's own drive needed >= 1 / (1 - margin) x its frames for that road
 horizon: 50             # ... and for the window plus the steps after it (a fast entry that ends on the grass is dropped)
