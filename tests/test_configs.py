@@ -134,6 +134,21 @@ def test_history_recipes_are_the_measured_overrides(experiment, measured):
     assert recipe["task_name"] == experiment and default == {**recipe, "task_name": default["task_name"]}
 
 
+def test_the_person_improvement_recipe_is_the_measured_overrides():
+    """``improve=from_person`` is self-imitation with the overrides its experiments/README.md rows name."""
+    measured = [
+        "improve.branch={lead:40,length:200,stalls:2,slow:0.5}",
+        "improve.tries=3",
+        "improve.noise.steer=0.1",
+        "improve.noise.pedal=0.15",
+        "improve.noise.press_on=false",
+        "improve.anchor={weight:1.0,slow:0.5,lead:1}",
+    ]
+    recipe = OmegaConf.to_container(compose_config("improve", ["improve=from_person"]), resolve=True)
+    assert recipe == OmegaConf.to_container(compose_config("improve", measured), resolve=True)
+    assert recipe["improve"]["method"] == "self_imitation"
+
+
 @pytest.mark.parametrize(
     "overrides",
     [
