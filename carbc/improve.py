@@ -40,7 +40,7 @@ import hydra
 import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from carbc.config import user_errors
@@ -62,7 +62,7 @@ from carbc.files import write_json
 from carbc.improvement.exploration import NoisyRunSpec, noisy_window
 from carbc.improvement.ppo import collector_seed, make_collector, make_ppo, ppo_batches
 from carbc.improvement.segments import faster_segments, stalls, steady_windows
-from carbc.learning.buffers import make_training_data
+from carbc.learning.buffers import make_training_data, own_weights
 from carbc.learning.checkpoints import CHECKPOINT, CheckpointError, read_checkpoint, save_checkpoint
 from carbc.learning.policy import RunSpec, make_policy
 from carbc.sim.workers import map_episodes, worker_count
@@ -83,15 +83,13 @@ def round_config(
     ``anchor``: the round's store of the learner's own steady driving (``improve.anchor``), of its weight.
     """
     cfg = OmegaConf.create(base)
-    inherited = list(cfg.data.get("own_stores") or [])
-    weights = cfg.data.get("own_weight", 1.0)
-    weights = list(weights) if isinstance(weights, ListConfig) else [weights] * len(inherited)
-    stores = [*inherited, *(str(s) for s in segments)]
-    weights += [improve.segment_weight] * len(segments)
+    stores = [*(cfg.data.get("own_stores") or []), *(str(s) for s in segments)]
+    weights = [*own_weights(cfg.data), *[improve.segment_weight] * len(segments)]
     if anchor is not None:
         stores, weights = [*stores, str(anchor)], [*weights, improve.anchor.weight]
     cfg.data.own_stores = stores
-    cfg.data.own_weight = weights if len(set(weights)) > 1 else weights[0] if weights else improve.segment_weight
+    # one number when every store weighs the same (as every round did before the anchor)
+    cfg.data.own_weight = weights if len(set(weights)) > 1 else (weights or [improve.segment_weight])[0]
     cfg.train.steps = improve.steps_per_round
     cfg.train.init_from = str(init_from)
     cfg.train.interpolate = improve.interpolate

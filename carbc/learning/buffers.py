@@ -18,7 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
-from omegaconf import ListConfig, OmegaConf
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import (
     LazyTensorStorage,
@@ -37,7 +37,7 @@ from carbc.learning.rows import build_rows, keyframe_weights, trajectories
 from carbc.learning.samplers import WeightedSampler
 from carbc.learning.splits import split_episodes, split_tails
 
-__all__ = ["TrainingData", "Validation", "configured_buffer", "make_buffer", "make_training_data"]
+__all__ = ["TrainingData", "Validation", "configured_buffer", "make_buffer", "make_training_data", "own_weights"]
 
 
 def make_buffer(
@@ -222,13 +222,18 @@ def _taught_frames(cfg, stores: Sequence[DemoStore]) -> tuple[TensorDict, list[i
     return frames, train_eps, val_eps
 
 
-def _own_frames(stores: Sequence[DemoStore], weight) -> TensorDict:
-    """The own stores' frames (no images), each of ``weight`` in the loss (a list: each store's own)."""
-    weights = list(weight) if isinstance(weight, Sequence | ListConfig) else [weight] * len(stores)
+def own_weights(data) -> list[float]:
+    """Each own store's loss weight, in ``data.own_stores``' order (``data.own_weight``: one for all, or a list)."""
+    weight = data.get("own_weight", 1.0)
+    if isinstance(weight, Sequence):
+        return [float(w) for w in weight]
+    return [float(weight)] * len(data.get("own_stores") or [])
+
+
+def _own_frames(stores: Sequence[DemoStore], weights: Sequence[float]) -> TensorDict:
+    """The own stores' frames (no images), each store's of its weight in the loss."""
     frames = concat_episodes([store.frames.exclude("pixels") for store in stores])
-    frames["sample_weight"] = torch.cat(
-        [torch.full((len(store),), float(w)) for store, w in zip(stores, weights, strict=True)]
-    )
+    frames["sample_weight"] = torch.cat([torch.full((len(s),), w) for s, w in zip(stores, weights, strict=True)])
     return frames
 
 
@@ -246,7 +251,7 @@ def make_training_data(cfg, stores: Sequence[DemoStore], policy, generator: torc
         first = int(frames["episode"].max()) + 1
         if "sample_weight" not in frames.keys():
             frames["sample_weight"] = torch.ones(len(frames))
-        frames = concat_episodes([frames, _own_frames(stores[len(taught) :], cfg.data.own_weight)])
+        frames = concat_episodes([frames, _own_frames(stores[len(taught) :], own_weights(cfg.data))])
         train_eps += list(range(first, int(frames["episode"].max()) + 1))
     pixels = PixelTable([store.frames["pixels"] for store in stores])  # stays memory-mapped
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
