@@ -53,8 +53,8 @@ demos: $(STAMP) ## Record expert demonstrations into experiments/demos/<name>/ (
 test: $(STAMP) ## Run the default test suite (minutes; excludes the tests marked `slow`)
 	$(PY) -m pytest $(ARGS)
 
-test-slow: $(STAMP) ## Run every test, the slow ones included
-	$(PY) -m pytest -m "slow or not slow" $(ARGS)
+test-slow: $(STAMP) ## Run the tests marked `slow` (the ones `make test` leaves out)
+	$(PY) -m pytest -m slow $(ARGS)
 
 lint: $(STAMP) ## ruff: lint rules and the format check (configured in pyproject.toml)
 	$(VENV)/bin/ruff check carbc tests
