@@ -44,7 +44,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from carbc.config import user_errors
-from carbc.config.schema import validate_command
+from carbc.config.schema import ConfigError, improve_settings, validate_command
 from carbc.demos.collection import training_stores
 from carbc.demos.store import DemoDataError, DemoStore, episode_frames
 from carbc.evaluation.episodes import run_episode, run_episodes
@@ -226,8 +226,15 @@ def _start(run_dir: Path, resume: bool, settings: dict) -> dict | None:
             print(f"resume=true: {run_dir} has no {RECORD} yet, so the improvement starts at round 0")
         return None
     record = json.loads(file.read_text())
-    started = {k: v for k, v in (record.get("improve") or {}).items() if k not in EXTENSIBLE}
-    if started != {k: v for k, v in settings.items() if k not in EXTENSIBLE}:
+    try:  # a setting added since the run started is at its default there
+        started = improve_settings(record.get("improve") or {})
+    except ConfigError as error:
+        raise ValueError(
+            f"{file} records improve settings this carbc cannot read ({error}); its rounds cannot be resumed: "
+            f"give another hydra.run.dir"
+        ) from error
+    now = improve_settings(settings)
+    if started.keys() != now.keys() or any(started[k] != now[k] for k in now.keys() - set(EXTENSIBLE)):
         raise ValueError(
             f"{file} was started with other improve settings ({record.get('improve')}); resume with the overrides "
             f"that started it (improve.rounds, budget_steps and final may change), or give another hydra.run.dir"

@@ -578,6 +578,22 @@ def test_a_resumed_run_may_change_how_long_it_goes_not_how_it_improves(improved,
         "improve.margin=0.5",
     )
     assert other.returncode == 2 and "was started with other improve settings" in other.stderr
+    # a run recorded before some settings existed resumes: it had their defaults
+    file = run_dir / "improve.json"
+    record = json.loads(file.read_text())
+    for key in ("interpolate", "branch", "anchor"):
+        del record["improve"][key]
+    del record["improve"]["noise"]["pulse"], record["improve"]["noise"]["pause"]
+    file.write_text(json.dumps(record))
+    changed = _improve(Path(record["parent"]), run_dir, "resume=true", "improve.noise.pause=5")
+    assert changed.returncode == 2 and "was started with other improve settings" in changed.stderr
+    del record["improve"]["tries"]  # a setting with no default: the record cannot be read
+    file.write_text(json.dumps(record))
+    unreadable = _improve(Path(record["parent"]), run_dir, "resume=true")
+    assert unreadable.returncode == 2 and "has no tries" in unreadable.stderr
+    assert "cannot be resumed" in unreadable.stderr
+    record["improve"]["tries"] = 1
+    file.write_text(json.dumps(record))
     shorter = _improve(
         Path(json.loads((improved / "improve.json").read_text())["parent"]),
         run_dir,

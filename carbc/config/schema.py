@@ -68,6 +68,8 @@ __all__ = [
     "VideoConfig",
     "choice",
     "flag",
+    "improve_config",
+    "improve_settings",
     "number",
     "validate_command",
     "validate_group",
@@ -944,6 +946,19 @@ def improve_config(mapping, key: str = "improve") -> ImproveConfig:
     method = _plain(mapping, key).get("method")
     choice(f"{key}.method", method, tuple(IMPROVE_METHODS))
     return IMPROVE_METHODS[method].from_mapping(mapping, key)
+
+
+def improve_settings(mapping, key: str = "improve") -> dict:
+    """The ``improve`` group as checked plain values, each setting it lacks at its default.
+
+    Two runs' settings compare by these: a run recorded before a setting existed had that
+    setting's default (every setting is added with the default that keeps the old behaviour).
+    """
+
+    def plain(group: Group) -> dict:
+        return {k: plain(v) if isinstance(v, Group) else v for k, v in group.values().items()}
+
+    return plain(improve_config(mapping, key))
 
 
 @dataclass(frozen=True)
