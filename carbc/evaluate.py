@@ -11,7 +11,9 @@ runs two protocols (``conf/protocol/``):
 
 Every report also holds the scripted expert's score on the same seeds and the
 policy ÷ expert ratio (``compare_expert``); expert scores are cached under
-``paths.expert_cache`` keyed by expert config, seeds and steps. Results go to
+``paths.expert_cache`` keyed by expert config, seeds and steps, a trained run's under
+``paths.score_cache`` keyed by its checkpoint (:func:`~carbc.evaluation.protocols.cached_evaluation`:
+a protocol whose traces no plot needs is not driven again). Results go to
 ``eval/<protocol>.json`` and ``eval/<protocol>.csv`` (per seed) in the run directory
 (this command's Hydra directory for ``policy=expert``), plots to ``plots/`` and
 videos of chosen episodes (default: best and worst of the first protocol) to ``videos/``.
@@ -31,7 +33,14 @@ from omegaconf import DictConfig, OmegaConf
 from carbc.config import user_errors
 from carbc.config.schema import validate_command
 from carbc.evaluation.episodes import DriverSpec, EpisodeScore, EvaluationError, ExpertSpec, print_scores
-from carbc.evaluation.protocols import evaluate_protocol, expert_reference, protocol_seeds, write_report
+from carbc.evaluation.protocols import (
+    cached_evaluation,
+    evaluate_protocol,
+    expert_reference,
+    protocol_seeds,
+    remember_evaluation,
+    write_report,
+)
 from carbc.learning.checkpoints import CheckpointError
 from carbc.learning.policy import RunSpec, load_policy
 from carbc.sim.workers import worker_count
@@ -157,13 +166,21 @@ def run(cfg: DictConfig) -> list[dict]:
         if cfg.compare_expert and driver.kind == "run":
             reference = expert_reference(protocol, env_cfg, driver.expert, workers, Path(cfg.paths.expert_cache))
         keep = ("action", "scores", "expert_action") if k == 0 and driver.kind == "run" and cfg.plots else ()
-        report, episodes = evaluate_protocol(driver, protocol, workers, reference, keep=keep)
+        if driver.kind == "run" and not keep:  # a score alone: the cache has it when this checkpoint drove these seeds
+            report, cached = cached_evaluation(driver, protocol, workers, Path(cfg.paths.score_cache), reference)
+            episodes = []  # no traces: none are asked for
+            if cached:
+                print(f"{protocol['name']}: the run's scores from the cache (the same checkpoint, torch and CPU)")
+        else:
+            report, episodes = evaluate_protocol(driver, protocol, workers, reference, keep=keep)
+            if driver.kind == "run":
+                remember_evaluation(driver, protocol, report, Path(cfg.paths.score_cache))
         if driver.kind == "expert" and cfg.compare_expert:  # the expert is its own reference
             report["expert"], report["ratio"] = {"summary": report["summary"]}, 1.0
         if k == 0:
+            scores = [EpisodeScore(**e) for e in report["episodes"]]
             print_scores(
-                [EpisodeScore(**e) for e in report["episodes"]],
-                f"{protocol['name']}, {len(episodes)} seeds, {protocol['max_steps']} steps, policy={driver.kind}",
+                scores, f"{protocol['name']}, {len(scores)} seeds, {protocol['max_steps']} steps, policy={driver.kind}"
             )
             traces = [e.trace for e in episodes]
         print_summary(report)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ import pytest
 from carbc.config import compose_config, group_dict
 from carbc.evaluate import run
 from carbc.evaluation.protocols import expert_reference, gain_text, paired_gain, protocol_seeds
+from carbc.learning.checkpoints import CHECKPOINT, read_checkpoint, save_checkpoint
 from tests.tiny import train_tiny
 
 SUMMARY_KEYS = {"mean", "std", "min", "median", "max", "lap_share", "grass_share", "episodes", "steps"}
@@ -115,6 +117,31 @@ def test_command_line_end_to_end(end_to_end):
     for name in expected:
         data = (run_dir / "videos" / name).read_bytes()
         assert data[:4] == b"GIF8" and len(data) > 1000
+
+
+def test_a_second_evaluation_of_the_same_checkpoint_takes_its_scores_from_the_cache(end_to_end, tmp_path):
+    """The first call kept both protocols' scores (the one driven for its plots too); a score alone drives nothing."""
+    root, run_dir = end_to_end["root"], end_to_end["run"]
+    assert end_to_end["done"].returncode == 0
+    assert len(list((root / "experiments" / "run_scores").glob("*.json"))) == 2
+    first = {name: json.loads((run_dir / "eval" / f"{name}.json").read_text()) for name in ("val", "benchmark")}
+    scores_only = [*E2E, f"paths.root_dir='{root}'", "plots=false", "video.episodes=[]"]
+    again = _evaluate("policy=run", f"run_dir='{run_dir}'", *scores_only, cwd=root)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "run episodes" not in again.stderr and "expert reference" not in again.stderr
+    assert "val: the run's scores from the cache" in again.stdout and "benchmark: the run's scores" in again.stdout
+    for name, report in first.items():
+        assert json.loads((run_dir / "eval" / f"{name}.json").read_text()) == report  # the expert beside it too
+    # another checkpoint is another key: a copy of the run with changed weights drives again
+    other = tmp_path / "other"
+    shutil.copytree(run_dir, other)
+    checkpoint = read_checkpoint(other)
+    key = next(k for k, v in checkpoint["network"].items() if v.is_floating_point())
+    checkpoint["network"][key] = checkpoint["network"][key] + 1e-3
+    save_checkpoint(other / CHECKPOINT, checkpoint)
+    moved = _evaluate("policy=run", f"run_dir='{other}'", *scores_only, cwd=root)
+    assert moved.returncode == 0, moved.stderr[-3000:]
+    assert "run episodes (val)" in moved.stderr and "from the cache" not in moved.stdout
 
 
 @pytest.mark.slow

@@ -37,6 +37,7 @@ __all__ = [
     "final_round",
     "gain_text",
     "paired_gain",
+    "protocol_report",
     "protocol_seeds",
     "remember_evaluation",
     "round_gain",
@@ -103,7 +104,13 @@ def evaluate_protocol(
         desc=f"{driver.kind} episodes ({protocol['name']})",
         also_at=protocol.get("also_at") or (),
     )
-    scores = [e.score for e in episodes]
+    return protocol_report(driver, protocol, [e.score for e in episodes], reference), episodes
+
+
+def protocol_report(
+    driver: DriverSpec, protocol: dict, scores: list[EpisodeScore], reference: list[EpisodeScore] | None = None
+) -> dict:
+    """The report of ``driver``'s ``scores`` on ``protocol``, beside the expert's ``reference`` (None: none)."""
     expert = None
     if reference is not None:
         for s, r in zip(scores, reference, strict=True):
@@ -111,7 +118,7 @@ def evaluate_protocol(
         expert = {"summary": summarise(reference)}
     summary = summarise(scores)
     ratio = summary["mean"] / expert["summary"]["mean"] if expert and expert["summary"]["mean"] else None
-    report = {
+    return {
         "protocol": protocol,
         "policy": driver.kind,
         "run_dir": driver.run_dir,
@@ -120,7 +127,6 @@ def evaluate_protocol(
         "ratio": ratio,
         "episodes": [asdict(s) for s in scores],
     }
-    return report, episodes
 
 
 def checkpoint_identity(file: Path) -> dict:
@@ -129,10 +135,17 @@ def checkpoint_identity(file: Path) -> dict:
     return {"checkpoint": digest, "torch": torch.__version__, "cpu": torch.backends.cpu.get_cpu_capability()}
 
 
-def cached_evaluation(driver: DriverSpec, protocol: dict, workers: int, cache_dir: Path) -> tuple[dict, bool]:
+def cached_evaluation(
+    driver: DriverSpec,
+    protocol: dict,
+    workers: int,
+    cache_dir: Path,
+    reference: list[EpisodeScore] | None = None,
+) -> tuple[dict, bool]:
     """:func:`evaluate_protocol`'s report of a trained ``driver``, and whether it came from the cache.
 
-    ``driver``: a run's driver spec with a ``checkpoint_file`` (:class:`~carbc.learning.policy.RunSpec`).
+    ``driver``: a run's driver spec with a ``checkpoint_file`` (:class:`~carbc.learning.policy.RunSpec`);
+    ``reference``: the expert's scores to report beside it.
 
     The cache under ``cache_dir`` is keyed by :func:`checkpoint_identity`, the seeds and the step
     count: the same checkpoint on the same torch and CPU kernels drives the same episodes.
@@ -142,12 +155,15 @@ def cached_evaluation(driver: DriverSpec, protocol: dict, workers: int, cache_di
         try:
             report = json.loads(cache.read_text())
             if report["protocol"] == protocol and len(report["episodes"]) == len(protocol_seeds(protocol)):
-                return {**report, "run_dir": driver.run_dir}, True
+                scores = [EpisodeScore(**{**e, "expert_reward": None}) for e in report["episodes"]]
+                return protocol_report(driver, protocol, scores, reference), True
         except (ValueError, KeyError, TypeError):
             pass
         print(f"warning: ignoring the unreadable score cache {cache}; scoring the run again", file=sys.stderr)
     report, _ = evaluate_protocol(driver, protocol, workers)
     write_json(cache, report)
+    if reference is not None:
+        report = protocol_report(driver, protocol, [EpisodeScore(**e) for e in report["episodes"]], reference)
     return report, False
 
 
@@ -155,9 +171,11 @@ def remember_evaluation(driver: DriverSpec, protocol: dict, report: dict, cache_
     """Keep ``report``, a trained ``driver``'s on ``protocol``, for :func:`cached_evaluation`.
 
     A round of ``make improve`` scored on its validation seeds: a later run that starts from
-    it (or from the run that kept it) takes its round 0 from here.
+    it (or from the run that kept it) takes its round 0 from here; ``make evaluate``'s
+    first protocol, driven for its plots' traces, is kept here for the next evaluation.
     """
-    write_json(_score_file(driver, protocol, cache_dir), report)
+    scores = [EpisodeScore(**{**e, "expert_reward": None}) for e in report["episodes"]]
+    write_json(_score_file(driver, protocol, cache_dir), protocol_report(driver, protocol, scores))
 
 
 def _score_file(driver: DriverSpec, protocol: dict, cache_dir: Path) -> Path:
