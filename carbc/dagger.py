@@ -257,8 +257,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
     takeovers = d.labels == "takeover"
     corrections = run_dir / "data" / "corrections"
     for i, beta in enumerate(betas, start=1):
-        count = int(d.episodes)
-        seeds = [int(d.first_seed) + (i - 1) * count + k for k in range(count)]
+        seeds = checked.rollout_seeds(i)
         learner = str(run_dir / f"round_{i - 1}")
         if takeovers:
             took = _takeover_round(cfg, learner, seeds, i, corrections, demos)
@@ -280,7 +279,7 @@ def run_dagger(cfg: DictConfig, run_dir: Path) -> dict:
             new_frames = sum(len(f) for f in new)
             expert_steps = sum(steps for _, _, steps in results)
             episodes += new
-            rounds_of += [i] * count
+            rounds_of += [i] * len(seeds)
             seeds_of += seeds
             store = DemoStore.write(
                 run_dir / "data" / "aggregate",

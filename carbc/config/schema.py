@@ -730,8 +730,16 @@ class BetaConfig(Group):
         return [self.start * self.decay**i for i in range(rounds)]
 
 
+class RoundSeeds:
+    """A rounds group (``dagger``, ``improve=self_imitation``) whose rounds each drive ``episodes`` new seeds."""
+
+    def rollout_seeds(self, round_index: int) -> list[int]:
+        """The seeds of round ``round_index``'s (1..R) episodes: ``first_seed + (i - 1) * episodes + k``."""
+        return [self.first_seed + (round_index - 1) * self.episodes + k for k in range(self.episodes)]
+
+
 @dataclass(frozen=True)
-class DaggerConfig(Group):
+class DaggerConfig(RoundSeeds, Group):
     """``dagger`` (``conf/dagger/``): DAgger's rounds (``python -m carbc.dagger``)."""
 
     GROUP = "dagger"
@@ -758,10 +766,6 @@ class DaggerConfig(Group):
         whole_number(self.at("steps_per_round"), self.steps_per_round, 1)
         text(self.at("start_from"), self.start_from, optional=True, what="a finished training run")
         choice(self.at("final"), self.final, ROUND_FINALS)
-
-    def rollout_seeds(self, round_index: int) -> list[int]:
-        """The seeds of round ``round_index``'s (1..R) episodes: ``first_seed + (i - 1) * episodes + k``."""
-        return [self.first_seed + (round_index - 1) * self.episodes + k for k in range(self.episodes)]
 
 
 @dataclass(frozen=True)
@@ -845,7 +849,7 @@ class ImproveConfig(Group):
 
 
 @dataclass(frozen=True)
-class SelfImitationConfig(ImproveConfig):
+class SelfImitationConfig(RoundSeeds, ImproveConfig):
     """``improve=self_imitation``: reward-filtered self-imitation (expert iteration)."""
 
     episodes: int
@@ -881,10 +885,6 @@ class SelfImitationConfig(ImproveConfig):
         whole_number(self.at("steps_per_round"), self.steps_per_round, 1)
         if self.lr is not None:
             self.set("lr", number(self.at("lr"), self.lr, above=0))
-
-    def rollout_seeds(self, round_index: int) -> list[int]:
-        """The seeds of round ``round_index``'s (1..R) episodes: ``first_seed + (i - 1) * episodes + k``."""
-        return [self.first_seed + (round_index - 1) * self.episodes + k for k in range(self.episodes)]
 
 
 @dataclass(frozen=True)
