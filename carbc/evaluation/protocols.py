@@ -155,15 +155,14 @@ def cached_evaluation(
         try:
             report = json.loads(cache.read_text())
             if report["protocol"] == protocol and len(report["episodes"]) == len(protocol_seeds(protocol)):
-                scores = [EpisodeScore(**{**e, "expert_reward": None}) for e in report["episodes"]]
-                return protocol_report(driver, protocol, scores, reference), True
+                return protocol_report(driver, protocol, _own_scores(report), reference), True
         except (ValueError, KeyError, TypeError):
             pass
         print(f"warning: ignoring the unreadable score cache {cache}; scoring the run again", file=sys.stderr)
     report, _ = evaluate_protocol(driver, protocol, workers)
     write_json(cache, report)
     if reference is not None:
-        report = protocol_report(driver, protocol, [EpisodeScore(**e) for e in report["episodes"]], reference)
+        report = protocol_report(driver, protocol, _own_scores(report), reference)
     return report, False
 
 
@@ -174,8 +173,12 @@ def remember_evaluation(driver: DriverSpec, protocol: dict, report: dict, cache_
     it (or from the run that kept it) takes its round 0 from here; ``make evaluate``'s
     first protocol, driven for its plots' traces, is kept here for the next evaluation.
     """
-    scores = [EpisodeScore(**{**e, "expert_reward": None}) for e in report["episodes"]]
-    write_json(_score_file(driver, protocol, cache_dir), protocol_report(driver, protocol, scores))
+    write_json(_score_file(driver, protocol, cache_dir), protocol_report(driver, protocol, _own_scores(report)))
+
+
+def _own_scores(report: dict) -> list[EpisodeScore]:
+    """A report's episode scores without the expert's beside them."""
+    return [EpisodeScore(**{**e, "expert_reward": None}) for e in report["episodes"]]
 
 
 def _score_file(driver: DriverSpec, protocol: dict, cache_dir: Path) -> Path:
