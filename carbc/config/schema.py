@@ -948,7 +948,7 @@ def improve_config(mapping, key: str = "improve") -> ImproveConfig:
     return IMPROVE_METHODS[method].from_mapping(mapping, key)
 
 
-def improve_settings(mapping, key: str = "improve") -> dict:
+def improve_settings(mapping) -> dict:
     """The ``improve`` group as checked plain values, each setting it lacks at its default.
 
     Two runs' settings compare by these: a run recorded before a setting existed had that
@@ -958,7 +958,7 @@ def improve_settings(mapping, key: str = "improve") -> dict:
     def plain(group: Group) -> dict:
         return {k: plain(v) if isinstance(v, Group) else v for k, v in group.values().items()}
 
-    return plain(improve_config(mapping, key))
+    return plain(improve_config(mapping))
 
 
 @dataclass(frozen=True)

@@ -159,10 +159,8 @@ def cached_evaluation(
         except (ValueError, KeyError, TypeError):
             pass
         print(f"warning: ignoring the unreadable score cache {cache}; scoring the run again", file=sys.stderr)
-    report, _ = evaluate_protocol(driver, protocol, workers)
-    write_json(cache, report)
-    if reference is not None:
-        report = protocol_report(driver, protocol, _own_scores(report), reference)
+    report, _ = evaluate_protocol(driver, protocol, workers, reference)
+    remember_evaluation(driver, protocol, report, cache_dir)
     return report, False
 
 
